@@ -1,0 +1,110 @@
+"""Pose maths on numpy arrays: quaternions (w, x, y, z), matrices, features, errors.
+
+Every function is batched over leading dimensions. A pose is
+``x, y, z, qw, qx, qy, qz`` (metres, unit quaternion); q and -q are the same
+rotation and nothing here depends on the sign.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FEATURES_PER_EE = 9
+
+
+def normalize_quat(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions scaled to unit length."""
+    q = np.asarray(q, dtype=np.float64)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    """(..., 4) conjugates (the inverse of a unit quaternion)."""
+    return np.asarray(q) * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (..., 4) quaternions."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b), -1, 0)
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (any length, normalized here) to (..., 3, 3) rotation matrices."""
+    w, x, y, z = np.moveaxis(normalize_quat(q), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=-2)
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices to (..., 4) unit quaternions with w >= 0.
+
+    Each matrix uses the largest of the four candidate pivots, which keeps the
+    division well away from zero for every rotation, 180 degrees included.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    pivots = np.stack([m00 + m11 + m22, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11], -1)
+    k = np.argmax(pivots, axis=-1)
+    s = 2.0 * np.sqrt(np.maximum(1.0 + np.take_along_axis(pivots, k[..., None], -1)[..., 0], 1e-300))
+    d21, d02, d10 = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
+    s01, s02, s12 = R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1]
+    candidates = np.stack([
+        np.stack([s / 4, d21 / s, d02 / s, d10 / s], -1),
+        np.stack([d21 / s, s / 4, s01 / s, s02 / s], -1),
+        np.stack([d02 / s, s01 / s, s / 4, s12 / s], -1),
+        np.stack([d10 / s, s02 / s, s12 / s, s / 4], -1),
+    ], -2)
+    q = np.take_along_axis(candidates, k[..., None, None], -2)[..., 0, :]
+    q = np.where(q[..., :1] < 0, -q, q)
+    return normalize_quat(q)
+
+
+def rotation_angle(q_target: np.ndarray, q_reached: np.ndarray) -> np.ndarray:
+    """Full geodesic angle [rad] between (..., 4) rotations: 2·atan2(‖v‖, |w|) of q_t⁻¹ ⊗ q_r.
+
+    atan2 of both parts stays accurate near 0 and near 180 degrees, where
+    acos of a clipped dot product loses half the digits.
+    """
+    e = quat_mul(quat_conj(normalize_quat(q_target)), normalize_quat(q_reached))
+    return 2.0 * np.arctan2(np.linalg.norm(e[..., 1:], axis=-1), np.abs(e[..., 0]))
+
+
+def pose_errors(target: np.ndarray, reached: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position error [mm] and rotation error [deg] of (..., 7) poses."""
+    target = np.asarray(target, dtype=np.float64)
+    reached = np.asarray(reached, dtype=np.float64)
+    pos_mm = 1000.0 * np.linalg.norm(target[..., :3] - reached[..., :3], axis=-1)
+    rot_deg = np.degrees(rotation_angle(target[..., 3:7], reached[..., 3:7]))
+    return pos_mm, rot_deg
+
+
+def pose_features(poses: np.ndarray) -> np.ndarray:
+    """The network's condition: (..., n_ee, 7) poses to (..., 9 * n_ee) features.
+
+    Per end effector: position, then the first two columns of the rotation
+    matrix; unique for every rotation, continuous, and blind to the quaternion
+    sign. Returned in the dtype of ``poses`` when it is floating.
+    """
+    poses = np.asarray(poses)
+    R = quat_to_matrix(poses[..., 3:7])
+    feats = np.concatenate([poses[..., :3], R[..., :, 0], R[..., :, 1]], axis=-1)
+    dtype = poses.dtype if np.issubdtype(poses.dtype, np.floating) else np.float64
+    return feats.reshape(*poses.shape[:-2], -1).astype(dtype, copy=False)
+
+
+def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Quaternions of rotations by ``angle`` [rad] about (..., 3) ``axis`` (normalized here)."""
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    half = 0.5 * np.asarray(angle, dtype=np.float64)[..., None]
+    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)

@@ -1,0 +1,377 @@
+"""A robot read from a URDF and compiled once into the flat arrays the kernels take.
+
+``load_robot`` is the entry point: a built-in name or a URDF path, the base link
+and the end effectors. The result knows its active joints (the movable joints on
+the paths from the base to the end effectors, in URDF order), their limits,
+and computes batched FK and geometric Jacobians with one kernel launch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import robots as _robots
+from .errors import TinodeError
+from .kernels import fk as _fk
+
+_MOVABLE = ("revolute", "continuous", "prismatic")
+_MAX_MIMIC_DEPTH = 16
+
+
+def _parse_urdf(text: str, where: str):
+    """yourdfpy's parse of a URDF document, meshes never opened."""
+    import yourdfpy
+    from lxml import etree
+
+    logging.getLogger("yourdfpy").setLevel(logging.ERROR)
+    try:
+        return yourdfpy.URDF.load(io.BytesIO(text.encode("utf-8")), build_scene_graph=False,
+                                  build_collision_scene_graph=False, load_meshes=False,
+                                  load_collision_meshes=False)
+    except etree.XMLSyntaxError as exc:
+        raise TinodeError(f"{where}: malformed XML: {exc}") from None
+    except Exception as exc:  # yourdfpy raises bare ValueError/KeyError/AttributeError on odd files
+        raise TinodeError(f"{where}: not a readable URDF: {type(exc).__name__}: {exc}") from None
+
+
+def _transform(origin) -> np.ndarray:
+    return np.eye(4) if origin is None else np.asarray(origin, dtype=np.float64)
+
+
+def _rt_row(T: np.ndarray) -> np.ndarray:
+    return np.concatenate([T[:3, :3].reshape(9), T[:3, 3]])
+
+
+def _names(items, limit: int = 40) -> str:
+    items = list(items)
+    shown = ", ".join(items[:limit])
+    return shown + (f", ... ({len(items)} in all)" if len(items) > limit else "")
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A kinematic model: active joints, limits, end effectors, and batched FK.
+
+    Attributes:
+        name: built-in name or URDF file stem.
+        urdf_text: the URDF document as read (kept so model files are self-contained).
+        base: the link poses are expressed in.
+        ee_links: end-effector link names, in the order poses are returned.
+        joint_names: active joints in URDF order; q columns follow this order.
+        joint_types: 'revolute' or 'prismatic' per active joint (continuous reads as revolute).
+        lower, upper: (dof,) joint limits [rad or m]; continuous joints get -pi..pi.
+        chain: the compiled tree (kernels.fk.Chain).
+    """
+
+    name: str
+    urdf_text: str
+    base: str
+    ee_links: tuple[str, ...]
+    joint_names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    chain: _fk.Chain = field(repr=False)
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def n_ee(self) -> int:
+        return len(self.ee_links)
+
+    @property
+    def fingerprint(self) -> str:
+        """sha256 of the kinematics that matter: URDF text, base, end effectors."""
+        blob = json.dumps([self.urdf_text, self.base, list(self.ee_links)]).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+    def _batch(self, q) -> tuple[np.ndarray, bool]:
+        q = np.asarray(q)
+        if not np.issubdtype(q.dtype, np.floating):
+            q = q.astype(np.float64)
+        single = q.ndim == 1
+        q = np.atleast_2d(q)
+        if q.ndim != 2 or q.shape[1] != self.dof:
+            raise ValueError(f"{self.name}: q must have shape (N, {self.dof}), got {np.shape(q)}")
+        return q, single
+
+    def fk(self, q) -> np.ndarray:
+        """End-effector poses of joint configurations.
+
+        Args:
+            q: (N, dof) or (dof,) joint values [rad, m]; float32 or float64.
+        Returns:
+            (N, n_ee, 7) or (n_ee, 7) poses x, y, z [m], qw, qx, qy, qz (qw >= 0)
+            in the base frame, in the dtype of ``q``.
+        """
+        q, single = self._batch(q)
+        poses, _ = _fk.forward(self.chain, q)
+        return poses[0] if single else poses
+
+    def fk_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """Poses and geometric Jacobians in one pass: ((N, n_ee, 7), (N, n_ee, 6, dof))."""
+        q, single = self._batch(q)
+        poses, jac = _fk.forward(self.chain, q, with_jacobian=True)
+        return (poses[0], jac[0]) if single else (poses, jac)
+
+    def jacobian(self, q) -> np.ndarray:
+        """Geometric Jacobians (N, n_ee, 6, dof): linear rows [m/rad] then angular, base frame."""
+        return self.fk_jacobian(q)[1]
+
+    def sample(self, n: int, rng: np.random.Generator, dtype=np.float64) -> np.ndarray:
+        """(n, dof) configurations drawn uniformly within the joint limits."""
+        return (self.lower + (self.upper - self.lower) * rng.random((n, self.dof))).astype(dtype)
+
+    def normalize(self, q):
+        """Joint values mapped to [-1, 1] by the limits (numpy or torch, same shape)."""
+        mid, half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
+        return (q - _like(mid, q)) / _like(half, q)
+
+    def denormalize(self, x):
+        """Inverse of :meth:`normalize`."""
+        mid, half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
+        return x * _like(half, x) + _like(mid, x)
+
+    def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
+        """(...,) True where every joint of (..., dof) ``q`` lies within its limits (± tol)."""
+        q = np.asarray(q)
+        return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
+
+    def describe(self) -> dict:
+        """JSON-ready summary: what a model file stores to rebuild this robot."""
+        return {"name": self.name, "urdf": self.urdf_text, "base": self.base,
+                "ee_links": list(self.ee_links), "joint_names": list(self.joint_names),
+                "lower": self.lower.tolist(), "upper": self.upper.tolist()}
+
+
+def _like(a: np.ndarray, ref):
+    """``a`` as an array of ref's kind (numpy, or a torch tensor on ref's device and dtype)."""
+    if isinstance(ref, np.ndarray) or np.isscalar(ref):
+        return a
+    import torch
+    return torch.as_tensor(a, dtype=ref.dtype, device=ref.device)
+
+
+def robot_from_urdf(text: str, ee=None, base: str | None = None, name: str = "robot",
+                    where: str | None = None) -> Robot:
+    """Compile a URDF document into a :class:`Robot`.
+
+    Args:
+        text: the URDF XML.
+        ee: an end-effector link name or a sequence of them; default the single
+            leaf link below the base.
+        base: the link poses are expressed in; default the root link.
+        name: label used in messages and model files.
+        where: how to name the source in error messages (default ``name``).
+    """
+    where = where or name
+    urdf = _parse_urdf(text, where)
+    joints = list(urdf.robot.joints)
+    links = [link.name for link in urdf.robot.links]
+    if not links:
+        raise TinodeError(f"{where}: the URDF has no links")
+    child_joint = {}
+    for j in joints:
+        if j.child in child_joint:
+            raise TinodeError(f"{where}: link {j.child!r} is the child of two joints")
+        for end in (j.parent, j.child):
+            if end not in links:
+                raise TinodeError(f"{where}: joint {j.name!r} names link {end!r}, which does not exist")
+        child_joint[j.child] = j
+    roots = [link for link in links if link not in child_joint]
+    if len(roots) != 1:
+        raise TinodeError(f"{where}: expected one root link, found {len(roots)}: {_names(roots)}")
+
+    base = base or roots[0]
+    if base not in links:
+        raise TinodeError(f"{where}: unknown base link {base!r}; links are: {_names(links)}")
+
+    def path_up(link: str) -> list | None:
+        """Joints from ``base`` down to ``link`` (top first), or None if link is not below base."""
+        chain = []
+        while link != base:
+            j = child_joint.get(link)
+            if j is None:
+                return None
+            chain.append(j)
+            link = j.parent
+        return chain[::-1]
+
+    if ee is None:
+        parents = {j.parent for j in joints}
+        leaves = [link for link in links if link not in parents and path_up(link) is not None
+                  and link != base]
+        if len(leaves) != 1:
+            raise TinodeError(f"{where}: {len(leaves)} leaf links below {base!r}, choose the end "
+                              f"effector(s) with --ee: {_names(leaves)}")
+        ee_links = (leaves[0],)
+    else:
+        ee_links = (ee,) if isinstance(ee, str) else tuple(ee)
+    if not ee_links:
+        raise TinodeError(f"{where}: no end effector given")
+    if len(set(ee_links)) != len(ee_links):
+        raise TinodeError(f"{where}: end effector listed twice: {', '.join(ee_links)}")
+    paths = []
+    for link in ee_links:
+        if link not in links:
+            raise TinodeError(f"{where}: unknown end-effector link {link!r}; links are: {_names(links)}")
+        path = path_up(link)
+        if path is None:
+            raise TinodeError(f"{where}: end effector {link!r} is not below the base link {base!r}")
+        paths.append(path)
+
+    order = {j.name: k for k, j in enumerate(joints)}
+    by_name = {j.name: j for j in joints}
+    for path in paths:
+        for j in path:
+            if j.type not in _MOVABLE + ("fixed",):
+                raise TinodeError(f"{where}: joint {j.name!r} has type {j.type!r}; tinode supports "
+                                  "revolute, continuous, prismatic and fixed joints")
+
+    def leader(j):
+        """(root leader joint, multiplier, offset) of a joint, following mimic chains."""
+        mult, offset = 1.0, 0.0
+        for _ in range(_MAX_MIMIC_DEPTH):
+            if j.mimic is None:
+                return j, mult, offset
+            lead = by_name.get(j.mimic.joint)
+            if lead is None or lead.type not in _MOVABLE:
+                raise TinodeError(f"{where}: joint {j.name!r} mimics {j.mimic.joint!r}, "
+                                  "which is not a movable joint")
+            m = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
+            o = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
+            mult, offset = mult * m, offset + mult * o
+            j = lead
+        raise TinodeError(f"{where}: mimic chain through {j.name!r} does not end")
+
+    on_path = {j.name for path in paths for j in path if j.type in _MOVABLE}
+    active = sorted({leader(by_name[n])[0].name for n in on_path}, key=order.__getitem__)
+    qidx = {n: k for k, n in enumerate(active)}
+    if not active:
+        raise TinodeError(f"{where}: no movable joint between {base!r} and {', '.join(ee_links)}")
+
+    lower, upper, types = [], [], []
+    for n in active:
+        j = by_name[n]
+        if j.type == "continuous":
+            lo, hi = -np.pi, np.pi
+        else:
+            if j.limit is None or j.limit.lower is None or j.limit.upper is None:
+                raise TinodeError(f"{where}: joint {n!r} ({j.type}) has no <limit lower upper>")
+            lo, hi = float(j.limit.lower), float(j.limit.upper)
+            if not (np.isfinite(lo) and np.isfinite(hi)) or hi <= lo:
+                raise TinodeError(f"{where}: joint {n!r} has an empty or invalid range "
+                                  f"[{lo}, {hi}]")
+        lower.append(lo)
+        upper.append(hi)
+        types.append("prismatic" if j.type == "prismatic" else "revolute")
+
+    chain = _compile(paths, qidx, leader, where)
+    return Robot(name=name, urdf_text=text, base=base, ee_links=ee_links,
+                 joint_names=tuple(active), joint_types=tuple(types),
+                 lower=np.array(lower), upper=np.array(upper), chain=chain)
+
+
+def _compile(paths, qidx, leader, where) -> _fk.Chain:
+    """Fold fixed joints away and lay the movable ones out depth-first as kernel arrays."""
+    # Node per movable joint on any path; node parent and origin relative to it.
+    nodes: dict[str, dict] = {}
+    ee_info = []
+    for path in paths:
+        parent, T = None, np.eye(4)
+        for j in path:
+            T = T @ _transform(j.origin)
+            if j.type == "fixed":
+                continue
+            if j.name not in nodes:
+                nodes[j.name] = {"joint": j, "parent": parent, "origin": T, "children": []}
+                if parent is not None:
+                    nodes[parent]["children"].append(j.name)
+            parent, T = j.name, np.eye(4)
+        ee_info.append((parent, T))
+
+    # Depth-first order, children in URDF (insertion) order, so a chain runs
+    # node after node and only true branch points need a frame slot.
+    roots = [n for n, v in nodes.items() if v["parent"] is None]
+    ordered: list[str] = []
+    stack = roots[::-1]
+    while stack:
+        n = stack.pop()
+        ordered.append(n)
+        stack.extend(nodes[n]["children"][::-1])
+    index = {n: k for k, n in enumerate(ordered)}
+    needs_slot = [n for k, n in enumerate(ordered)
+                  if any(index[c] != k + 1 for c in nodes[n]["children"])]
+    slot = {n: s for s, n in enumerate(needs_slot)}
+
+    n_ee = len(paths)
+    node_int = np.zeros((len(ordered), _fk.I_ANC + n_ee), dtype=np.int32)
+    node_float = np.zeros((len(ordered), _fk.NODE_FLOAT_COLS))
+    for k, n in enumerate(ordered):
+        v = nodes[n]
+        j = v["joint"]
+        lead, mult, offset = leader(j)
+        axis = np.array([1.0, 0.0, 0.0]) if j.axis is None else np.asarray(j.axis, dtype=np.float64)
+        norm = np.linalg.norm(axis)
+        if not norm > 0:
+            raise TinodeError(f"{where}: joint {n!r} has a zero axis")
+        parent = v["parent"]
+        if parent is None:
+            slot_in = _fk.SLOT_BASE
+        elif index[parent] == k - 1:
+            slot_in = _fk.SLOT_PREVIOUS
+        else:
+            slot_in = slot[parent]
+        node_int[k, _fk.I_TYPE] = _fk.PRISMATIC if j.type == "prismatic" else _fk.REVOLUTE
+        node_int[k, _fk.I_QIDX] = qidx.get(lead.name, -1)
+        node_int[k, _fk.I_SLOT_IN] = slot_in
+        node_int[k, _fk.I_SLOT_OUT] = slot.get(n, -1)
+        node_float[k, _fk.F_AXIS:_fk.F_AXIS + 3] = axis / norm
+        node_float[k, _fk.F_ROT:_fk.F_POS + 3] = _rt_row(v["origin"])
+        node_float[k, _fk.F_MULT] = mult
+        node_float[k, _fk.F_OFFSET] = offset
+    for e, path in enumerate(paths):
+        for j in path:
+            if j.name in index:
+                node_int[index[j.name], _fk.I_ANC + e] = 1
+    ee_node = np.array([-1 if p is None else index[p] for p, _ in ee_info], dtype=np.int32)
+    ee_tip = np.stack([_rt_row(T) for _, T in ee_info])
+    return _fk.Chain(node_int=node_int, node_float=node_float, ee_node=ee_node, ee_tip=ee_tip,
+                     n_slots=len(needs_slot), dof=len(qidx))
+
+
+def load_robot(source: str | Path, ee=None, base: str | None = None) -> Robot:
+    """A robot from a built-in name (see ``tinode robots``) or a URDF file.
+
+    Args:
+        source: built-in name ('panda', 'tocabi', 'planar3') or a path to a URDF.
+        ee: end-effector link name(s); default the built-in's end effectors, or
+            the single leaf link of a URDF.
+        base: base link; default the built-in's base, or the URDF's root.
+    Raises:
+        TinodeError: unreadable file, unknown links, unsupported joints.
+    """
+    source = str(source)
+    spec = _robots.builtin(source)
+    if spec is not None:
+        text = spec.urdf_path.read_text(encoding="utf-8")
+        return robot_from_urdf(text, ee=ee or spec.ee, base=base or spec.base, name=source,
+                               where=f"built-in robot {source!r}")
+    path = Path(source)
+    if not path.exists():
+        raise TinodeError(f"{source}: no such file, and not a built-in robot "
+                          f"({', '.join(_robots.names())})")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TinodeError(f"{source}: cannot read: {exc}") from None
+    return robot_from_urdf(text, ee=ee, base=base, name=path.stem, where=source)
