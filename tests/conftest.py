@@ -25,3 +25,25 @@ def upstream(name: str) -> Path:
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def run_cli(*args):
+    """Run ``tinode ARGS`` in-process; returns (exit code, stdout, stderr)."""
+    from click.testing import CliRunner
+
+    from tinode.cli.main import cli
+
+    result = CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=True)
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception  # a traceback a user would see is a test failure
+    return result.exit_code, result.stdout, result.stderr
+
+
+def assert_one_line_error(code, stderr, *needles):
+    """A failed command: non-zero exit, one line on stderr starting 'error:', naming each needle."""
+    assert code != 0
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith("error: "), stderr
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])

@@ -30,13 +30,18 @@ def _parse_urdf(text: str, where: str):
     import yourdfpy
     from lxml import etree
 
-    logging.getLogger("yourdfpy").setLevel(logging.ERROR)
+    logging.getLogger("yourdfpy").setLevel(logging.CRITICAL)
+    data = text.encode("utf-8")
     try:
-        return yourdfpy.URDF.load(io.BytesIO(text.encode("utf-8")), build_scene_graph=False,
-                                  build_collision_scene_graph=False, load_meshes=False,
-                                  load_collision_meshes=False)
+        # yourdfpy quietly re-parses broken XML in recovery mode; a strict parse
+        # first makes malformed files an error instead of a guess.
+        etree.fromstring(data)
     except etree.XMLSyntaxError as exc:
         raise TinodeError(f"{where}: malformed XML: {exc}") from None
+    try:
+        return yourdfpy.URDF.load(io.BytesIO(data), build_scene_graph=False,
+                                  build_collision_scene_graph=False, load_meshes=False,
+                                  load_collision_meshes=False)
     except Exception as exc:  # yourdfpy raises bare ValueError/KeyError/AttributeError on odd files
         raise TinodeError(f"{where}: not a readable URDF: {type(exc).__name__}: {exc}") from None
 

@@ -1,0 +1,46 @@
+"""Independent references for tests: yourdfpy's own FK, finite-difference Jacobians."""
+
+from __future__ import annotations
+
+import numpy as np
+import yourdfpy
+
+from tinode.pose import quat_to_matrix
+
+
+def yourdfpy_fk(urdf_path, joint_names, ee_links, base, q: np.ndarray) -> np.ndarray:
+    """(N, n_ee, 4, 4) transforms of ``ee_links`` in ``base`` from yourdfpy, joints not named held at 0."""
+    urdf = yourdfpy.URDF.load(str(urdf_path), load_meshes=False, build_collision_scene_graph=False)
+    zero = {name: 0.0 for name in urdf.actuated_joint_names}
+    out = np.empty((len(q), len(ee_links), 4, 4))
+    for i, row in enumerate(q):
+        cfg = dict(zero)
+        cfg.update(zip(joint_names, row))
+        urdf.update_cfg(cfg)
+        for e, link in enumerate(ee_links):
+            out[i, e] = urdf.get_transform(link, base)
+    return out
+
+
+def pose_matrices(poses: np.ndarray) -> np.ndarray:
+    """(..., 7) poses to (..., 4, 4) homogeneous transforms."""
+    T = np.zeros(poses.shape[:-1] + (4, 4))
+    T[..., :3, :3] = quat_to_matrix(poses[..., 3:7])
+    T[..., :3, 3] = poses[..., :3]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def finite_difference_jacobian(robot, q: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """(N, n_ee, 6, dof) central differences of FK: linear rows, then the angular velocity."""
+    R0 = quat_to_matrix(robot.fk(q)[..., 3:])
+    J = np.empty((len(q), robot.n_ee, 6, robot.dof))
+    for j in range(robot.dof):
+        dq = np.zeros(robot.dof)
+        dq[j] = h
+        plus, minus = robot.fk(q + dq), robot.fk(q - dq)
+        J[..., :3, j] = (plus[..., :3] - minus[..., :3]) / (2 * h)
+        dR = (quat_to_matrix(plus[..., 3:]) - quat_to_matrix(minus[..., 3:])) / (2 * h)
+        W = dR @ np.swapaxes(R0, -1, -2)  # skew matrix of the angular velocity
+        J[..., 3:, j] = np.stack([W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]], axis=-1)
+    return J

@@ -1,0 +1,98 @@
+"""FK and Jacobians against independent references: yourdfpy, finite differences, known values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tinode
+from conftest import REPO, upstream
+from reference import finite_difference_jacobian, pose_matrices, yourdfpy_fk
+
+BUILTIN = REPO / "robots"
+
+
+def _check_against_yourdfpy(robot, urdf_path, rng, n=1000):
+    q = robot.sample(n, rng)
+    ours = pose_matrices(robot.fk(q))
+    ref = yourdfpy_fk(urdf_path, robot.joint_names, robot.ee_links, robot.base, q)
+    assert np.abs(ours[..., :3, 3] - ref[..., :3, 3]).max() < 1e-6
+    # Rotation error as an angle, which is what "1e-6 rad" means.
+    rel = np.swapaxes(ours[..., :3, :3], -1, -2) @ ref[..., :3, :3]
+    angle = np.arccos(np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1))
+    assert angle.max() < 1e-6
+
+
+@pytest.mark.parametrize("name", ["panda", "tocabi", "planar3"])
+def test_builtin_fk_matches_yourdfpy(name, rng):
+    robot = tinode.load_robot(name)
+    _check_against_yourdfpy(robot, BUILTIN / f"{name}.urdf", rng)
+
+
+def test_upstream_panda_matches_yourdfpy(rng):
+    path = upstream("panda_arm.urdf")
+    _check_against_yourdfpy(tinode.load_robot(path, ee="panda_hand"), path, rng)
+
+
+def test_upstream_tocabi_matches_yourdfpy(rng):
+    path = upstream("dyros_tocabi.urdf")
+    robot = tinode.load_robot(path, ee=["L_Wrist2_Link", "R_Wrist2_Link"], base="Pelvis_Link")
+    assert robot.dof == 19
+    _check_against_yourdfpy(robot, path, rng)
+
+
+def test_panda_zero_pose_known_value():
+    pose = tinode.load_robot("panda").fk(np.zeros(7))
+    np.testing.assert_allclose(pose[0, :3], [0.088, 0.0, 0.926], atol=1e-12)
+
+
+def test_tocabi_t_pose_known_value():
+    pose = tinode.load_robot("tocabi").fk(np.zeros(19))
+    np.testing.assert_allclose(pose[:, :3], [[0.133, 0.9537, 0.4904], [0.133, -0.9537, 0.4904]], atol=1e-9)
+
+
+def test_builtin_panda_equals_upstream(rng):
+    ours = tinode.load_robot("panda")
+    theirs = tinode.load_robot(upstream("panda_arm.urdf"), ee="panda_hand")
+    assert ours.joint_names == theirs.joint_names
+    np.testing.assert_array_equal(ours.lower, theirs.lower)
+    np.testing.assert_array_equal(ours.upper, theirs.upper)
+    q = ours.sample(1000, rng)
+    np.testing.assert_allclose(pose_matrices(ours.fk(q)), pose_matrices(theirs.fk(q)), atol=1e-9)
+
+
+def test_builtin_tocabi_equals_upstream(rng):
+    ours = tinode.load_robot("tocabi")
+    theirs = tinode.load_robot(upstream("dyros_tocabi.urdf"), ee=["L_Wrist2_Link", "R_Wrist2_Link"],
+                               base="Pelvis_Link")
+    assert ours.joint_names == theirs.joint_names and ours.dof == 19
+    np.testing.assert_array_equal(ours.lower, theirs.lower)
+    np.testing.assert_array_equal(ours.upper, theirs.upper)
+    q = ours.sample(1000, rng)
+    np.testing.assert_allclose(pose_matrices(ours.fk(q)), pose_matrices(theirs.fk(q)), atol=1e-9)
+
+
+@pytest.mark.parametrize("name,ee", [("panda", None), ("tocabi", None), ("tocabi", ["R_Wrist2_Link"]),
+                                     ("planar3", None)])
+def test_jacobian_matches_finite_differences(name, ee, rng):
+    robot = tinode.load_robot(name, ee=ee)
+    q = robot.sample(200, rng)
+    J = robot.jacobian(q)
+    assert J.shape == (200, robot.n_ee, 6, robot.dof)
+    np.testing.assert_allclose(J, finite_difference_jacobian(robot, q), atol=1e-6)
+
+
+def test_float32_matches_float64(rng):
+    robot = tinode.load_robot("tocabi")
+    q = robot.sample(500, rng)
+    p64, J64 = robot.fk_jacobian(q)
+    p32, J32 = robot.fk_jacobian(q.astype(np.float32))
+    assert p32.dtype == np.float32 and J32.dtype == np.float32
+    assert np.abs(p32[..., :3] - p64[..., :3]).max() < 2e-6
+    assert np.abs(J32 - J64).max() < 2e-5
+
+
+def test_single_configuration_shape():
+    robot = tinode.load_robot("tocabi")
+    assert robot.fk(np.zeros(19)).shape == (2, 7)
+    assert robot.jacobian(np.zeros(19)).shape == (2, 6, 19)
