@@ -37,8 +37,8 @@ def cli():
 
 
 def _register():
-    from . import fk, robots
-    for module in (robots, fk):
+    from . import data, eval, export, fk, info, path, robots, solve, train
+    for module in (robots, fk, solve, path, data, train, eval, info, export):
         cli.add_command(module.command)
 
 

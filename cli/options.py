@@ -7,3 +7,26 @@ ee_option = click.option("--ee", multiple=True, metavar="LINK",
                               "or the URDF's single leaf link.")
 base_option = click.option("--base", metavar="LINK", default=None,
                            help="Base link poses are expressed in. Default: the root link.")
+
+
+def model_option(f):
+    return click.option("-m", "--model", default="panda", show_default=True, metavar="NAME|FILE",
+                        help="Built-in model name or a .tinode file.")(f)
+
+
+def sampling_options(f):
+    """Latent spread, integration and seed: shared by solve, path and eval."""
+    for option in reversed([
+        click.option("--latent-std", type=click.FloatRange(min=0, min_open=True), default=1.0,
+                     show_default=True, help="Spread s of the latents z ~ N(0, s²I): smaller is more "
+                                             "accurate raw, larger more diverse."),
+        click.option("--steps", type=click.IntRange(min=1), default=None,
+                     help="Integration steps of the flow [default: 4]."),
+        click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
+                     help="Integration method of the flow [default: rk4]."),
+        click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
+                     default="auto", show_default=True, help="Flow sampler implementation."),
+        click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs)."),
+    ]):
+        f = option(f)
+    return f

@@ -136,8 +136,12 @@ def sample_fk(i, q: ti.template(), node_int: ti.template(), node_float: ti.templ
     R = ti.Matrix([[one, zero, zero], [zero, one, zero], [zero, zero, one]])
     p = ti.Vector([zero, zero, zero])
     if ti.static(with_jac):
-        for e, r, c in ti.ndrange(n_ee, 6, jac.shape[3]):
-            jac[i, e, r, c] = zero
+        # Nested ranges, not ti.ndrange: a serial ndrange splits its flat index
+        # with integer divisions, which doubled the cost of the Jacobian.
+        for e in range(n_ee):
+            for r in range(6):
+                for c in range(jac.shape[3]):
+                    jac[i, e, r, c] = zero
     for e in range(n_ee):
         if ee_node[e] == -1:
             Rt, pt = _load_rt(ee_tip, e, 0)
@@ -197,12 +201,13 @@ def sample_fk(i, q: ti.template(), node_int: ti.template(), node_float: ti.templ
                 for r in ti.static(range(4)):
                     pose[i, e, 3 + r] = qe[r]
     if ti.static(with_jac):
-        for e, c in ti.ndrange(n_ee, jac.shape[3]):
-            ang = ti.Vector([jac[i, e, 3, c], jac[i, e, 4, c], jac[i, e, 5, c]])
+        for e in range(n_ee):
             pe = ti.Vector([pose[i, e, 0], pose[i, e, 1], pose[i, e, 2]])
-            lin = ang.cross(pe)
-            for r in ti.static(range(3)):
-                jac[i, e, r, c] += lin[r]
+            for c in range(jac.shape[3]):
+                ang = ti.Vector([jac[i, e, 3, c], jac[i, e, 4, c], jac[i, e, 5, c]])
+                lin = ang.cross(pe)
+                for r in ti.static(range(3)):
+                    jac[i, e, r, c] += lin[r]
 
 
 @ti.kernel

@@ -6,7 +6,8 @@
 
 from .errors import TinodeError
 from .kernels.runtime import arch
+from .modelfile import IKModel, load_model
 from .robot import Robot, load_robot
 
-__all__ = ["Robot", "TinodeError", "arch", "load_robot"]
+__all__ = ["IKModel", "Robot", "TinodeError", "arch", "load_model", "load_robot"]
 __version__ = "0.1.0"

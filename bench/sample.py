@@ -1,0 +1,226 @@
+"""CNF sampling (latents -> joints): torch against the two Taichi integrators, side by side.
+
+Grid: batch 1, 100, 1k, 10k x hidden width 256, 512, 1024 (depth 4, dof 7,
+condition 9, silu, RK4 with 4 steps), plus Euler and midpoint rows and a
+shared-target row (100 targets x 100 latents through ``repeats``), for the
+backends ``torch`` (tinode.flow.sample), ``taichi-fused`` and ``taichi-split``
+(tinode.sampler.Sampler). Each cell: one warm-up call per backend, then
+rounds in which every backend runs once in turn (so a load spike from other
+jobs hits all of them alike); median and best ms per call, samples/s. Every
+backend's result is checked against torch's (max |difference| <= 1e-4) and
+the run fails otherwise.
+
+Taichi compiles a kernel variant (one per fused tile size and activation) on
+its first call; that cost is measured apart, in fresh processes against a new,
+empty offline cache (cold) and then against the cache the first filled.
+
+``--tiles`` adds the fused kernel's per-sample cost per tile size
+(tinode.kernels.odeint.TILE_COST comes from it).
+
+    python bench/sample.py [--quick] [--tiles] [--json PATH] [--widths 256,512] [--batches 1,100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: make `bench` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench import common  # noqa: E402
+
+WIDTHS = (256, 512, 1024)
+BATCHES = (1, 100, 1_000, 10_000)
+QUICK_WIDTHS = (256,)
+QUICK_BATCHES = (1, 100)
+BACKENDS = ("torch", "taichi-fused", "taichi-split")
+DOF, COND, DEPTH = 7, 9, 4
+AGREE = 1e-4
+# Enough rounds for a median, fewer for cells where one call takes seconds.
+ROUND_BUDGET_S = 3.0
+MIN_ROUNDS, MAX_ROUNDS = 3, 15
+
+
+def make_net(width: int, activation: str = "silu", seed: int = 0):
+    """A random dynamics network whose field is O(1) (see tests/test_sampler.py)."""
+    import torch
+
+    from tinode.network import Dynamics, NetworkConfig
+
+    torch.manual_seed(seed)
+    net = Dynamics(NetworkConfig(DOF, COND, width, DEPTH, activation))
+    with torch.no_grad():
+        for layer in net.layers:
+            layer.linear.weight.normal_(0.0, 1.5 / layer.linear.in_features ** 0.5)
+    return net
+
+
+def _inputs(n: int, targets: int | None = None, seed: int = 1):
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(targets or n, COND, generator=g), torch.randn(n, DOF, generator=g)
+
+
+def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int | None = None) -> list[dict]:
+    """One grid cell: every backend on the same network and inputs, interleaved rounds."""
+    from tinode.sampler import Sampler
+
+    net = make_net(width)
+    targets = batch // repeats if repeats else None
+    cond, z0 = _inputs(batch, targets)
+    samplers = {b: Sampler(net, b) for b in BACKENDS}
+    calls = {b: (lambda s=s: s.sample(cond, z0, steps, method, repeats=repeats)) for b, s in samplers.items()}
+    first, results = {}, {}
+    for b, fn in calls.items():
+        start = time.perf_counter()
+        results[b] = fn()
+        first[b] = time.perf_counter() - start
+    for b in BACKENDS:
+        err = float((results[b] - results["torch"]).abs().max())
+        if not err <= AGREE:
+            raise SystemExit(f"{b} differs from torch by {err:g} at width {width}, batch {batch}, {method}")
+    est = max(first.values())
+    rounds = max(MIN_ROUNDS, min(MAX_ROUNDS, int(ROUND_BUDGET_S / max(est, 1e-6) / len(BACKENDS))))
+    times = {b: [] for b in BACKENDS}
+    for _ in range(rounds):
+        for b, fn in calls.items():
+            start = time.perf_counter()
+            fn()
+            times[b].append(time.perf_counter() - start)
+    rows = []
+    for b in BACKENDS:
+        median = statistics.median(times[b])
+        rows.append({"backend": b, "width": width, "batch": batch, "method": method, "steps": steps,
+                     "repeats": repeats, "median_ms": median * 1e3, "best_ms": min(times[b]) * 1e3,
+                     "samples_per_s": batch / median, "first_call_ms": first[b] * 1e3,
+                     "rounds": rounds, "max_diff_vs_torch": float((results[b] - results["torch"]).abs().max()),
+                     "chosen_by_auto": samplers[b].backend == Sampler(net).choose(batch),
+                     "fused_tile": _tile(batch) if b == "taichi-fused" else None})
+    return rows
+
+
+def _tile(batch: int) -> int:
+    from tinode.kernels.odeint import choose_tile
+
+    return choose_tile(batch)
+
+
+def measure_tiles(width: int = 512, per_thread: int = 64) -> list[dict]:
+    """Per-sample cost of every fused tile size, every tile full (batch = per_thread x threads)."""
+    from tinode.kernels import odeint as kode
+    from tinode.sampler import Sampler
+
+    threads = kode._cpu_threads()
+    batch = per_thread * threads
+    sampler = Sampler(make_net(width), "taichi-fused")
+    cond, z0 = _inputs(batch)
+    times = {t: [] for t in kode.TILE_COST}
+    for t in times:
+        sampler.sample(cond, z0, 4, "rk4", tile=t)
+    for _ in range(5):
+        for t in times:
+            start = time.perf_counter()
+            sampler.sample(cond, z0, 4, "rk4", tile=t)
+            times[t].append(time.perf_counter() - start)
+    base = min(times[16])
+    return [{"tile": t, "width": width, "batch": batch, "best_ms": min(v) * 1e3,
+             "us_per_sample": min(v) / batch * 1e6, "relative_cost": min(v) / base,
+             "table_cost": kode.TILE_COST[t]} for t, v in times.items()]
+
+
+def _probe() -> None:
+    """Fresh-process first calls: every fused tile size and the split kernels, tiny network."""
+    from tinode.kernels import odeint as kode
+    from tinode.sampler import Sampler
+
+    net = make_net(32)
+    out = {}
+    for t in kode.TILE_COST:
+        cond, z0 = _inputs(t)
+        start = time.perf_counter()
+        Sampler(net, "taichi-fused").sample(cond, z0, 1, "rk4", tile=t)
+        out[f"taichi-fused tile {t}"] = time.perf_counter() - start
+    cond, z0 = _inputs(4)
+    start = time.perf_counter()
+    Sampler(net, "taichi-split").sample(cond, z0, 1, "rk4")
+    out["taichi-split"] = time.perf_counter() - start
+    print(json.dumps(out))
+
+
+def measure_first_calls() -> list[dict]:
+    """Compile cost: two fresh processes against one new offline cache, cold then cached."""
+    env = dict(os.environ)
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix="tinode-ticache-") as cache:
+        env["TI_OFFLINE_CACHE_FILE_PATH"] = cache
+        for state in ("cold", "cached"):
+            proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe"], env=env,
+                                  capture_output=True, text=True, timeout=600)
+            if proc.returncode != 0:
+                raise SystemExit(f"probe failed: {proc.stderr[-2000:]}")
+            for kernel, seconds in json.loads(proc.stdout.strip().splitlines()[-1]).items():
+                rows.setdefault(kernel, {"kernel": kernel})[f"{state}_ms"] = seconds * 1e3
+    return list(rows.values())
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in text.split(","))
+
+
+def main(argv=None) -> int:
+    ap = common.parser("CNF sampling: torch vs Taichi fused vs Taichi split")
+    ap.add_argument("--tiles", action="store_true", help="also measure the fused kernel's cost per tile size")
+    ap.add_argument("--widths", type=_ints, default=None, help="comma-separated hidden widths")
+    ap.add_argument("--batches", type=_ints, default=None, help="comma-separated batch sizes")
+    ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.probe:
+        _probe()
+        return 0
+    import torch
+
+    from tinode.kernels import odeint as kode
+
+    widths = args.widths or (QUICK_WIDTHS if args.quick else WIDTHS)
+    batches = args.batches or (QUICK_BATCHES if args.quick else BATCHES)
+    first_calls = measure_first_calls()
+    load_start = os.getloadavg()[0]
+    rows = []
+    for width in widths:
+        for batch in batches:
+            rows += measure_cell(width, batch, 4, "rk4")
+    other_width = 256 if args.quick else 512
+    other_batch = 100 if args.quick else 1000
+    for method in ("midpoint", "euler"):
+        rows += measure_cell(other_width, other_batch, 4, method)
+    if not args.quick:
+        rows += measure_cell(512, 10_000, 4, "rk4", repeats=100)
+    tiles = measure_tiles() if args.tiles else []
+    threads = {"torch": torch.get_num_threads(), "taichi_cpu": kode._cpu_threads()}
+    columns = ["width", "batch", "method", "repeats", "backend", "median_ms", "best_ms", "samples_per_s",
+               "first_call_ms", "chosen_by_auto", "fused_tile"]
+    common.report("sample", args, rows, columns, title="CNF sampling: ms per call (RK4 4 steps unless said)",
+                  first_calls=first_calls, tiles=tiles, threads=threads, load_avg_start_of_grid=load_start,
+                  load_avg_end=os.getloadavg()[0], network={"dof": DOF, "cond_dim": COND, "depth": DEPTH,
+                                                            "activation": "silu"})
+    print("\n## First call (compile), fresh processes, width-32 network\n")
+    print(common.markdown_table(first_calls, ["kernel", "cold_ms", "cached_ms"]))
+    if tiles:
+        print("\n## Fused kernel: cost per tile size\n")
+        print(common.markdown_table(tiles, ["tile", "width", "batch", "best_ms", "us_per_sample",
+                                            "relative_cost", "table_cost"]))
+    print(f"\nthreads: {threads}; load average {load_start:.2f} before the grid, {os.getloadavg()[0]:.2f} after")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

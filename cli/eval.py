@@ -1,0 +1,61 @@
+"""`tinode eval`: measure a model with the NODE IK protocol."""
+
+from __future__ import annotations
+
+import click
+
+from .options import model_option
+
+
+@click.command("eval")
+@model_option
+@click.option("--targets", type=click.IntRange(min=1), default=1000, show_default=True,
+              help="Targets: FK of seeded uniform configurations.")
+@click.option("--samples", type=click.IntRange(min=2), default=250, show_default=True,
+              help="Raw solutions per target.")
+@click.option("--latent-std", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
+              help="Latent spread of the raw solutions.")
+@click.option("--steps", type=click.IntRange(min=1), default=None, help="Integration steps [default: 4].")
+@click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
+              help="Integration method [default: rk4].")
+@click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
+              default="auto", show_default=True, help="Flow sampler implementation.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the targets and latents.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write every figure as JSON.")
+@click.option("--plot", type=click.Path(dir_okay=False), help="Histograms of the raw errors (PNG).")
+@click.option("--save", is_flag=True,
+              help="Store the summary in the model file's metrics (the solver sizes its first "
+                   "round of seeds from the measured exact rate).")
+def command(model, targets, samples, latent_std, steps, method, backend, seed, json_path, plot, save):
+    """Raw errors, refinement, diversity and speed of a model, as a markdown table.
+
+    Reports raw (unrefined) position and rotation errors (mean, median, p90,
+    p98; rotation as the full geodesic angle, and the half angle NODE IK's own
+    scripts print, labelled), the share within 1 mm / 1 deg and 10 mm / 10 deg,
+    the exact rate and iterations of refinement from the flow's seeds and from
+    uniform random seeds, the diversity of the solutions, the parameter count
+    and the time per 1000 raw and per 1000 exact solutions.
+    """
+    import json
+
+    from ..evaluate import evaluate, markdown
+    from ..fileio import write_text_atomic
+    from ..modelfile import load_model, read_model_file, save_model
+
+    ik = load_model(model)
+    report = evaluate(ik, targets=targets, samples=samples, latent_std=latent_std, steps=steps, method=method,
+                      seed=seed, backend=backend, progress=lambda msg: click.echo(f"eval: {msg}", err=True))
+    pos, rot = report.pop("_pos_mm"), report.pop("_rot_deg")
+    click.echo(markdown(report))
+    if json_path:
+        write_text_atomic(json_path, json.dumps(report, indent=2) + "\n")
+    if plot:
+        from ..plots import plot_error_histograms
+        plot_error_histograms(plot, pos, rot, title=f"{ik.robot.name}: {targets} x {samples} raw solutions, "
+                                                    f"latent std {latent_std}")
+    if save:
+        data = read_model_file(ik.path)
+        data["metrics"] = {**data.get("metrics", {}), "eval": report,
+                           "refined_exact_rate": report["refined"]["cnf_seeds"]["exact_rate"]}
+        save_model(ik.path, data)
+        click.echo(f"eval: saved the summary into {ik.path}", err=True)

@@ -1,0 +1,62 @@
+"""`tinode info`: what a model file holds."""
+
+from __future__ import annotations
+
+import click
+
+
+def _settings_line(settings: dict) -> str:
+    keys = ["objective", "width", "depth", "activation", "batch", "lr", "lr_floor", "warmup", "ema", "clip",
+            "seed", "steps", "time_s"]
+    if settings.get("objective") == "ml":
+        keys += ["ml_steps", "ml_method", "trace", "probe"]
+    else:
+        keys += ["time_sampling"]
+    return ", ".join(f"{k}={settings[k]}" for k in keys if k in settings)
+
+
+@click.command("info")
+@click.argument("model")
+@click.option("--history", "show_all", is_flag=True, help="Print every validation, not only the last few.")
+def command(model, show_all):
+    """Describe MODEL (a .tinode file or a built-in robot's model): robot, joints,
+    training settings, parameter count, training history and metrics.
+    """
+    from ..modelfile import load_model
+    from ..progress import format_duration
+    from ..train import format_raw
+
+    m = load_model(model)
+    r, t = m.robot, m.training
+    click.echo(f"model     {m.path}")
+    click.echo(f"robot     {r.name}: {r.dof} joints, base {r.base}, end effector(s) {', '.join(r.ee_links)}")
+    for name, lo, hi in zip(r.joint_names, r.lower, r.upper):
+        click.echo(f"  {name:24s} [{lo:+.4f}, {hi:+.4f}]")
+    c = m.config
+    click.echo(f"network   width {c.width} x depth {c.depth}, {c.activation}, condition {c.cond_dim}, "
+               f"{m.n_parameters:,} parameters")
+    settings = t.get("settings", {})
+    click.echo(f"training  {_settings_line(settings)}")
+    click.echo(f"          {t.get('step', 0):,} steps, {t.get('samples', 0):,} samples, "
+               f"{format_duration(t.get('elapsed_s', 0.0))}, {t.get('world_size', 1)} rank(s) on "
+               f"{t.get('device', '?')}, {'finished' if t.get('finished') else 'unfinished (checkpoint)'}")
+    history = t.get("history", [])
+    if history:
+        shown = history if show_all else history[-5:]
+        click.echo(f"history   {len(history)} validation(s)" + ("" if show_all else ", last ones:"))
+        for h in shown:
+            loss = "" if h.get("loss") is None else f" loss {h['loss']:.4f}"
+            click.echo(f"  step {h['step']:>8,} {format_duration(h['elapsed_s']):>7s}{loss} | "
+                       f"{format_raw(h['raw'])}")
+    metrics = m.metrics
+    if metrics.get("raw"):
+        click.echo(f"metrics   raw IK error at step {metrics.get('step')}, {metrics.get('targets')} targets, "
+                   f"{metrics.get('integrator')}{', EMA weights' if metrics.get('ema') else ''}:")
+        for raw in metrics["raw"]:
+            for key, unit in (("pos_mm", "mm"), ("rot_deg", "deg")):
+                s = raw[key]
+                click.echo(f"  std {raw['std']:<4g} {unit:3s} median {s['median']:9.3f}  mean {s['mean']:9.3f}  "
+                           f"p90 {s['p90']:9.3f}  p98 {s['p98']:9.3f}")
+    else:
+        click.echo("metrics   none")
+    click.echo(f"resumable {'yes' if m.resumable else 'no (inference-only export)'}")

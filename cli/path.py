@@ -1,0 +1,143 @@
+"""`tinode path circle|line|waypoints`: Cartesian paths to continuous, exact joint trajectories."""
+
+from __future__ import annotations
+
+import click
+
+from .options import model_option, sampling_options
+
+
+def _path_options(f):
+    for option in reversed([
+        model_option,
+        click.option("-o", "--output", type=click.Path(dir_okay=False),
+                     help="Trajectory as .csv, .npz or .h5 (by extension); default CSV on stdout."),
+        click.option("--candidates", type=click.IntRange(min=1), default=32, show_default=True,
+                     help="Candidate latents, one candidate trajectory each."),
+        click.option("--max-step", type=click.FloatRange(min=0, min_open=True), default=0.1,
+                     show_default=True, help="Largest joint change between waypoints [rad, m]."),
+        click.option("--no-refine", is_flag=True, help="Keep the raw flow output (then raise the "
+                                                       "tolerances: raw output rarely meets 0.1 mm)."),
+        click.option("--tol-pos-mm", type=click.FloatRange(min=0, min_open=True), default=0.1,
+                     show_default=True, help="Every waypoint's position tolerance."),
+        click.option("--tol-rot-deg", type=click.FloatRange(min=0, min_open=True), default=0.1,
+                     show_default=True, help="Every waypoint's rotation tolerance."),
+        click.option("--max-iters", type=click.IntRange(min=1), default=30, show_default=True,
+                     help="Refinement iterations per waypoint."),
+        click.option("--all", "write_all", is_flag=True,
+                     help="Write every accepted trajectory (a 'path' column in CSV), best first."),
+        click.option("--plot", type=click.Path(dir_okay=False), help="Draw the path to this PNG."),
+        sampling_options,
+    ]):
+        f = option(f)
+    return f
+
+
+@click.group("path")
+def command():
+    """Joint trajectories for Cartesian end-effector paths.
+
+    K candidate latents are each shared by every waypoint and integrated in one
+    batch; each waypoint is refined; a candidate is rejected when a waypoint
+    misses the tolerances or a joint moves more than --max-step between
+    consecutive waypoints (closing segment included for circles). Of the
+    accepted, the one with the least total joint motion is written.
+    """
+
+
+@command.command("circle")
+@click.argument("spec", type=click.Path(dir_okay=False))
+@_path_options
+def circle(spec, **options):
+    """Follow the [[circle]] shapes of the TOML/JSON SPEC (closed paths)."""
+    _run_spec(spec, "circle", options)
+
+
+@command.command("line")
+@click.argument("spec", type=click.Path(dir_okay=False))
+@_path_options
+def line(spec, **options):
+    """Follow the [[line]] shapes of the TOML/JSON SPEC (open paths)."""
+    _run_spec(spec, "line", options)
+
+
+@command.command("waypoints")
+@click.argument("poses_csv", type=click.Path(dir_okay=False))
+@_path_options
+def waypoints(poses_csv, **options):
+    """Follow the target poses of POSES_CSV, one row per waypoint (the solve format; open)."""
+    from ..modelfile import load_model
+    from ..pathspec import PathSpec
+    from ..tables import read_poses
+
+    model = load_model(options["model"])
+    targets, _ = read_poses(poses_csv, model.ee_links)
+    if len(targets) < 2:
+        from ..errors import TinodeError
+        raise TinodeError(f"{poses_csv}: a path needs at least 2 waypoints, got {len(targets)}")
+    _run(model, PathSpec(targets=targets, closed=False), options)
+
+
+def _run_spec(spec_path, kind, options):
+    from ..errors import TinodeError
+    from ..modelfile import load_model
+    from ..pathspec import load_spec, shape_kinds
+
+    model = load_model(options["model"])
+    if kind not in shape_kinds(spec_path):
+        raise TinodeError(f"{spec_path}: no [[{kind}]] table; is this a spec for `tinode path "
+                          f"{'line' if kind == 'circle' else 'circle'}`?")
+    _run(model, load_spec(spec_path, model.ee_links), options)
+
+
+def _run(model, spec, o):
+    import numpy as np
+
+    from ..errors import TinodeError
+    from ..metrics import format_errors
+    from ..outputs import check_output_path, write_output
+    from ..path import plan_path
+    from ..solver import IKSolver
+
+    check_output_path(o["output"])
+    solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"])
+    res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
+                    refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
+                    tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"])
+    counts = (f"{res.candidates} candidates: {len(res.accepted)} accepted, {res.rejected_step} rejected "
+              f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
+              f"{o['tol_rot_deg']} deg ({res.rejected_both} for both); {res.raw_continuous} continuous raw")
+    if res.joints is None:
+        raise TinodeError(f"no candidate passed ({counts}); try more --candidates or a larger --max-step"
+                          + (", and larger tolerances with --no-refine" if o["no_refine"] else ""))
+
+    n_way, names = spec.waypoints, list(model.joint_names)
+    if o["write_all"]:
+        paths, (pos, rot) = res.accepted, res.accepted_errors
+    else:
+        paths, pos, rot = res.joints[None], res.pos_err_mm[None], res.rot_err_deg[None]
+    columns = {"path": np.repeat(np.arange(len(paths)), n_way)} if o["write_all"] else {}
+    columns["waypoint"] = np.tile(np.arange(n_way), len(paths))
+    flat = paths.reshape(-1, len(names))
+    columns.update({name: flat[:, j] for j, name in enumerate(names)})
+    columns.update(pos_err_mm=pos.ravel(), rot_err_deg=rot.ravel())
+    # Arrays keep a leading path axis only when --all asked for several paths.
+    squeeze = (lambda a: a) if o["write_all"] else (lambda a: a[0])
+    arrays = {"joints": squeeze(paths), "pos_err_mm": squeeze(pos), "rot_err_deg": squeeze(rot),
+              "targets": spec.targets}
+    attrs = {"joint_names": names, "ee_links": list(model.ee_links), "model": str(model.path),
+             "closed": spec.closed, "max_step": o["max_step"], "seed": o["seed"]}
+    write_output(o["output"], columns, arrays, attrs)
+
+    t = res.timings
+    click.echo(counts, err=True)
+    click.echo(f"chosen: largest step {res.largest_step:.4f}, {n_way} waypoints"
+               f"{' (closed)' if spec.closed else ''}", err=True)
+    click.echo(format_errors("position", "mm", res.pos_err_mm), err=True)
+    click.echo(format_errors("rotation", "deg", res.rot_err_deg), err=True)
+    click.echo(f"time {t['total']:.3f} s (sample {t['sample']:.3f} s, refine {t['refine']:.3f} s)", err=True)
+    if o["plot"]:
+        from ..plots import plot_path
+        reached = model.robot.fk(res.joints)
+        plot_path(o["plot"], spec.targets, reached, res.joints, names, model.ee_links,
+                  title=f"{model.robot.name}: {n_way} waypoints, largest step {res.largest_step:.3f}")

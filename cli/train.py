@@ -1,0 +1,103 @@
+"""`tinode train`: train a model for a robot (new run or --resume), on one process or under torchrun."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import click
+
+from ..train import TrainSettings
+from .options import base_option, ee_option
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainSettings)}
+
+
+def _opt(name: str, type_, text: str, metavar: str | None = None):
+    """A settings option with no click default (None = not given), its default named in the help."""
+    setting = name.lstrip("-").replace("-", "_")
+    default = _DEFAULTS.get(setting)
+    shown = f" [default: {default}]" if default is not None else ""
+    return click.option(name, setting, type=type_, default=None, metavar=metavar, help=text + shown)
+
+
+@click.command("train")
+@click.argument("robot")
+@ee_option
+@base_option
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Model file to write (checkpoints and the final model), e.g. panda.tinode.")
+@_opt("--objective", str, "Training objective: fm (flow matching) or ml (maximum likelihood).", "fm|ml")
+@_opt("--width", int, "Hidden units per layer.")
+@_opt("--depth", int, "Hidden layers.")
+@_opt("--activation", str, "Activation between layers: silu or tanh.", "silu|tanh")
+@click.option("--batch", type=int, default=None, help="Samples per step (per rank). [default: 4096 for fm, "
+                                                      "1024 for ml]")
+@_opt("--lr", float, "Peak learning rate (AdamW).")
+@_opt("--lr-floor", float, "Final learning rate as a fraction of --lr (cosine decay over the budget).")
+@_opt("--warmup", int, "Linear learning-rate warm-up steps.")
+@_opt("--weight-decay", float, "AdamW weight decay.")
+@_opt("--clip", float, "Gradient-norm clipping threshold (0: off).")
+@_opt("--ema", float, "Decay of the weight average used for validation and the saved model (0: off).")
+@click.option("--steps", type=int, default=None, help="Budget in optimizer steps.")
+@click.option("--time", "time_text", default=None, metavar="DURATION",
+              help="Budget in wall time, e.g. 90s, 20m, 1h30m; the schedule follows elapsed/budget.")
+@_opt("--seed", int, "Seed of the initialisation and the data stream (each rank adds its own offset).")
+@_opt("--time-sampling", str, "fm: distribution of t.", "uniform|logit-normal")
+@_opt("--ml-steps", int, "ml: integration steps of the likelihood.")
+@_opt("--ml-method", str, "ml: integrator.", "rk4|midpoint|euler")
+@_opt("--trace", str, "ml: divergence by the Hutchinson estimator or exactly.", "hutchinson|exact")
+@_opt("--probe", str, "ml: Hutchinson probe distribution.", "rademacher|gaussian")
+@_opt("--chunk", int, "On-the-fly data: samples drawn per FK launch (and per --cache shard).")
+@_opt("--val-every", str, "Validation interval: steps (500) or time (2m); 0: only at the end.", "N|DURATION")
+@_opt("--checkpoint-every", str, "Checkpoint interval: steps or time; 0: only at the end.", "N|DURATION")
+@_opt("--val-targets", int, "Held-out validation targets.")
+@_opt("--val-seed", int, "Seed of the validation targets (independent of --seed).")
+@_opt("--val-steps", int, "RK4 steps when sampling for validation.")
+@click.option("--data", type=click.Path(), default=None,
+              help="Train on the shards in this directory (see `tinode data`) instead of fresh samples.")
+@click.option("--cache", type=click.Path(file_okay=False), default=None,
+              help="With fresh samples: also write them as shards into this directory.")
+@click.option("--resume", type=click.Path(dir_okay=False), default=None,
+              help="Continue the run saved in this model file (a larger --steps/--time extends it).")
+@click.option("--device", default="auto", show_default=True, metavar="auto|cpu|cuda",
+              help="Where to train; auto takes a CUDA GPU when torch sees one.")
+@click.option("--threads", type=int, default=None, help="CPU threads for torch.")
+def command(robot, ee, base, output, time_text, data, cache, resume, device, threads, **options):
+    """Train a conditional CNF for ROBOT and save it as a .tinode model file.
+
+    ROBOT is a built-in name or a URDF path. A budget (--steps and/or --time)
+    is needed for a new run. Progress goes to stderr with a validation line
+    at intervals: median raw IK error (mm, full-angle degrees) on held-out
+    targets at latent std 1.0 and 0.5. Checkpoints are written atomically at
+    intervals, at the end, and on Ctrl-C (exit 130). For data-parallel
+    training run `torchrun --nproc_per_node K -m tinode.cli train ...`.
+    """
+    import torch
+
+    from ..errors import TinodeError
+    from ..modelfile import read_model_file
+    from ..robot import load_robot
+    from ..distributed import World
+    from ..train import Trainer, parse_duration, settings_for_run
+
+    given = {k: v for k, v in options.items() if v is not None}
+    if time_text is not None:
+        given["time_s"] = parse_duration(time_text, "--time")
+    out = Path(output)
+    if not (out.parent if str(out.parent) else Path(".")).is_dir():
+        raise TinodeError(f"-o {output}: directory {out.parent} does not exist")
+    if data is not None and cache is not None:
+        raise TinodeError("--cache saves freshly drawn samples; it cannot be combined with --data")
+    if threads is not None:
+        if threads < 1:
+            raise TinodeError(f"--threads: must be at least 1, got {threads}")
+        torch.set_num_threads(threads)
+    stored = read_model_file(resume) if resume is not None else None
+    settings = settings_for_run(given, stored)
+    bot = load_robot(robot, ee=ee or None, base=base)
+    world = World(device)
+    try:
+        Trainer(bot, settings, out, world, data=data, cache=cache, resume=stored).run()
+    finally:
+        world.close()

@@ -1,0 +1,393 @@
+"""Batched IK refinement: damped least squares with adaptive damping, one launch in all.
+
+Every sample runs its own Levenberg–Marquardt loop on the geometric Jacobian in
+float64 until its pose meets the success thresholds or it runs out of
+iterations, so converged samples stop changing. Per iteration:
+
+- residual ``r``: per end effector, the position error ``p_target - p`` [m] and
+  the rotation vector of ``R_target R^T`` [rad] (base frame, matching the
+  Jacobian's angular rows), rotation rows weighted by ``rot_weight`` [m/rad];
+- step: ``(W J J^T W + mu I) y = W r, dq = J^T W y`` when there are no more
+  residuals than joints, else ``(J^T W^2 J + mu I) dq = J^T W^2 r`` — the
+  smaller of the two systems, solved by Cholesky — with damping
+  ``mu = lam + lam_cost * |W r|^2``;
+- joints the step would push past a limit are put on the limit and held
+  there while the others are solved again for the rest of the residual;
+- trial ``q + dq`` clamped to the joint limits; accepted when the weighted
+  cost ``|W r|^2`` falls (``lam /= lam_down``), else rejected
+  (``lam *= lam_up``), lam kept within ``[lam_min, lam_max]``.
+
+Work buffers are per *worker*, not per sample: worker ``w`` refines samples
+``w*chunk .. (w+1)*chunk-1`` one after the other, so on a CPU a few thousand
+workers keep every buffer in cache whatever the batch, while on a GPU up to
+a hundred thousand workers give one thread each to most batches. Worker ``w`` keeps its current
+state in buffer row ``w`` or ``W + w`` and its trial in the other, swapping the
+two on acceptance instead of copying.
+"""
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import taichi as ti
+
+from . import fk as _fk
+from .runtime import ensure_init, on_gpu
+
+# Workers per CPU launch: enough to balance two threads over samples that
+# converge at different speeds, few enough that the buffers stay in cache.
+CPU_WORKERS = 2048
+# At most this many on a GPU (one thread each): more than the resident threads
+# of a large GPU, while the buffers (about 8 KB a worker for TOCABI) stay near 1 GB.
+GPU_WORKERS = 1 << 17
+
+
+class RefineResult(NamedTuple):
+    """What :func:`refine` returns, one row per sample.
+
+    q: (N, dof) float64 refined joints [rad, m], within the limits.
+    pos_err: (N,) float64 worst position error over end effectors [m].
+    rot_err: (N,) float64 worst full geodesic rotation error [rad].
+    iters: (N,) int32 iterations run (accepted and rejected steps alike).
+    converged: (N,) bool, pos_err <= tol_pos and rot_err <= tol_rot.
+    """
+
+    q: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
+    iters: np.ndarray
+    converged: np.ndarray
+
+
+@ti.func
+def _residual(s, i, pose: ti.template(), targets: ti.template(), res: ti.template(), rot_weight):
+    """Residual of buffer row ``s`` against target ``i`` into ``res[s]``; (cost, pos_err, rot_err)."""
+    zero = pose[s, 0, 0] * 0
+    cost = zero
+    pos_err = zero
+    rot_err = zero
+    for e in range(pose.shape[1]):
+        d2 = zero
+        for r in ti.static(range(3)):
+            d = targets[i, e, r] - pose[s, e, r]
+            res[s, 6 * e + r] = d
+            d2 += d * d
+        # q_t ⊗ q^-1: the rotation still to go, in the base frame.
+        tw, tx, ty, tz = targets[i, e, 3], targets[i, e, 4], targets[i, e, 5], targets[i, e, 6]
+        cw, cx, cy, cz = pose[s, e, 3], -pose[s, e, 4], -pose[s, e, 5], -pose[s, e, 6]
+        w = tw * cw - tx * cx - ty * cy - tz * cz
+        v = ti.Vector([tw * cx + tx * cw + ty * cz - tz * cy,
+                       tw * cy - tx * cz + ty * cw + tz * cx,
+                       tw * cz + tx * cy - ty * cx + tz * cw])
+        if w < 0:
+            w, v = -w, -v
+        vn = v.norm()
+        angle = 2 * ti.atan2(vn, w)
+        scale = zero
+        if vn > 0:
+            scale = angle / vn
+        for r in ti.static(range(3)):
+            res[s, 6 * e + 3 + r] = scale * v[r]
+        cost += d2 + rot_weight * rot_weight * angle * angle
+        pos_err = ti.max(pos_err, ti.sqrt(d2))
+        rot_err = ti.max(rot_err, angle)
+    return cost, pos_err, rot_err
+
+
+@ti.func
+def _cholesky_solve(w, k, A: ti.template(), b: ti.template()) -> ti.i32:
+    """Solve A[w] x = b[w] in place (x into b[w]) for the lower triangle of SPD A; 0 if not SPD."""
+    ok = 1
+    for j in range(k):
+        if ok:
+            d = A[w, j, j]
+            for p in range(j):
+                d -= A[w, j, p] * A[w, j, p]
+            if d > 0:
+                ljj = ti.sqrt(d)
+                A[w, j, j] = ljj
+                for r in range(j + 1, k):
+                    x = A[w, r, j]
+                    for p in range(j):
+                        x -= A[w, r, p] * A[w, j, p]
+                    A[w, r, j] = x / ljj
+            else:
+                ok = 0
+    if ok:
+        for r in range(k):
+            x = b[w, r]
+            for p in range(r):
+                x -= A[w, r, p] * b[w, p]
+            b[w, r] = x / A[w, r, r]
+        for rr in range(k):
+            r = k - 1 - rr
+            x = b[w, r]
+            for p in range(r + 1, k):
+                x -= A[w, p, r] * b[w, p]
+            b[w, r] = x / A[w, r, r]
+    return ok
+
+
+@ti.func
+def _gram(w, k, length, G: ti.template(), A: ti.template()):
+    """Lower triangle of A[w] = G[w] G[w]^T over the first ``k`` rows and ``length`` columns.
+
+    Four dot products run side by side: one alone is a chain of dependent
+    additions that waits on every multiply-add.
+    """
+    zero = G[w, 0, 0] * 0
+    for a in range(k):
+        for block in range((a + 4) // 4):
+            c0 = 4 * block
+            acc = ti.Vector([zero, zero, zero, zero])
+            for t in range(length):
+                x = G[w, a, t]
+                for u in ti.static(range(4)):
+                    acc[u] += x * G[w, ti.min(c0 + u, a), t]
+            for u in ti.static(range(4)):
+                if c0 + u <= a:
+                    A[w, a, c0 + u] = acc[u]
+
+
+@ti.func
+def _solve_free(w, cur, mu, rot_weight, jac: ti.template(), rvec: ti.template(),
+                fix: ti.template(), G: ti.template(), A: ti.template(), b: ti.template(),
+                dq: ti.template(), dual: ti.template()) -> ti.i32:
+    """Damped step of the joints not fixed (``fix[w, j] == 0``) for residual ``rvec[w]``.
+
+    Writes ``dq[w, j]`` of the free joints only; returns 0 if the solve failed.
+    ``G[w]`` gets the weighted Jacobian W J, fixed joints' columns zeroed, laid
+    out as the rows of the Gram matrix to form: (m, n) in the dual form,
+    transposed (n, m) in the primal one.
+    """
+    n_ee = jac.shape[1]
+    m = n_ee * 6
+    n = jac.shape[3]
+    zero = mu * 0
+    for e in range(n_ee):
+        for r in range(6):
+            a = 6 * e + r
+            wa = zero + 1
+            if r >= 3:
+                wa = rot_weight
+            b[w, a] = wa * rvec[w, a]
+            for j in range(n):
+                x = zero
+                if fix[w, j] == 0:
+                    x = wa * jac[cur, e, r, j]
+                if ti.static(dual):
+                    G[w, a, j] = x
+                else:
+                    G[w, j, a] = x
+    ok = 0
+    if ti.static(dual):
+        _gram(w, m, n, G, A)
+        for a in range(m):
+            A[w, a, a] += mu
+        ok = _cholesky_solve(w, m, A, b)
+        if ok:
+            for j in range(n):
+                if fix[w, j] == 0:
+                    step = zero
+                    for a in range(m):
+                        step += G[w, a, j] * b[w, a]
+                    dq[w, j] = step
+    else:
+        _gram(w, n, m, G, A)
+        # b holds W r and the normal equations need (W J)^T W r: staged in
+        # rvec, spent by now and longer than n here. Fixed joints get an
+        # identity row and column, which decouples them.
+        for j in range(n):
+            rhs = zero
+            for a in range(m):
+                rhs += G[w, j, a] * b[w, a]
+            rvec[w, j] = rhs
+        for j in range(n):
+            b[w, j] = rvec[w, j]
+            if fix[w, j] == 0:
+                A[w, j, j] += mu
+            else:
+                A[w, j, j] = zero + 1
+        ok = _cholesky_solve(w, n, A, b)
+        if ok:
+            for j in range(n):
+                if fix[w, j] == 0:
+                    dq[w, j] = b[w, j]
+    return ok
+
+
+@ti.func
+def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.template(),
+                qbuf: ti.template(), rvec: ti.template(), fix: ti.template(), G: ti.template(),
+                A: ti.template(), b: ti.template(), dq: ti.template(), lower: ti.template(),
+                upper: ti.template(), dual: ti.template()) -> ti.i32:
+    """Damped step from row ``cur`` into row ``trial`` of ``qbuf``; 0 if a solve failed.
+
+    Joints the full step would push past a limit are moved to the limit and
+    held there while the other joints are solved again for what remains of
+    the residual, so a joint resting on its limit does not stall the rest.
+    """
+    m = jac.shape[1] * 6
+    n = jac.shape[3]
+    for a in range(m):
+        rvec[w, a] = res[cur, a]
+    for j in range(n):
+        fix[w, j] = 0
+    ok = _solve_free(w, cur, mu, rot_weight, jac, rvec, fix, G, A, b, dq, dual)
+    if ok:
+        n_fixed = 0
+        for j in range(n):
+            x = qbuf[cur, j] + dq[w, j]
+            if x < lower[j] or x > upper[j]:
+                fix[w, j] = 1
+                n_fixed += 1
+                dq[w, j] = ti.min(ti.max(x, lower[j]), upper[j]) - qbuf[cur, j]
+        if n_fixed > 0:
+            for a in range(m):
+                r = res[cur, a]
+                for j in range(n):
+                    if fix[w, j] != 0:
+                        r -= jac[cur, a // 6, a % 6, j] * dq[w, j]
+                rvec[w, a] = r
+            ok = _solve_free(w, cur, mu, rot_weight, jac, rvec, fix, G, A, b, dq, dual)
+    if ok:
+        for j in range(n):
+            qbuf[trial, j] = ti.min(ti.max(qbuf[cur, j] + dq[w, j], lower[j]), upper[j])
+    return ok
+
+
+@ti.kernel
+def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=3),
+                   lower: ti.types.ndarray(ndim=1), upper: ti.types.ndarray(ndim=1),
+                   node_int: ti.types.ndarray(ndim=2), node_float: ti.types.ndarray(ndim=2),
+                   ee_node: ti.types.ndarray(ndim=1), ee_tip: ti.types.ndarray(ndim=2),
+                   qbuf: ti.types.ndarray(ndim=2), pose: ti.types.ndarray(ndim=3),
+                   jac: ti.types.ndarray(ndim=4), fk_scratch: ti.types.ndarray(ndim=3),
+                   res: ti.types.ndarray(ndim=2), A: ti.types.ndarray(ndim=3),
+                   b: ti.types.ndarray(ndim=2), rvec: ti.types.ndarray(ndim=2),
+                   fix: ti.types.ndarray(ndim=2), G: ti.types.ndarray(ndim=3),
+                   dq: ti.types.ndarray(ndim=2),
+                   q_out: ti.types.ndarray(ndim=2), pos_out: ti.types.ndarray(ndim=1),
+                   rot_out: ti.types.ndarray(ndim=1), iters_out: ti.types.ndarray(ndim=1),
+                   conv_out: ti.types.ndarray(ndim=1),
+                   max_iters: ti.i32, tol_pos: ti.f64, tol_rot: ti.f64, rot_weight: ti.f64,
+                   lam0: ti.f64, lam_down: ti.f64, lam_up: ti.f64, lam_cost: ti.f64,
+                   lam_min: ti.f64, lam_max: ti.f64, dual: ti.template()):
+    n_samples = q0.shape[0]
+    n = q0.shape[1]
+    workers = A.shape[0]
+    chunk = (n_samples + workers - 1) // workers
+    for w in range(workers):
+        for i in range(w * chunk, ti.min(n_samples, (w + 1) * chunk)):
+            cur = w
+            trial = workers + w
+            for j in range(n):
+                qbuf[cur, j] = ti.min(ti.max(q0[i, j], lower[j]), upper[j])
+            _fk.sample_fk(cur, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch, pose, jac, True)
+            cost, pos_err, rot_err = _residual(cur, i, pose, targets, res, rot_weight)
+            lam = lam0
+            it = 0
+            while it < max_iters and not (pos_err <= tol_pos and rot_err <= tol_rot):
+                it += 1
+                accepted = 0
+                if _trial_step(w, cur, trial, lam + lam_cost * cost, rot_weight, jac, res, qbuf,
+                               rvec, fix, G, A, b, dq, lower, upper, dual):
+                    _fk.sample_fk(trial, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch,
+                                  pose, jac, True)
+                    c_t, p_t, r_t = _residual(trial, i, pose, targets, res, rot_weight)
+                    if c_t < cost:
+                        accepted = 1
+                        cost, pos_err, rot_err = c_t, p_t, r_t
+                        cur, trial = trial, cur
+                if accepted:
+                    lam = ti.max(lam / lam_down, lam_min)
+                else:
+                    lam = ti.min(lam * lam_up, lam_max)
+            for j in range(n):
+                q_out[i, j] = qbuf[cur, j]
+            pos_out[i] = pos_err
+            rot_out[i] = rot_err
+            iters_out[i] = it
+            conv_out[i] = 1 if (pos_err <= tol_pos and rot_err <= tol_rot) else 0
+
+
+def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
+           tol_rot: float = math.radians(0.1), max_iters: int = 30, rot_weight: float = 0.3,
+           lam0: float = 1e-4, lam_down: float = 3.0, lam_up: float = 4.0,
+           lam_cost: float = 0.1, lam_min: float = 1e-9, lam_max: float = 1e9,
+           workers: int | None = None) -> RefineResult:
+    """Refine joint configurations towards target poses.
+
+    Args:
+        chain: the compiled kinematic tree (kernels.fk.Chain).
+        q0: (N, dof) seeds [rad, m]; clamped to the limits first.
+        targets: (N, n_ee, 7) target poses x, y, z [m], qw, qx, qy, qz in the
+            chain's base frame; quaternions need not be unit, their sign is irrelevant.
+        lower, upper: (dof,) joint limits [rad, m].
+        tol_pos: success threshold on the position error [m] (Euclidean).
+        tol_rot: success threshold on the rotation error [rad] (full geodesic
+            angle). A negative tolerance is never met, so every sample runs
+            ``max_iters`` iterations (benchmarks, tests).
+        max_iters: iterations per sample at most.
+        rot_weight: weight of the rotation residual in the cost [m/rad].
+        lam0, lam_down, lam_up, lam_min, lam_max: the adaptive damping (start;
+            divisor on accepted steps; factor on rejected ones; bounds).
+        lam_cost: damping per unit of the weighted cost ``|W r|^2`` [m^2]: the
+            system is damped by ``lam + lam_cost * cost``, heavily far from the
+            target, hardly near it. docs/refinement.md has the measurements
+            behind the defaults.
+        workers: parallel work units, each refining its share of the samples
+            one after the other (default ``GPU_WORKERS`` on a GPU, ``CPU_WORKERS``
+            on the CPU, never more than N); results do not depend on it.
+    Returns:
+        RefineResult; errors are worst over end effectors.
+    """
+    ensure_init()
+    q0 = np.ascontiguousarray(q0, dtype=np.float64)
+    targets = np.array(targets, dtype=np.float64, copy=True)
+    n_ee, dof = chain.n_ee, chain.dof
+    if q0.ndim != 2 or q0.shape[1] != dof:
+        raise ValueError(f"q0 must have shape (N, {dof}), got {q0.shape}")
+    n = q0.shape[0]
+    if targets.shape != (n, n_ee, 7):
+        raise ValueError(f"targets must have shape ({n}, {n_ee}, 7), got {targets.shape}")
+    if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(targets))):
+        raise ValueError("q0 and targets must be finite")
+    norms = np.linalg.norm(targets[..., 3:], axis=-1, keepdims=True)
+    if not np.all(norms > 0):
+        raise ValueError("targets contain a zero quaternion")
+    targets[..., 3:] /= norms
+    lower = np.ascontiguousarray(lower, dtype=np.float64)
+    upper = np.ascontiguousarray(upper, dtype=np.float64)
+    if lower.shape != (dof,) or upper.shape != (dof,):
+        raise ValueError(f"lower and upper must have shape ({dof},)")
+    if max_iters < 0:
+        raise ValueError("max_iters must be >= 0")
+    if workers is None:
+        workers = GPU_WORKERS if on_gpu() else CPU_WORKERS
+    # Kernel indices are 32-bit: the Jacobian buffer must stay below 2**31 entries.
+    workers = max(1, min(int(workers), n, (2**31 - 1) // (2 * 6 * n_ee * dof)))
+
+    q_out = np.empty((n, dof))
+    pos_out = np.empty(n)
+    rot_out = np.empty(n)
+    iters_out = np.empty(n, dtype=np.int32)
+    conv_out = np.empty(n, dtype=np.int32)
+    if n == 0:
+        return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out.astype(bool))
+    m = 6 * n_ee
+    dual = m <= dof
+    k = m if dual else dof
+    rows = 2 * workers
+    _refine_kernel(
+        q0, targets, lower, upper, *_fk.chain_arrays(chain, np.float64),
+        np.empty((rows, dof)), np.empty((rows, n_ee, 7)), np.empty((rows, n_ee, 6, dof)),
+        _fk.scratch_for(chain, rows, np.float64), np.empty((rows, m)),
+        np.empty((workers, k, k)), np.empty((workers, m)), np.empty((workers, m)),
+        np.empty((workers, dof), dtype=np.int32), np.empty((workers, k, m + dof - k)),
+        np.empty((workers, dof)),
+        q_out, pos_out, rot_out, iters_out, conv_out,
+        int(max_iters), float(tol_pos), float(tol_rot), float(rot_weight),
+        float(lam0), float(lam_down), float(lam_up), float(lam_cost), float(lam_min),
+        float(lam_max), dual)
+    return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out.astype(bool))

@@ -1,0 +1,203 @@
+"""The Taichi CNF integrators (fused and split) against the torch reference integrator.
+
+Every comparison is against tinode.flow.sample on the same randomly initialized
+network, to 1e-4 in float32, with weights scaled so the field is O(1) and the
+integration moves the latents by O(1) (checked, so a vanishing network cannot
+pass by accident). Widths include ones that are not multiples of the kernels'
+16-wide blocks; batches include 1 and sizes that are not multiples of a tile.
+Compilation is per fused tile size and activation, so the cases share a few
+tile sizes. (No ``from __future__ import annotations``: Taichi reads the
+kernel's annotations.)
+"""
+
+import numpy as np
+import pytest
+import taichi as ti
+import torch
+
+from tinode.flow import sample as torch_sample
+from tinode.kernels import odeint as kode
+from tinode.kernels.runtime import ensure_init
+from tinode.network import Dynamics, NetworkConfig
+from tinode.sampler import Sampler
+
+TAICHI = ("taichi-fused", "taichi-split")
+TOL = 1e-4
+
+
+def make_net(width: int, depth: int = 4, activation: str = "silu", dof: int = 7, cond: int = 9,
+             seed: int = 0) -> Dynamics:
+    """A random network whose hidden layers neither vanish nor saturate: W ~ N(0, 1.5^2 / d_in)."""
+    torch.manual_seed(seed)
+    net = Dynamics(NetworkConfig(dof, cond, width, depth, activation))
+    with torch.no_grad():
+        for layer in net.layers:
+            layer.linear.weight.normal_(0.0, 1.5 / layer.linear.in_features ** 0.5)
+            layer.linear.bias.normal_(0.0, 0.3)
+            layer.gate.weight.normal_(0.0, 1.0 / (1 + cond) ** 0.5)
+            layer.shift.weight.normal_(0.0, 0.5 / (1 + cond) ** 0.5)
+    return net
+
+
+def inputs(net: Dynamics, n: int, seed: int = 1, rows: int | None = None):
+    g = torch.Generator().manual_seed(seed)
+    cfg = net.config
+    return torch.randn(rows or n, cfg.cond_dim, generator=g), torch.randn(n, cfg.dof, generator=g)
+
+
+def reference(net, cond, z0, steps, method):
+    with torch.no_grad():
+        ref = torch_sample(net, cond, z0, steps, method)
+    # The comparison means something only when the flow moves the latents by O(1).
+    moved = (ref - z0).abs().mean()
+    assert 0.1 < moved < 10 and ref.abs().max() < 50, f"degenerate test network: moved {moved:.3g}"
+    return ref
+
+
+def assert_matches(net, backend, n, steps, method, seed=1, tile=None):
+    cond, z0 = inputs(net, n, seed)
+    ref = reference(net, cond, z0, steps, method)
+    out = Sampler(net, backend).sample(cond, z0, steps, method, tile=tile)
+    assert out.shape == ref.shape and out.dtype == torch.float32
+    err = float((out - ref).abs().max())
+    assert err < TOL, f"{backend}: max |difference| {err:.3g}"
+
+
+@pytest.mark.parametrize("backend", TAICHI)
+@pytest.mark.parametrize("method", ["rk4", "midpoint", "euler"])
+def test_every_method_matches_torch(backend, method):
+    # Width 40 and batch 37 fit no 16-wide block or tile evenly.
+    assert_matches(make_net(40), backend, 37, 3, method)
+
+
+@pytest.mark.parametrize("backend", TAICHI)
+@pytest.mark.parametrize("width,depth,activation", [(16, 1, "tanh"), (100, 4, "tanh"), (256, 1, "silu"),
+                                                    (130, 4, "silu")])
+def test_widths_depths_activations_match_torch(backend, width, depth, activation):
+    net = make_net(width, depth, activation)
+    assert_matches(net, backend, 33, 2, "rk4", tile=16)
+    assert_matches(net, backend, 1, 2, "rk4", tile=1)
+
+
+@pytest.mark.parametrize("backend", TAICHI)
+@pytest.mark.parametrize("steps,method", [(1, "rk4"), (5, "rk4"), (1, "euler"), (8, "euler"), (2, "midpoint")])
+def test_step_counts_match_torch(backend, steps, method):
+    assert_matches(make_net(48, activation="tanh"), backend, 20, steps, method, tile=16)
+
+
+@pytest.mark.parametrize("backend", TAICHI)
+@pytest.mark.parametrize("n", [1, 2, 17, 64, 301])
+def test_batch_sizes_match_torch(backend, n):
+    # 301 samples are 19 tiles of 16: every worker runs several tiles, the last one padded.
+    assert_matches(make_net(64), backend, n, 2, "rk4")
+
+
+@pytest.mark.parametrize("tile", [1, 2, 4, 8, 16, 32])
+def test_every_tile_size_matches_torch(tile):
+    # 45 samples: partial last tiles for every size; tile 32 runs two lane groups per row.
+    assert_matches(make_net(40), "taichi-fused", 45, 2, "rk4", tile=tile)
+
+
+@pytest.mark.parametrize("backend", TAICHI)
+def test_dual_arm_sizes_match_torch(backend):
+    # tocabi: 19 joints, two end effectors (18 condition features).
+    assert_matches(make_net(72, dof=19, cond=18), backend, 21, 2, "rk4")
+
+
+@pytest.mark.parametrize("backend", ("torch",) + TAICHI)
+def test_repeats_share_condition_rows(backend):
+    net = make_net(40)
+    cond, z0 = inputs(net, 12, rows=4)
+    ref = reference(net, cond.repeat_interleave(3, 0), z0, 2, "rk4")
+    sampler = Sampler(net, backend)
+    assert float((sampler.sample(cond, z0, 2, "rk4", repeats=3) - ref).abs().max()) < TOL
+    counts = torch.tensor([5, 0, 4, 3])
+    ref = reference(net, cond.repeat_interleave(counts, 0), z0, 2, "rk4")
+    assert float((sampler.sample(cond, z0, 2, "rk4", repeats=counts) - ref).abs().max()) < TOL
+
+
+def test_auto_follows_the_rule_and_matches_torch():
+    net = make_net(40)
+    sampler = Sampler(net)
+    expected = "taichi-fused" if ensure_init() != "cpu" else None
+    for n in (1, 100, 5000):
+        chosen = sampler.choose(n)
+        assert chosen in ("torch", "taichi-fused", "taichi-split")
+        if expected:
+            assert chosen == expected
+    assert sampler.choose(1) == "taichi-fused"
+    cond, z0 = inputs(net, 10)
+    ref = reference(net, cond, z0, 2, "rk4")
+    assert float((sampler.sample(cond, z0, 2, "rk4") - ref).abs().max()) < TOL
+
+
+def test_non_contiguous_inputs():
+    net = make_net(40)
+    cond, z0 = inputs(net, 9)
+    cond_t = cond.t().contiguous().t()
+    z0_t = z0.t().contiguous().t()
+    assert not cond_t.is_contiguous() and not z0_t.is_contiguous()
+    ref = reference(net, cond, z0, 2, "rk4")
+    for backend in TAICHI:
+        assert float((Sampler(net, backend).sample(cond_t, z0_t, 2, "rk4") - ref).abs().max()) < TOL
+
+
+def test_choose_tile_prefers_small_tiles_for_small_batches():
+    assert kode.choose_tile(1) == 1
+    assert kode.choose_tile(100_000) == 16
+    sizes = [kode.choose_tile(n) for n in range(1, 200)]
+    assert all(t in kode.TILE_COST for t in sizes)
+
+
+def test_bad_arguments():
+    net = make_net(16, depth=1)
+    cond, z0 = inputs(net, 4)
+    with pytest.raises(ValueError, match="backend"):
+        Sampler(net, "numpy")
+    sampler = Sampler(net, "taichi-fused")
+    with pytest.raises(ValueError, match="z0"):
+        sampler.sample(cond, z0.double())
+    with pytest.raises(ValueError, match="cond"):
+        sampler.sample(cond[:, :5], z0)
+    with pytest.raises(ValueError, match="rows"):
+        sampler.sample(cond[:3], z0)
+    with pytest.raises(ValueError, match="repeats"):
+        sampler.sample(cond[:3], z0, repeats=2)
+    with pytest.raises(ValueError, match="repeats"):
+        sampler.sample(cond[:2], z0, repeats=torch.tensor([3, 2]))
+    with pytest.raises(ValueError, match="method"):
+        sampler.sample(cond, z0, method="heun")
+    with pytest.raises(ValueError, match="steps"):
+        sampler.sample(cond, z0, steps=0)
+    with pytest.raises(ValueError, match="tile"):
+        sampler.sample(cond, z0, tile=24)
+
+
+@ti.kernel
+def _elementwise(x: ti.types.ndarray(ndim=1), out: ti.types.ndarray(ndim=2)):
+    for i in range(x.shape[0]):
+        out[i, 0] = kode.fast_exp(x[i])
+        out[i, 1] = kode.sigmoid(x[i])
+        out[i, 2] = kode.activate(x[i], kode.ACTIVATIONS["silu"])
+        out[i, 3] = kode.activate(x[i], kode.ACTIVATIONS["tanh"])
+
+
+def test_fast_exp_and_activations_against_numpy():
+    ensure_init()
+    x = np.linspace(-80, 80, 200_001, dtype=np.float32)
+    out = np.zeros((len(x), 4), dtype=np.float32)
+    _elementwise(x, out)
+    x64 = x.astype(np.float64)
+    # float32 exp: a few rounding errors, plus one proportional to |x| from the argument reduction.
+    assert (np.abs(out[:, 0] / np.exp(x64) - 1) <= 3e-7 + 6e-8 * np.abs(x64)).all()
+    sig = 1 / (1 + np.exp(-x64))
+    assert np.abs(out[:, 1] - sig).max() < 1e-6
+    assert (np.abs(out[:, 2] - x64 * sig) <= 1e-6 * (1 + np.abs(x64))).all()
+    assert np.abs(out[:, 3] - np.tanh(x64)).max() < 1e-6
+
+
+def test_empty_batch():
+    net = make_net(16, depth=1)
+    cond, z0 = inputs(net, 0)
+    for backend in TAICHI:
+        assert Sampler(net, backend).sample(cond, z0).shape == (0, 7)

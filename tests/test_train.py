@@ -1,0 +1,286 @@
+"""Training: both objectives learn, the schedule, exact resume after Ctrl-C, torchrun, one-line errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from tinode import TinodeError, load_robot
+from tinode.cli.main import cli
+from tinode.datasets.shards import write_dataset
+from tinode.flow import fm_loss
+from tinode.modelfile import export_model, read_model_file
+from tinode.pose import pose_errors
+from tinode.batches import shard_meta
+from tinode.distributed import World
+from tinode.train import Trainer, TrainSettings, parse_duration, parse_interval, resumed_settings
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def planar():
+    return load_robot("planar3")
+
+
+def random_median_errors(robot, validation) -> tuple[float, float]:
+    """Median position [mm] / rotation [deg] error of uniform random configurations on the val targets."""
+    q = robot.sample(len(validation.poses), np.random.default_rng(99))
+    pos, rot = pose_errors(validation.poses, robot.fk(q))
+    return float(np.median(pos)), float(np.median(rot))
+
+
+def _train(robot, path, **kw) -> Trainer:
+    defaults = dict(checkpoint_every="0", val_targets=500)
+    trainer = Trainer(robot, TrainSettings(**{**defaults, **kw}).validate(), path, World("cpu"))
+    trainer.run()
+    return trainer
+
+
+def test_flow_matching_learns_planar3(planar, tmp_path):
+    settings = dict(width=128, depth=3, batch=512, lr=5e-3, warmup=50, steps=800, val_every="400", seed=1)
+    trainer = Trainer(planar, TrainSettings(checkpoint_every="0", val_targets=500, **settings).validate(),
+                      tmp_path / "fm.tinode", World("cpu"))
+    qn, cond = trainer.source.batch(0, 4096, None)
+    with torch.no_grad():
+        initial = float(fm_loss(trainer.net, qn, cond, torch.Generator().manual_seed(0)))
+    trainer.run()
+    pos_rand, rot_rand = random_median_errors(planar, trainer.validation)
+    last = trainer.history[-1]
+    at_half = last["raw"][1]
+    assert at_half["std"] == 0.5
+    # Thresholds: the loss at least halves; the median raw error at latent std 0.5 is under a quarter
+    # of that of uniform random configurations (about 770 mm / 90 deg on planar3).
+    assert last["loss"] < 0.5 * initial, (last["loss"], initial)
+    assert at_half["pos_mm"]["median"] < 0.25 * pos_rand, (at_half, pos_rand)
+    assert at_half["rot_deg"]["median"] < 0.25 * rot_rand, (at_half, rot_rand)
+    assert trainer.history[0]["loss"] > last["loss"]
+
+
+def test_maximum_likelihood_learns_planar3(planar, tmp_path):
+    trainer = _train(planar, tmp_path / "ml.tinode", objective="ml", width=64, depth=3, batch=256, lr=1e-2,
+                     warmup=30, steps=400, ml_steps=4, ema=0.99, val_every="200", seed=1)
+    pos_rand, rot_rand = random_median_errors(planar, trainer.validation)
+    first, last = trainer.history[0], trainer.history[-1]
+    # Thresholds: -log p falls by at least 1 nat between the two validation windows, and the median raw
+    # error at latent std 0.5 is under half that of uniform random configurations.
+    assert last["loss"] < first["loss"] - 1.0, (first["loss"], last["loss"])
+    at_half = last["raw"][1]
+    assert at_half["pos_mm"]["median"] < 0.5 * pos_rand, (at_half, pos_rand)
+    assert at_half["rot_deg"]["median"] < 0.5 * rot_rand, (at_half, rot_rand)
+
+
+def test_learning_rate_schedule(planar, tmp_path):
+    s = TrainSettings(width=8, depth=1, batch=8, steps=100, lr=1e-3, lr_floor=0.1, warmup=10, val_targets=10)
+    trainer = Trainer(planar, s.validate(), tmp_path / "x.tinode", World("cpu"))
+    trainer.step = 4
+    assert trainer.lr_at(0.04) == pytest.approx(1e-3 * 0.5 * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 0.04))))
+    trainer.step = 50
+    assert trainer.lr_at(0.5) == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5))
+    assert trainer.lr_at(1.0) == pytest.approx(1e-4) and trainer.lr_at(3.0) == pytest.approx(1e-4)
+    assert trainer.fraction() == pytest.approx(0.5)
+
+
+def test_time_budget_anneals_to_the_floor(planar, tmp_path):
+    trainer = _train(planar, tmp_path / "t.tinode", width=16, depth=2, batch=64, time_s=2.0, warmup=1,
+                     lr_floor=0.05, val_every="0", val_targets=50)
+    assert 2.0 <= trainer.elapsed < 60
+    assert trainer.history[-1]["lr"] == pytest.approx(1e-3 * 0.05)
+    assert read_model_file(tmp_path / "t.tinode")["training"]["finished"] is True
+
+
+def _interrupt_at(monkeypatch, step: int):
+    """Make training send itself SIGINT (a Ctrl-C) right after optimizer step ``step``."""
+    original = Trainer.train_step
+
+    def train_step(self, fraction):
+        out = original(self, fraction)
+        if self.step == step:
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    monkeypatch.setattr(Trainer, "train_step", train_step)
+
+
+TINY = dict(width=32, depth=2, batch=128, steps=40, warmup=10, val_every="10", chunk=1000, val_targets=100,
+            seed=3)
+
+
+def test_interrupt_then_resume_continues_the_same_run(planar, tmp_path, monkeypatch):
+    straight = _train(planar, tmp_path / "straight.tinode", **TINY)
+    path = tmp_path / "run.tinode"
+    _interrupt_at(monkeypatch, 17)
+    with pytest.raises(KeyboardInterrupt):
+        _train(planar, path, **TINY)
+    monkeypatch.undo()
+    saved = read_model_file(path)
+    assert saved["training"]["step"] == 17 and saved["training"]["finished"] is False
+    assert [h["step"] for h in saved["training"]["history"]] == [10]
+    settings = resumed_settings(saved["training"]["settings"], {}).validate()
+    resumed = Trainer(planar, settings, path, World("cpu"), resume=saved)
+    assert resumed.step == 17 and resumed.samples == 17 * 128
+    resumed.run()
+    # Step count, schedule, data stream, optimizer state and loss all continue: the interrupted and
+    # resumed run ends bit for bit where the uninterrupted one does.
+    assert resumed.step == 40
+    assert [h["step"] for h in resumed.history] == [10, 20, 30, 40]
+    for a, b in zip(resumed.history, straight.history):
+        assert a["loss"] == pytest.approx(b["loss"], rel=1e-6) and a["lr"] == pytest.approx(b["lr"])
+    for a, b in zip(resumed.net.parameters(), straight.net.parameters()):
+        assert torch.allclose(a, b, atol=1e-6)
+    for a, b in zip(resumed.ema.parameters(), straight.ema.parameters()):
+        assert torch.allclose(a, b, atol=1e-6)
+    assert resumed.elapsed > saved["training"]["elapsed_s"]
+
+
+def test_resume_with_a_larger_budget_extends_the_run(planar, tmp_path):
+    path = tmp_path / "run.tinode"
+    first = _train(planar, path, **{**TINY, "steps": 20})
+    saved = read_model_file(path)
+    settings = resumed_settings(saved["training"]["settings"], {"steps": 30}).validate()
+    assert settings.steps == 30 and dataclasses.replace(settings, steps=20) == first.settings
+    trainer = Trainer(planar, settings, path, World("cpu"), resume=saved)
+    trainer.run()
+    assert trainer.step == 30 and trainer.samples == 30 * 128
+    assert [h["step"] for h in trainer.history] == [10, 20, 30]
+    assert trainer.history[-1]["lr"] == pytest.approx(1e-3 * 0.02)
+    with pytest.raises(TinodeError, match="--width: 64 differs from the resumed run's 32"):
+        resumed_settings(saved["training"]["settings"], {"width": 64})
+
+
+def test_cli_ctrl_c_saves_and_exits_130_then_resume(tmp_path, monkeypatch):
+    out = tmp_path / "m.tinode"
+    args = ["train", "planar3", "--width", "16", "--depth", "2", "--batch", "64", "--steps", "12",
+            "--val-targets", "50", "--val-every", "0", "-o", str(out)]
+    _interrupt_at(monkeypatch, 5)
+    result = CliRunner().invoke(cli, args)
+    monkeypatch.undo()
+    assert result.exit_code == 130, result.output
+    assert "interrupted at step 5" in result.stderr
+    assert read_model_file(out)["training"]["step"] == 5
+    result = CliRunner().invoke(cli, ["train", "planar3", "--resume", str(out), "-o", str(out), "--steps", "8"])
+    assert result.exit_code == 0, result.output
+    data = read_model_file(out)
+    assert data["training"]["step"] == 8 and data["training"]["finished"] is True
+    assert "resuming at step 5" in result.stderr
+
+
+def test_torchrun_two_processes_write_one_model(tmp_path):
+    torchrun = shutil.which("torchrun") or os.path.join(os.path.dirname(sys.executable), "torchrun")
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "TINODE_ARCH": "cpu"}
+    cmd = [torchrun, "--standalone", "--nproc_per_node", "2", "-m", "tinode.cli", "train", "planar3",
+           "--width", "16", "--depth", "2", "--batch", "64", "--steps", "12", "--val-targets", "50",
+           "--val-every", "6", "--device", "cpu", "--threads", "1", "-o", str(out_dir / "m.tinode")]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert [p.name for p in out_dir.iterdir()] == ["m.tinode"]
+    data = read_model_file(out_dir / "m.tinode")
+    t = data["training"]
+    assert t["world_size"] == 2 and t["step"] == 12 and t["samples"] == 12 * 64 * 2
+    assert [h["step"] for h in t["history"]] == [6, 12]
+    # Only rank 0 reports: one validation line per validation.
+    assert proc.stderr.count("val step 6 ") == 1
+
+
+def test_parse_duration_and_interval():
+    assert parse_duration("1h30m") == 5400 and parse_duration("90s") == 90 and parse_duration("20m") == 1200
+    assert parse_duration("1.5h") == 5400 and parse_duration("600") == 600
+    assert parse_interval("500", "--val-every") == ("steps", 500)
+    assert parse_interval("2m", "--val-every") == ("seconds", 120)
+    for bad in ("abc", "10x", "m", "1h 2q"):
+        with pytest.raises(TinodeError, match="cannot read duration"):
+            parse_duration(bad)
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory, planar):
+    """Files for the error cases: a planar3 model, its export, a panda model, broken and foreign files."""
+    d = tmp_path_factory.mktemp("bad")
+    tiny = dict(width=8, depth=1, batch=16, steps=2, val_every="0", checkpoint_every="0", val_targets=10)
+    Trainer(planar, TrainSettings(**tiny).validate(), d / "planar.tinode", World("cpu")).run()
+    export_model(d / "planar.tinode", d / "exported.tinode")
+    panda = load_robot("panda")
+    Trainer(panda, TrainSettings(**tiny).validate(), d / "panda.tinode", World("cpu")).run()
+    blob = (d / "planar.tinode").read_bytes()
+    (d / "corrupt.tinode").write_bytes(blob[: len(blob) // 3])
+    torch.save({"state_dict": {"w": torch.zeros(3)}}, d / "foreign.tinode")
+    (d / "empty").mkdir()
+    (paths := write_dataset(d / "truncated", planar.sample, planar.chain, shard_meta(planar), 100, 100))
+    data = paths[0].read_bytes()
+    paths[0].write_bytes(data[: len(data) - 200])
+    write_dataset(d / "pandashards", panda.sample, panda.chain, shard_meta(panda), 50, 50)
+    return d
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--objective", "xx"], "--objective: unknown value 'xx'; choose one of fm, ml"),
+    (["--width", "0"], "--width: must be at least 1, got 0"),
+    (["--activation", "relu"], "--activation: unknown value 'relu'"),
+    (["--ee", "nope"], "unknown end-effector link 'nope'"),
+    (["--time", "abc"], "--time: cannot read duration 'abc'"),
+    (["--data", "{d}/missing"], "no such data directory"),
+    (["--data", "{d}/empty"], "no data shards"),
+    (["--data", "{d}/truncated"], "truncated or corrupt"),
+    (["--data", "{d}/pandashards"], "drawn for robot 'panda'"),
+    (["--resume", "{d}/corrupt.tinode"], "not a readable tinode model"),
+    (["--resume", "{d}/foreign.tinode"], "not a tinode model file"),
+    (["--resume", "{d}/missing.tinode"], "no such model file"),
+    (["--resume", "{d}/exported.tinode"], "no resume state"),
+    (["--resume", "{d}/panda.tinode"], "trained for robot 'panda'"),
+    (["--resume", "{d}/planar.tinode", "--width", "64"], "--width: 64 differs from the resumed run's 8"),
+    (["-o", "{d}/no/such/dir/m.tinode"], "does not exist"),
+    (["--device", "tpu"], "--device: unknown device 'tpu'"),
+])
+def test_bad_train_input_gives_one_line_errors(bad_inputs, tmp_path, extra, message):
+    args = ["train", "planar3", "--steps", "2", "--width", "8", "--depth", "1", "--batch", "16",
+            "--val-targets", "10", "-o", str(tmp_path / "out.tinode")]
+    extra = [e.format(d=bad_inputs) for e in extra]
+    if "--resume" in extra:  # a resumed run takes its settings from the file
+        args = ["train", "planar3", "-o", str(tmp_path / "out.tinode")]
+    if "-o" in extra:
+        args = args[:-2]
+    result = CliRunner().invoke(cli, args + extra)
+    assert result.exit_code == 1, result.output
+    assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1, result.stderr
+    assert message in result.stderr
+    assert not (tmp_path / "out.tinode").exists()
+
+
+def test_no_budget_is_an_error(tmp_path):
+    result = CliRunner().invoke(cli, ["train", "planar3", "-o", str(tmp_path / "m.tinode")])
+    assert result.exit_code == 1 and "no training budget" in result.stderr
+
+
+def test_bench_quick_reports_every_configuration(tmp_path):
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = tmp_path / "train.json"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "TINODE_ARCH": "cpu"}
+    proc = subprocess.run([sys.executable, os.path.join(repo, "bench", "train.py"), "--quick", "--threads", "1",
+                           "--json", str(out)], cwd=repo, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    import json
+
+    payload = json.loads(out.read_text())
+    assert payload["quick"] is True and payload["machine"]["torch"] and payload["command"].endswith(str(out))
+    rows = payload["rows"]
+    speed = {(r["objective"], r["width"]): r for r in rows if r["part"] == "speed"}
+    acc = {(r["objective"], r["width"]): r for r in rows if r["part"] == "accuracy"}
+    assert set(speed) == set(acc) == {(o, w) for o in ("fm", "ml") for w in (16, 32)}
+    for r in speed.values():
+        assert r["steps_per_s"] > 0 and r["samples_per_s"] == pytest.approx(r["steps_per_s"] * r["batch"])
+    for r in acc.values():
+        assert r["train_s"] >= 1.2 and r["steps"] >= 1 and r["samples"] == r["steps"] * r["batch"]
+        assert 0 < r["mm_std0.5"] < 5000 and 0 <= r["deg_std1"] <= 180
+    assert "| speed | fm | 16 |" in proc.stdout

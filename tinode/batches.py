@@ -1,0 +1,97 @@
+"""Where training batches come from: fresh FK samples drawn on the fly, or stored data shards.
+
+Both give (normalized joints, condition features) float32 tensors on the
+training device; both are fixed by (seed, rank, step), which is what makes a
+resumed run continue the exact stream (see :mod:`tinode.train`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .distributed import World
+from .errors import TinodeError
+from .pose import pose_features
+
+
+def prepare(robot, q: np.ndarray, pose: np.ndarray, device):
+    """Normalized joints (N, dof) and condition features (N, 9 n_ee) as float32 tensors on device."""
+    import torch
+
+    qn = robot.normalize(np.asarray(q, dtype=np.float64)).astype(np.float32)
+    cond = pose_features(np.asarray(pose, dtype=np.float64)).astype(np.float32)
+    return torch.from_numpy(qn).to(device), torch.from_numpy(cond).to(device)
+
+
+def shard_meta(robot):
+    """The datasets' ShardMeta of a Robot."""
+    from .datasets.shards import ShardMeta
+
+    return ShardMeta(fingerprint=robot.fingerprint, robot=robot.name, joint_names=robot.joint_names,
+                     ee_links=robot.ee_links)
+
+
+class FreshSamples:
+    """Training pairs drawn on the fly, ``chunk`` at a time (one FK launch each).
+
+    Rank r's j-th chunk is data shard j * world + r of the run's seed, so the
+    stream is fixed by (seed, rank, step) and ``cache`` receives exactly the
+    shards `tinode data --shard-size CHUNK --seed SEED` would write.
+    """
+
+    def __init__(self, robot, seed: int, chunk: int, world: World, cache: Path | None = None):
+        self.robot, self.seed, self.chunk, self.world, self.cache = robot, seed, chunk, world, cache
+        if cache is not None:
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise TinodeError(f"--cache {cache}: cannot create the directory: {exc}") from None
+        self.meta = shard_meta(robot)
+        self._chunks: dict[int, tuple] = {}
+
+    def _get(self, j: int):
+        from .datasets.shards import draw, shard_name, write_shard
+
+        if j not in self._chunks:
+            index = j * self.world.size + self.world.rank
+            q, pose = draw(self.robot.sample, self.robot.chain, self.seed, index, self.chunk)
+            if self.cache is not None and not (self.cache / shard_name(index)).exists():
+                write_shard(self.cache / shard_name(index), q, pose, self.meta, self.seed, index)
+            self._chunks = {k: v for k, v in self._chunks.items() if k == j - 1}
+            self._chunks[j] = prepare(self.robot, q, pose, self.world.device)
+        return self._chunks[j]
+
+    def batch(self, step: int, size: int, generator):
+        """(size, dof) normalized joints and (size, cond_dim) features of this rank's step."""
+        import torch
+
+        start, parts = step * size, []
+        while size > 0:
+            j, off = divmod(start, self.chunk)
+            take = min(size, self.chunk - off)
+            qn, cond = self._get(j)
+            parts.append((qn[off:off + take], cond[off:off + take]))
+            start, size = start + take, size - take
+        if len(parts) == 1:
+            return parts[0]
+        return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+
+
+class StoredSamples:
+    """Training pairs from a data directory, read once; each step draws a batch with replacement."""
+
+    def __init__(self, robot, directory: Path, world: World):
+        from .datasets.shards import read_dataset
+
+        q, pose = read_dataset(directory, shard_meta(robot))
+        self.qn, self.cond = prepare(robot, q, pose, world.device)
+        self.n = q.shape[0]
+
+    def batch(self, step: int, size: int, generator):
+        """``size`` rows drawn with ``generator`` (seeded per step by the trainer): (qn, cond) tensors."""
+        import torch
+
+        idx = torch.randint(0, self.n, (size,), generator=generator, device=self.qn.device)
+        return self.qn[idx], self.cond[idx]

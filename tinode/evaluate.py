@@ -1,0 +1,138 @@
+"""The NODE IK evaluation protocol: raw accuracy, refinement, diversity and speed of a model.
+
+Targets are FK of seeded uniform configurations; each gets ``samples`` raw
+solutions (the paper's protocol is 1000 targets x 250 samples). Rotation errors
+are the full geodesic angle; the half angle NODE IK's own scripts print is
+reported beside it, labelled.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from datetime import datetime, timezone
+
+import numpy as np
+
+from .kernels import refine as _refine
+from .kernels.runtime import arch
+from .metrics import diversity, error_summary
+from .solver import IKSolver
+
+
+def _refined(robot, seeds, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
+    """Refine every seed toward its target; exact rates overall and within 10 iterations."""
+    t0 = time.perf_counter()
+    res = _refine.refine(robot.chain, seeds, targets, robot.lower, robot.upper, tol_pos=tol_pos_mm / 1000,
+                         tol_rot=math.radians(tol_rot_deg), max_iters=max_iters)
+    elapsed = time.perf_counter() - t0
+    ok = res.converged & robot.within_limits(res.q)
+    return {"exact_rate": float(ok.mean()), "exact_within_10_iters": float((ok & (res.iters <= 10)).mean()),
+            "mean_iterations": float(res.iters.mean()),
+            "median_iterations_exact": float(np.median(res.iters[ok])) if ok.any() else float("nan"),
+            "seconds": elapsed, "seeds": int(len(ok)), "_q": res.q, "_ok": ok}
+
+
+def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float = 0.5, steps: int | None = None,
+             method: str | None = None, seed: int = 0, backend: str = "auto", tol_pos_mm: float = 0.1,
+             tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None) -> dict:
+    """Measure a model on ``targets`` x ``samples`` raw solutions.
+
+    Args:
+        model: an IKModel.
+        targets, samples: the protocol's size.
+        latent_std, steps, method, backend: how raw solutions are sampled.
+        seed: seeds the targets and the latents.
+        tol_pos_mm, tol_rot_deg, max_iters: the refinement's success rule and budget.
+        progress: optional callable(str) told about each phase.
+    Returns:
+        a JSON-ready dict of every figure (errors in mm and degrees, times in ms);
+        the raw errors themselves under the private keys '_pos_mm' and '_rot_deg'.
+    """
+    say = progress or (lambda _msg: None)
+    robot = model.robot
+    solver = IKSolver(model, backend=backend, steps=steps, method=method)
+    rng = np.random.default_rng(seed)
+    poses = robot.fk(robot.sample(targets, rng))
+    counts = np.full(targets, samples)
+
+    solver.sample_raw(poses[:2], np.full(2, 2), latent_std, rng)  # compile outside the timings
+    say(f"raw sampling {targets} x {samples}")
+    t0 = time.perf_counter()
+    raw = solver.sample_raw(poses, counts, latent_std, rng)
+    raw_s = time.perf_counter() - t0
+    pos, rot, _ = solver.errors(raw.reshape(targets, samples, -1), poses[:, None], tol_pos_mm, tol_rot_deg)
+
+    seed_targets = np.repeat(poses, samples, axis=0)
+    say("refining the flow's seeds")
+    cnf = _refined(robot, raw, seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
+    say("refining uniform random seeds (reference)")
+    uniform = _refined(robot, robot.sample(len(raw), rng), seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
+
+    say("diversity")
+    refined_q = cnf.pop("_q").reshape(targets, samples, -1)
+    refined_ok = cnf.pop("_ok").reshape(targets, samples)
+    uniform.pop("_q"), uniform.pop("_ok")
+    div = {"raw": diversity(raw.reshape(targets, samples, -1)),
+           "refined_exact": diversity(refined_q, refined_ok),
+           "uniform": diversity(robot.sample(targets * samples, rng).reshape(targets, samples, -1))}
+
+    say("solve with refinement (1 exact solution per target)")
+    solved = solver.solve(poses, n=1, latent_std=latent_std, seed=seed + 1, tol_pos_mm=tol_pos_mm,
+                          tol_rot_deg=tol_rot_deg, max_iters=max_iters)
+    exact = int(solved.success.sum())
+
+    return {
+        "model": str(model.path), "robot": robot.name, "joints": robot.dof, "ee_links": list(robot.ee_links),
+        "parameters": model.n_parameters, "width": model.config.width, "depth": model.config.depth,
+        "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std, "steps": solver.steps,
+                     "method": solver.method, "seed": seed, "backend": solver.sampler.choose(len(raw)),
+                     "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters},
+        "raw": {"position_mm": error_summary(pos), "rotation_deg": error_summary(rot),
+                "rotation_half_angle_deg": error_summary(rot / 2),
+                "within_1mm_1deg": float(((pos <= 1) & (rot <= 1)).mean()),
+                "within_10mm_10deg": float(((pos <= 10) & (rot <= 10)).mean())},
+        "refined": {"cnf_seeds": cnf, "uniform_seeds": uniform},
+        "diversity_rad": div,
+        "timing_ms": {"per_1000_raw": 1000 * raw_s / len(raw) * 1000,
+                      "per_1000_exact": 1000 * solved.timings["total"] / max(exact, 1) * 1000,
+                      "solve_targets_fully_solved": solved.targets_solved},
+        "machine": {"arch": arch(), "processor": platform.processor() or platform.machine(),
+                    "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")},
+        "_pos_mm": pos, "_rot_deg": rot,
+    }
+
+
+def markdown(report: dict) -> str:
+    """The evaluation as a markdown table (the figures a reader compares)."""
+    r, p = report["raw"], report["protocol"]
+    cnf, uni = report["refined"]["cnf_seeds"], report["refined"]["uniform_seeds"]
+    d, t = report["diversity_rad"], report["timing_ms"]
+
+    def stats(s):
+        return f"{s['mean']:.2f} / {s['median']:.2f} / {s['p90']:.2f} / {s['p98']:.2f}"
+
+    rows = [
+        ("model", f"{report['robot']}, {report['joints']} joints, {report['parameters']:,} parameters "
+                  f"(width {report['width']} x {report['depth']})"),
+        ("protocol", f"{p['targets']} targets x {p['samples']} samples, latent std {p['latent_std']}, "
+                     f"{p['method']} {p['steps']} steps, seed {p['seed']}"),
+        ("raw position mm (mean / median / p90 / p98)", stats(r["position_mm"])),
+        ("raw rotation deg, full angle (mean / median / p90 / p98)", stats(r["rotation_deg"])),
+        ("raw rotation deg, half angle as NODE IK prints (mean / median / p90 / p98)",
+         stats(r["rotation_half_angle_deg"])),
+        ("raw within 1 mm and 1 deg", f"{100 * r['within_1mm_1deg']:.2f} %"),
+        ("raw within 10 mm and 10 deg", f"{100 * r['within_10mm_10deg']:.2f} %"),
+        (f"refined CNF seeds exact ({p['tol_pos_mm']} mm / {p['tol_rot_deg']} deg, {p['max_iters']} it)",
+         f"{100 * cnf['exact_rate']:.2f} % ({100 * cnf['exact_within_10_iters']:.2f} % within 10 it), "
+         f"mean {cnf['mean_iterations']:.2f} it"),
+        ("refined uniform seeds exact (reference)",
+         f"{100 * uni['exact_rate']:.2f} % ({100 * uni['exact_within_10_iters']:.2f} % within 10 it), "
+         f"mean {uni['mean_iterations']:.2f} it"),
+        ("diversity, mean pairwise joint distance rad (raw / refined exact / uniform)",
+         f"{d['raw']:.3f} / {d['refined_exact']:.3f} / {d['uniform']:.3f}"),
+        ("time per 1000 raw solutions", f"{t['per_1000_raw']:.1f} ms"),
+        ("time per 1000 exact solutions (solve, n = 1)", f"{t['per_1000_exact']:.1f} ms"),
+    ]
+    return "| metric | value |\n| --- | --- |\n" + "".join(f"| {a} | {b} |\n" for a, b in rows)

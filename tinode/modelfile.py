@@ -1,0 +1,273 @@
+"""The ``.tinode`` model file: one self-describing, code-free torch archive.
+
+The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
+``torch.load(path, weights_only=True)`` reads it and nothing in it can run:
+
+    {"format": "tinode-model", "version": 1,
+     "network":  NetworkConfig.to_dict(),
+     "weights":  inference state_dict (the EMA weights when training kept one),
+     "robot":    Robot.describe() plus its "fingerprint",
+     "training": {"settings", "history", "step", "elapsed_s", "samples", ...},
+     "metrics":  evaluation summary (the last validation),
+     "resume":   {"weights", "optimizer", ...},  # optional; `tinode export` drops it
+     "checksum": sha256 of everything else (tensor bytes included)}
+
+:func:`load_model` turns a file (or a built-in robot's shipped model) into an
+:class:`IKModel`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import TinodeError
+from .fileio import atomic_path
+from .pose import FEATURES_PER_EE, pose_features
+
+FORMAT = "tinode-model"
+VERSION = 1
+_REQUIRED = ("network", "weights", "robot", "training", "metrics")
+
+
+def _check_plain(obj, where: str = "model") -> None:
+    """Refuse anything ``torch.load(weights_only=True)`` would not read back (a bug, not user input)."""
+    import torch
+
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if type(k) not in (str, int):
+                raise TypeError(f"{where}: key {k!r} is a {type(k).__name__}")
+            _check_plain(v, f"{where}[{k!r}]")
+    elif isinstance(obj, (list, tuple)) and type(obj) in (list, tuple):
+        for i, v in enumerate(obj):
+            _check_plain(v, f"{where}[{i}]")
+    elif not (obj is None or type(obj) in (str, int, float, bool) or type(obj) is torch.Tensor
+              or type(obj) is torch.nn.Parameter):
+        raise TypeError(f"{where} is a {type(obj).__module__}.{type(obj).__name__}, which a weights-only "
+                        "load refuses")
+
+
+def _digest(obj, h=None) -> str:
+    """sha256 of a plain structure (tensor bytes included), independent of dict order.
+
+    torch archives do not verify their records' CRCs on load, so a flipped
+    byte inside a tensor would otherwise load as silently altered weights.
+    """
+    import hashlib
+
+    import torch
+
+    top = h is None
+    h = hashlib.sha256() if top else h
+    if isinstance(obj, dict):
+        h.update(b"{")
+        for k in sorted(obj, key=lambda k: (type(k).__name__, str(k))):
+            h.update(repr(k).encode() + b":")
+            _digest(obj[k], h)
+        h.update(b"}")
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"[")
+        for v in obj:
+            _digest(v, h)
+        h.update(b"]")
+    elif isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    else:
+        h.update(repr(obj).encode())
+    return h.hexdigest() if top else ""
+
+
+def save_model(path: str | os.PathLike, model: dict) -> Path:
+    """Write a model dict (see the module docstring) atomically, with a checksum; returns the path.
+
+    Raises:
+        TypeError: the dict holds something other than tensors and JSON-like values.
+    """
+    import torch
+
+    model = {k: v for k, v in model.items() if k != "checksum"}
+    _check_plain(model)
+    model["checksum"] = _digest(model)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        torch.save(model, tmp)
+    return path
+
+
+def read_model_file(path: str | os.PathLike) -> dict:
+    """The checked model dict of a ``.tinode`` file, read with ``weights_only=True``.
+
+    Raises:
+        TinodeError: missing, truncated or corrupt file, a file that is not a
+            tinode model, one that needs pickled code, or another version.
+    """
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise TinodeError(f"{path}: no such model file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, AttributeError,
+            ImportError, TypeError, KeyError, IndexError) as exc:
+        text = str(exc).strip()
+        first = text.splitlines()[0] if text else type(exc).__name__
+        if isinstance(exc, pickle.UnpicklingError) and "Weights only load failed" in text:
+            first = "it holds pickled objects, which tinode never loads"
+        raise TinodeError(f"{path}: not a readable tinode model ({first[:160]})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise TinodeError(f"{path}: not a tinode model file (no format={FORMAT!r} entry)")
+    if data.get("version") != VERSION:
+        raise TinodeError(f"{path}: tinode model version {data.get('version')!r}; this tinode reads "
+                          f"version {VERSION}")
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise TinodeError(f"{path}: tinode model file lacks {', '.join(missing)}")
+    checksum = data.pop("checksum", None)
+    if checksum != _digest(data):
+        raise TinodeError(f"{path}: model file checksum mismatch: the file is corrupt")
+    return data
+
+
+def export_model(source: str | os.PathLike, output: str | os.PathLike) -> Path:
+    """Copy a model file without its ``resume`` part (the inference-only file that ships)."""
+    data = read_model_file(source)
+    data.pop("resume", None)
+    return save_model(output, data)
+
+
+@dataclass(frozen=True)
+class IKModel:
+    """A trained model: the robot it is for and the CNF dynamics, ready for inference.
+
+    Attributes:
+        robot: the Robot rebuilt from the stored URDF text, base and end effectors.
+        network: the Dynamics module in eval mode, float32, on the CPU.
+        config: its NetworkConfig.
+        path: the file it was read from.
+        training: settings, history, step count and time of the run.
+        metrics: the evaluation summary stored with it.
+        resumable: whether the file still holds the state to continue training.
+    """
+
+    robot: object
+    network: object
+    config: object
+    path: Path
+    training: dict
+    metrics: dict
+    resumable: bool = False
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.robot.joint_names
+
+    @property
+    def ee_links(self) -> tuple[str, ...]:
+        return self.robot.ee_links
+
+    @property
+    def lower(self) -> np.ndarray:
+        return self.robot.lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.robot.upper
+
+    @property
+    def n_parameters(self) -> int:
+        return self.network.n_parameters()
+
+    def features(self, poses) -> "torch.Tensor":  # noqa: F821
+        """(k, n_ee, 7) poses (x, y, z, qw, qx, qy, qz) to the (k, 9 n_ee) float32 condition."""
+        import torch
+
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim != 3 or poses.shape[1:] != (self.robot.n_ee, 7):
+            raise ValueError(f"poses must have shape (k, {self.robot.n_ee}, 7), got {poses.shape}")
+        return torch.from_numpy(pose_features(poses).astype(np.float32))
+
+
+def robot_from_model(data: dict, where: str):
+    """Rebuild and check the Robot stored in a model dict (joint names, limits, fingerprint)."""
+    from .robot import robot_from_urdf
+
+    stored = data["robot"]
+    try:
+        robot = robot_from_urdf(stored["urdf"], ee=list(stored["ee_links"]), base=stored["base"],
+                                name=stored["name"], where=f"{where} (stored URDF)")
+        names, lower, upper = tuple(stored["joint_names"]), np.asarray(stored["lower"]), np.asarray(stored["upper"])
+    except (KeyError, TypeError) as exc:
+        raise TinodeError(f"{where}: the model's robot entry is incomplete ({exc})") from None
+    if robot.joint_names != names:
+        raise TinodeError(f"{where}: stored joint names {list(names)} differ from the stored URDF's "
+                          f"{list(robot.joint_names)}")
+    if lower.shape != robot.lower.shape or not (np.allclose(lower, robot.lower, rtol=0, atol=1e-12)
+                                                and np.allclose(upper, robot.upper, rtol=0, atol=1e-12)):
+        raise TinodeError(f"{where}: stored joint limits differ from the stored URDF's")
+    if "fingerprint" in stored and stored["fingerprint"] != robot.fingerprint:
+        raise TinodeError(f"{where}: stored robot fingerprint does not match its URDF")
+    return robot
+
+
+def build_network(network: dict, weights: dict, where: str):
+    """(Dynamics, NetworkConfig) from a stored config dict and state_dict (float32, CPU, eval mode)."""
+    import torch
+
+    from .network import Dynamics, NetworkConfig
+
+    try:
+        config = NetworkConfig(**network)
+        net = Dynamics(config)
+        net.load_state_dict(weights)
+    except (TypeError, ValueError, KeyError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise TinodeError(f"{where}: the model's network does not load ({first[:160]})") from None
+    return net.to(dtype=torch.float32).eval(), config
+
+
+def _model_file(name_or_path: str | os.PathLike) -> Path:
+    from . import robots
+
+    spec = robots.builtin(str(name_or_path))
+    if spec is not None:
+        if spec.model_path is None:
+            raise TinodeError(f"built-in robot {spec.name!r} has no trained model shipped yet; train one "
+                              f"with `tinode train {spec.name} --time 1h -o {spec.name}.tinode` and pass its path")
+        return spec.model_path
+    path = Path(name_or_path)
+    if not path.exists():
+        raise TinodeError(f"{path}: no such model file, and not a built-in robot "
+                          f"({', '.join(robots.names())})")
+    return path
+
+
+def load_model(name_or_path: str | os.PathLike) -> IKModel:
+    """A trained model from a built-in robot name (its shipped model) or a ``.tinode`` path.
+
+    Nothing in the file is executed (``torch.load(weights_only=True)``); the
+    robot is rebuilt from the stored URDF and checked against the stored joint
+    names and limits.
+
+    Raises:
+        TinodeError: no such file, no shipped model, or a file that is not a
+            valid tinode model.
+    """
+    path = _model_file(name_or_path)
+    data = read_model_file(path)
+    robot = robot_from_model(data, str(path))
+    net, config = build_network(data["network"], data["weights"], str(path))
+    if config.dof != robot.dof or config.cond_dim != FEATURES_PER_EE * robot.n_ee:
+        raise TinodeError(f"{path}: network shape (dof {config.dof}, condition {config.cond_dim}) does not "
+                          f"fit robot {robot.name!r} ({robot.dof} joints, {robot.n_ee} end effector(s))")
+    return IKModel(robot=robot, network=net, config=config, path=path,
+                   training=dict(data["training"]), metrics=dict(data["metrics"]),
+                   resumable=isinstance(data.get("resume"), dict))

@@ -1,0 +1,145 @@
+"""Cartesian paths to joint trajectories, NODE IK's way.
+
+K candidate latents, each shared by every waypoint of its candidate path, go
+through the flow in one batch; because the flow is smooth in its condition, a
+fixed latent traces a smooth joint path along a smooth Cartesian one. Each
+waypoint is then refined from its raw solution. A candidate is rejected when
+any waypoint misses the tolerances, or when any joint moves more than
+``max_step`` between consecutive waypoints (the closing segment included on
+closed paths). Among the accepted candidates the one with the least total
+joint motion (sum over segments of the Euclidean joint-space step) is chosen.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import TinodeError
+from .kernels import refine as _refine
+from .pathspec import PathSpec
+
+
+def segments(traj: np.ndarray, closed: bool) -> np.ndarray:
+    """Joint changes between consecutive waypoints.
+
+    Args:
+        traj: (..., N, dof) trajectories.
+        closed: include the segment from waypoint N-1 back to 0.
+    Returns:
+        (..., N-1, dof), or (..., N, dof) when closed.
+    """
+    traj = np.asarray(traj)
+    if closed:
+        traj = np.concatenate([traj, traj[..., :1, :]], axis=-2)
+    return np.diff(traj, axis=-2)
+
+
+def largest_step(traj: np.ndarray, closed: bool) -> np.ndarray:
+    """(...,) the largest single-joint change between consecutive waypoints [rad or m]."""
+    return np.abs(segments(traj, closed)).max(axis=(-2, -1))
+
+
+def is_continuous(traj: np.ndarray, max_step: float, closed: bool) -> np.ndarray:
+    """(...,) True where no joint moves more than ``max_step`` between consecutive waypoints."""
+    return largest_step(traj, closed) <= max_step
+
+
+def joint_motion(traj: np.ndarray, closed: bool) -> np.ndarray:
+    """(...,) total joint motion: the sum over segments of the Euclidean joint-space step."""
+    return np.linalg.norm(segments(traj, closed), axis=-1).sum(axis=-1)
+
+
+@dataclass
+class PathResult:
+    """The outcome of :func:`plan_path`.
+
+    Attributes:
+        joints: (N, dof) the chosen trajectory, or None when no candidate passed.
+        pos_err_mm, rot_err_deg: (N,) its errors per waypoint (worst over end effectors).
+        accepted: (A, N, dof) every accepted trajectory, the chosen one first.
+        accepted_errors: (A, N) position and (A, N) rotation errors of those, as a pair.
+        candidates: K.
+        rejected_error: candidates with a waypoint missing the tolerances.
+        rejected_step: candidates with a step over ``max_step``.
+        rejected_both: candidates counted in both of the above.
+        raw_continuous: candidates whose raw (unrefined) trajectory is continuous.
+        largest_step: of the chosen trajectory [rad or m] (NaN when none).
+        timings: seconds: 'sample', 'refine', 'total'.
+    """
+
+    joints: np.ndarray | None
+    pos_err_mm: np.ndarray | None
+    rot_err_deg: np.ndarray | None
+    accepted: np.ndarray
+    accepted_errors: tuple
+    candidates: int
+    rejected_error: int
+    rejected_step: int
+    rejected_both: int
+    raw_continuous: int
+    largest_step: float
+    timings: dict = field(default_factory=dict)
+
+
+def plan_path(solver, spec: PathSpec, candidates: int = 32, max_step: float = 0.1, refine: bool = True,
+              latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
+              tol_rot_deg: float = 0.1, max_iters: int = 30) -> PathResult:
+    """Joint trajectories through every waypoint of ``spec``.
+
+    Args:
+        solver: an :class:`tinode.solver.IKSolver`.
+        spec: waypoint targets (N, n_ee, 7) and whether the path is closed.
+        candidates: K latents, one candidate trajectory each.
+        max_step: the continuity limit per joint between waypoints [rad, m].
+        refine: refine each waypoint from its raw solution (else keep the raw output).
+        latent_std, seed: latent spread and seed.
+        tol_pos_mm, tol_rot_deg: what every waypoint must meet.
+        max_iters: refinement iterations per waypoint.
+    """
+    if candidates < 1:
+        raise TinodeError(f"candidates must be at least 1, got {candidates}")
+    if not max_step > 0:
+        raise TinodeError(f"max step must be positive, got {max_step}")
+    t0 = time.perf_counter()
+    robot = solver.robot
+    if spec.targets.shape[1] != robot.n_ee:
+        raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
+    n_way, dof = spec.waypoints, robot.dof
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal((candidates, dof), dtype=np.float32) * np.float32(latent_std)
+    # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
+    # once for its K candidates; trajectories are then read candidate-major.
+    ts = time.perf_counter()
+    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), repeats=candidates)
+    timings = {"sample": time.perf_counter() - ts, "refine": 0.0}
+    raw = raw.reshape(n_way, candidates, dof).transpose(1, 0, 2).reshape(-1, dof)
+    targets = np.tile(spec.targets, (candidates, 1, 1))
+    raw_traj = raw.reshape(candidates, n_way, dof)
+    raw_continuous = int(is_continuous(raw_traj, max_step, spec.closed).sum())
+    q = raw
+    if refine:
+        ts = time.perf_counter()
+        q = _refine.refine(robot.chain, raw, targets, robot.lower, robot.upper, tol_pos=tol_pos_mm / 1000,
+                           tol_rot=math.radians(tol_rot_deg), max_iters=max_iters).q
+        timings["refine"] = time.perf_counter() - ts
+    traj = q.reshape(candidates, n_way, dof)
+    pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg)
+    exact = ok.all(axis=1)
+    smooth = is_continuous(traj, max_step, spec.closed)
+    accepted = np.flatnonzero(exact & smooth)
+    accepted = accepted[np.argsort(joint_motion(traj[accepted], spec.closed), kind="stable")]
+    timings["total"] = time.perf_counter() - t0
+    best = accepted[0] if len(accepted) else None
+    return PathResult(
+        joints=None if best is None else traj[best],
+        pos_err_mm=None if best is None else pos[best],
+        rot_err_deg=None if best is None else rot[best],
+        accepted=traj[accepted], accepted_errors=(pos[accepted], rot[accepted]),
+        candidates=candidates, rejected_error=int((~exact).sum()), rejected_step=int((~smooth).sum()),
+        rejected_both=int((~exact & ~smooth).sum()), raw_continuous=raw_continuous,
+        largest_step=float("nan") if best is None else float(largest_step(traj[best], spec.closed)),
+        timings=timings)

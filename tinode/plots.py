@@ -1,0 +1,72 @@
+"""Figures for `tinode path --plot` and `tinode eval --plot` (matplotlib, an optional extra)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import TinodeError
+from .fileio import atomic_path
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ModuleNotFoundError:
+        raise TinodeError("--plot needs matplotlib: pip install 'tinode[plot]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+
+
+def plot_path(path, targets: np.ndarray, reached: np.ndarray, joints: np.ndarray, joint_names,
+              ee_links, title: str = "") -> None:
+    """Target curve and reached end-effector positions in 3D, beside joint values per waypoint.
+
+    Args:
+        targets, reached: (N, n_ee, 7) poses; joints: (N, dof).
+    """
+    plt = _pyplot()
+    fig = plt.figure(figsize=(13, 5.5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    for e, link in enumerate(ee_links):
+        ax.plot(*targets[:, e, :3].T, "-", lw=3, alpha=0.35, label=f"{link} target")
+        ax.plot(*reached[:, e, :3].T, ".", ms=2, label=f"{link} reached")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=7)
+    ax2 = fig.add_subplot(1, 2, 2)
+    for j, name in enumerate(joint_names):
+        ax2.plot(joints[:, j], lw=1, label=name)
+    ax2.set_xlabel("waypoint")
+    ax2.set_ylabel("joint value [rad or m]")
+    ax2.legend(fontsize=6, ncol=2)
+    fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_error_histograms(path, pos_mm: np.ndarray, rot_deg: np.ndarray, title: str = "") -> None:
+    """Histograms of raw position [mm] and rotation [deg] errors on log-spaced bins."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, values, label in ((axes[0], pos_mm, "position error [mm]"), (axes[1], rot_deg, "rotation error [deg]")):
+        v = np.asarray(values).ravel()
+        v = v[v > 0]
+        bins = np.logspace(np.log10(max(v.min(), 1e-6)), np.log10(v.max()), 60) if v.size else 10
+        ax.hist(v, bins=bins)
+        ax.set_xscale("log")
+        ax.axvline(np.median(v), color="k", ls="--", lw=1, label=f"median {np.median(v):.3g}")
+        ax.set_xlabel(label)
+        ax.set_ylabel("solutions")
+        ax.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)

@@ -1,0 +1,175 @@
+"""Sampling the CNF (latents -> normalized joints) with a choice of integrator backend.
+
+    sampler = Sampler(net)                       # backend="auto"
+    x = sampler.sample(cond, z0, steps=4)        # (N, dof) normalized joints
+
+Backends:
+
+- ``torch``: :func:`tinode.flow.sample`, the reference, under inference mode.
+- ``taichi-fused``: one Taichi kernel integrates everything (kernels/odeint.py).
+- ``taichi-split``: torch does the matrix products, Taichi kernels the rest.
+- ``auto``: the fastest for the arch and batch by this project's benchmark
+  (docs/sampling.md, bench/sample.py): on a CPU the fused kernel below
+  :data:`FUSED_MAX_BATCH` samples (where its single launch and cache-resident
+  tiles beat torch's per-op overhead), torch above it (where MKL's fused
+  multiply-add matrix products beat Taichi's, which cannot use FMA); on a GPU
+  the fused kernel (not measured here: one launch instead of hundreds).
+
+The Taichi backends read a snapshot of the weights taken when the sampler is
+made; make a new sampler after changing the network.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from . import flow
+from .kernels import odeint as kode
+from .kernels.runtime import arch
+from .network import Dynamics
+
+BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
+
+# Largest batch (samples per call) for which "auto" picks the fused kernel on
+# a CPU, per hidden width (see docs/sampling.md); wider networks than listed use
+# the last entry.
+FUSED_MAX_BATCH = {256: 1000, 512: 1000, 1024: 1000}
+
+
+class Sampler:
+    """Integrates latents to normalized joints with one network.
+
+    Args:
+        net: the dynamics network (its weights are copied for the Taichi backends).
+        backend: one of :data:`BACKENDS`.
+    """
+
+    def __init__(self, net: Dynamics, backend: str = "auto"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.net = net
+        self.backend = backend
+        self.config = net.config
+        with torch.no_grad():
+            layers = list(net.layers)
+            self.flat = kode.flatten(
+                [(l.linear.weight.detach().float().numpy(), l.linear.bias.detach().float().numpy(),
+                  l.gate.weight[:, 0].detach().float().numpy(), l.shift.weight[:, 0].detach().float().numpy())
+                 for l in layers], self.config.activation)
+            # The split backend's matrices, zero-padded like the kernels' columns:
+            # (padded d_out, padded d_in), layer 0 taking the dof latents as they are.
+            self._weights = []
+            d_in = self.config.dof
+            for l, d_pad in zip(layers, self.flat.meta[:, kode.M_DPAD]):
+                w = torch.zeros(int(d_pad), d_in)
+                w[:l.linear.out_features, :l.linear.in_features] = l.linear.weight.detach().float()
+                self._weights.append(w)
+                d_in = int(d_pad)
+            # The per-condition constants of every layer in one product each:
+            # (P, cond_dim) stacks of the gate and shift weights, zero where padded.
+            cols = self.flat.meta[:, kode.M_COL]
+            n_cols, n_cond = self.flat.n_cols, self.config.cond_dim
+            self._gate_w = torch.zeros(n_cols, n_cond)
+            self._gate_b = torch.zeros(n_cols)
+            self._shift_w = torch.zeros(n_cols, n_cond)
+            for c, l in zip(cols, layers):
+                d = l.linear.out_features
+                self._gate_w[c:c + d] = l.gate.weight[:, 1:].detach().float()
+                self._gate_b[c:c + d] = l.gate.bias.detach().float()
+                self._shift_w[c:c + d] = l.shift.weight[:, 1:].detach().float()
+
+    def choose(self, n: int) -> str:
+        """The backend "auto" uses for a batch of ``n`` samples on this arch."""
+        if self.backend != "auto":
+            return self.backend
+        if arch() != "cpu":
+            return "taichi-fused"
+        widths = sorted(FUSED_MAX_BATCH)
+        width = next((w for w in widths if self.config.width <= w), widths[-1])
+        return "taichi-fused" if n <= FUSED_MAX_BATCH[width] else "torch"
+
+    def constants(self, cond: torch.Tensor, method: str) -> torch.Tensor:
+        """The kernels' (4 + 2k, P) constants of (k, cond_dim) conditions (kernels/odeint.py)."""
+        k, top = len(cond), kode.STATIC_ROWS
+        consts = torch.empty(top + 2 * k, self.flat.n_cols)
+        consts[:top] = torch.from_numpy(kode.static_rows(self.flat, method))
+        torch.addmm(self._gate_b, cond, self._gate_w.t(), out=consts[top:top + k])
+        torch.mm(cond, self._shift_w.t(), out=consts[top + k:])
+        return consts
+
+    def sample(self, cond: torch.Tensor, z0: torch.Tensor, steps: int = 4, method: str = "rk4",
+               repeats=None, tile: int | None = None) -> torch.Tensor:
+        """Integrate latents from t = 0 to 1.
+
+        Args:
+            cond: (N, cond_dim) float32 condition features, or (k, cond_dim)
+                with ``repeats``.
+            z0: (N, dof) float32 latents, target-major when ``repeats`` is given.
+            steps: fixed integration steps (>= 1); method: 'rk4', 'midpoint' or 'euler'.
+            repeats: None (one condition row per sample), an int n (each of the
+                k rows serves n consecutive samples, N = k n), or a (k,) integer
+                tensor of counts (N = its sum). The Taichi backends compute the
+                constants of a shared row once.
+            tile: the fused kernel's tile (default: chosen per batch).
+        Returns:
+            (N, dof) float32 normalized joints (not clamped).
+        """
+        cond, z0, rows = self._check(cond, z0, repeats)
+        backend = self.choose(len(z0))
+        kode.tableau(method)
+        with torch.inference_mode():
+            if backend == "torch":
+                full = cond if repeats is None else cond.index_select(0, rows.long())
+                return flow.sample(self.net, full, z0, steps, method)
+            # numpy views: Taichi takes them with less overhead per launch than tensors.
+            consts = self.constants(cond, method).numpy()
+            if backend == "taichi-fused":
+                state = z0.clone()
+                kode.integrate_fused(self.flat, consts, kode.fused_ints(self.flat, rows.numpy()), state.numpy(),
+                                     steps, method, tile)
+                return state
+            return self._split(consts, rows.numpy(), z0, steps, method)
+
+    def _split(self, consts, rows, z0, steps, method) -> torch.Tensor:
+        state = torch.empty(3, *z0.shape)
+        state[0] = z0
+        state[1] = 0
+        state[2] = z0
+        n = len(z0)
+        buffers = {}
+
+        def matmul(l, h):
+            # Layers alternate between two buffers so a product never overwrites its input.
+            w = self._weights[l]
+            key = (l % 2, w.shape[0])
+            if key not in buffers:
+                buffers[key] = torch.empty(n, w.shape[0])
+            out = buffers[key]
+            torch.mm(torch.from_numpy(h), w.t(), out=out)
+            return out.numpy()
+
+        kode.integrate_split(self.flat, consts, rows, state.numpy(), steps, method, matmul)
+        return state[0]
+
+    def _check(self, cond, z0, repeats):
+        dof, n_cond = self.config.dof, self.config.cond_dim
+        for name, x, width in (("cond", cond, n_cond), ("z0", z0, dof)):
+            if not isinstance(x, torch.Tensor) or x.dtype != torch.float32 or x.dim() != 2 or x.shape[1] != width:
+                got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
+                raise ValueError(f"{name} must be a (N, {width}) float32 tensor, got {got}")
+        k, n = len(cond), len(z0)
+        if repeats is None:
+            if k != n:
+                raise ValueError(f"cond has {k} rows but z0 has {n}")
+            rows = torch.arange(n, dtype=torch.int32)
+        elif isinstance(repeats, (int, np.integer)):
+            if repeats < 1 or k * repeats != n:
+                raise ValueError(f"{k} conditions x {repeats} repeats != {n} latents")
+            rows = torch.arange(k, dtype=torch.int32).repeat_interleave(int(repeats))
+        else:
+            counts = torch.as_tensor(repeats)
+            if counts.shape != (k,) or int(counts.sum()) != n or bool((counts < 0).any()):
+                raise ValueError(f"repeats must be {k} non-negative counts summing to {n}")
+            rows = torch.repeat_interleave(torch.arange(k, dtype=torch.int32), counts.long())
+        return cond.contiguous(), z0.contiguous(), rows.contiguous()

@@ -1,0 +1,258 @@
+"""Batched IK: latent samples -> CNF -> raw joints -> LM refinement -> exact, diverse solutions.
+
+    solver = tinode.IKSolver(tinode.load_model("panda"))
+    res = solver.solve(targets, n=10)        # targets (k, 7 * n_ee): x, y, z, qw, qx, qy, qz [, ...]
+    res.joints                               # (k, 10, dof)
+
+With refinement on, ``n`` asks for n exact solutions per reachable target. Seeds
+that do not converge are replaced by fresh latents in further rounds, each
+round sized from the exact rate seen so far, until every target has its n or
+has used its retry budget; only those targets come back with failures.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .errors import TinodeError
+from .kernels import refine as _refine
+from .pose import pose_errors
+from .sampler import Sampler
+
+DEFAULT_STEPS = 4
+DEFAULT_METHOD = "rk4"
+# Per-seed exact rate assumed before a model's own is known (DESIGN.md: ~80 %
+# for CNF seeds), and the floor that keeps round sizes finite on hard targets.
+DEFAULT_EXACT_RATE = 0.67
+MIN_RATE = 0.05
+
+
+@dataclass
+class Solutions:
+    """What :meth:`IKSolver.solve` returns.
+
+    Attributes:
+        joints: (k, n, dof) joint values [rad, m], within the limits.
+        pos_err_mm: (k, n) position error, worst over end effectors [mm].
+        rot_err_deg: (k, n) rotation error (full geodesic angle), worst over end effectors [deg].
+        success: (k, n) True where both errors meet the tolerances (and joints are within limits).
+        seeds: (k,) latent samples drawn per target, all rounds together.
+        iterations: (k, n) refinement iterations of each returned solution (0 when raw).
+        timings: seconds spent per phase: 'sample', 'refine', 'total'.
+    """
+
+    joints: np.ndarray
+    pos_err_mm: np.ndarray
+    rot_err_deg: np.ndarray
+    success: np.ndarray
+    seeds: np.ndarray
+    iterations: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def exact_rate(self) -> float:
+        """Share of returned solutions that meet the tolerances."""
+        return float(self.success.mean()) if self.success.size else 0.0
+
+    @property
+    def targets_solved(self) -> float:
+        """Share of targets with every one of their n solutions exact."""
+        return float(self.success.all(axis=1).mean()) if self.success.size else 0.0
+
+
+def as_targets(targets, n_ee: int) -> np.ndarray:
+    """(k, 7 * n_ee) or (7 * n_ee,) or (k, n_ee, 7) poses -> (k, n_ee, 7) float64, unit quaternions.
+
+    Raises:
+        TinodeError: a shape that does not fit ``n_ee`` end effectors, a non-finite value,
+            or a zero quaternion.
+    """
+    arr = np.asarray(targets, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim == 2 and arr.shape[1] == 7 * n_ee:
+        arr = arr.reshape(len(arr), n_ee, 7)
+    if arr.ndim != 3 or arr.shape[1:] != (n_ee, 7):
+        raise TinodeError(f"targets must have shape (k, {7 * n_ee}) for {n_ee} end effector(s), "
+                          f"got {np.shape(targets)}")
+    if not np.isfinite(arr).all():
+        row = int(np.argwhere(~np.isfinite(arr))[0, 0])
+        raise TinodeError(f"target {row} has a non-finite value")
+    norms = np.linalg.norm(arr[..., 3:], axis=-1, keepdims=True)
+    if (norms < 1e-9).any():
+        row = int(np.argwhere(norms[..., 0] < 1e-9)[0, 0])
+        raise TinodeError(f"target {row} has a zero quaternion")
+    arr = arr.copy()
+    arr[..., 3:] /= norms
+    return arr
+
+
+class IKSolver:
+    """Many exact IK solutions for many targets, in batches.
+
+    Args:
+        model: an IKModel (``tinode.load_model``).
+        backend: sampler backend ('auto', 'torch', 'taichi-fused', 'taichi-split').
+        steps, method: fixed-step integration of the flow (default RK4, 4 steps:
+            docs/sampling.md shows more steps buy no accuracy).
+    """
+
+    def __init__(self, model, backend: str = "auto", steps: int | None = None, method: str | None = None):
+        self.model = model
+        self.robot = model.robot
+        self.sampler = Sampler(model.network, backend=backend)
+        self.steps = int(steps or DEFAULT_STEPS)
+        self.method = method or DEFAULT_METHOD
+
+    def flow(self, targets: np.ndarray, z: np.ndarray, repeats=None) -> np.ndarray:
+        """Raw joints: latents pushed through the flow, clamped to the limits.
+
+        Args:
+            targets: (M, n_ee, 7) poses, one per latent; or (k, n_ee, 7) with ``repeats``.
+            z: (M, dof) float32 latents (already scaled by the latent std).
+            repeats: None, an int n (each target serves n consecutive latents) or a (k,)
+                array of counts; the conditioning of a shared target is computed once.
+        Returns:
+            (M, dof) float64 joints.
+        """
+        cond = self.model.features(targets)
+        if repeats is not None and not np.isscalar(repeats):
+            repeats = torch.as_tensor(np.asarray(repeats, dtype=np.int64))
+        with torch.inference_mode():
+            x = self.sampler.sample(cond, torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32)),
+                                    steps=self.steps, method=self.method, repeats=repeats)
+        q = self.robot.denormalize(x.double().numpy())
+        return np.clip(q, self.robot.lower, self.robot.upper)
+
+    def sample_raw(self, targets: np.ndarray, counts: np.ndarray, latent_std: float,
+                   rng: np.random.Generator) -> np.ndarray:
+        """Raw joints for ``counts[i]`` fresh latents per target (k, n_ee, 7): (sum(counts), dof), target-major."""
+        z = rng.standard_normal((int(np.sum(counts)), self.robot.dof), dtype=np.float32) * np.float32(latent_std)
+        return self.flow(targets, z, repeats=counts)
+
+    def solve(self, targets, n: int = 1, latent_std: float = 1.0, refine: bool = True,
+              seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
+              max_iters: int = 30, seeds_per_solution: float | None = None,
+              retry_budget: int = 8) -> Solutions:
+        """Solve IK for every target.
+
+        Args:
+            targets: (k, 7 * n_ee) or (7 * n_ee,) poses, x, y, z [m], qw, qx, qy, qz per end effector.
+            n: solutions per target (>= 1).
+            latent_std: standard deviation s of the latents z ~ N(0, s²I); smaller is more
+                accurate raw, larger more diverse.
+            refine: run the LM refinement; False returns the raw flow output clamped to limits.
+            seed: seeds the latents, so a call is repeatable.
+            tol_pos_mm, tol_rot_deg: the success thresholds.
+            max_iters: refinement iterations per seed.
+            seeds_per_solution: latents per wanted solution in the first round (default from
+                the model's measured exact rate, else 1.5).
+            retry_budget: at most ``retry_budget * n`` latents per target over all rounds.
+        Returns:
+            :class:`Solutions`.
+        """
+        if n < 1:
+            raise TinodeError(f"n must be at least 1, got {n}")
+        if not latent_std > 0:
+            raise TinodeError(f"latent std must be positive, got {latent_std}")
+        t0 = time.perf_counter()
+        targets = as_targets(targets, self.robot.n_ee)
+        k, dof = len(targets), self.robot.dof
+        rng = np.random.default_rng(seed)
+        tol_pos, tol_rot = tol_pos_mm / 1000.0, math.radians(tol_rot_deg)
+        timings = {"sample": 0.0, "refine": 0.0}
+
+        if not refine:
+            ts = time.perf_counter()
+            q = self.sample_raw(targets, np.full(k, n), latent_std, rng)
+            timings["sample"] = time.perf_counter() - ts
+            joints = q.reshape(k, n, dof)
+            pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
+            timings["total"] = time.perf_counter() - t0
+            return Solutions(joints, pos, rot, ok, np.full(k, n), np.zeros((k, n), np.int32), timings)
+
+        found = np.zeros(k, dtype=np.int64)            # exact solutions kept per target
+        joints = np.zeros((k, n, dof))
+        iters = np.zeros((k, n), dtype=np.int32)
+        seeds = np.zeros(k, dtype=np.int64)
+        failures = []                                   # (target, score, q, iters) per round
+        rate = (1.0 / seeds_per_solution if seeds_per_solution
+                else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
+        rate = min(max(rate, MIN_RATE), 1.0)
+        while True:
+            deficit = n - found
+            budget_left = retry_budget * n - seeds
+            active = (deficit > 0) & (budget_left > 0)
+            if not active.any():
+                break
+            # Enough seeds that a target most likely finishes this round at the
+            # exact rate seen so far: the mean plus two binomial deviations.
+            want = np.ceil((deficit + 2 * np.sqrt(deficit * (1 - rate))) / rate).astype(np.int64)
+            counts = np.where(active, np.minimum(want, budget_left), 0)
+            idx = np.repeat(np.arange(k), counts)
+
+            ts = time.perf_counter()
+            q0 = self.sample_raw(targets[active], counts[active], latent_std, rng)
+            timings["sample"] += time.perf_counter() - ts
+            ts = time.perf_counter()
+            res = _refine.refine(self.robot.chain, q0, targets[idx], self.robot.lower, self.robot.upper,
+                                 tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters)
+            timings["refine"] += time.perf_counter() - ts
+            seeds += counts
+            ok = res.converged & self.robot.within_limits(res.q)
+            rate = min(max(float(ok.mean()), MIN_RATE), 1.0)
+            # Exact seeds fill free slots in draw order, so the kept set is as
+            # random, hence as diverse, as the latents.
+            t_ok = idx[ok]
+            rank = _rank_within(t_ok)
+            keep = rank < deficit[t_ok]
+            slots = found[t_ok[keep]] + rank[keep]
+            joints[t_ok[keep], slots] = res.q[ok][keep]
+            iters[t_ok[keep], slots] = res.iters[ok][keep]
+            found += np.bincount(t_ok[keep], minlength=k)
+            score = np.maximum(res.pos_err / tol_pos, res.rot_err / tol_rot)
+            failures.append((idx[~ok], score[~ok], res.q[~ok], res.iters[~ok]))
+
+        # Targets that used up their budget get their least wrong seeds in the free slots.
+        if (found < n).any() and failures:
+            t_f, score, q_f, it_f = (np.concatenate(a) for a in zip(*failures))
+            order = np.lexsort((score, t_f))
+            t_f, q_f, it_f = t_f[order], q_f[order], it_f[order]
+            rank = _rank_within(t_f)
+            keep = rank < (n - found)[t_f]
+            joints[t_f[keep], found[t_f[keep]] + rank[keep]] = q_f[keep]
+            iters[t_f[keep], found[t_f[keep]] + rank[keep]] = it_f[keep]
+
+        pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
+        timings["total"] = time.perf_counter() - t0
+        return Solutions(joints, pos, rot, ok, seeds, iters, timings)
+
+    def errors(self, joints: np.ndarray, targets: np.ndarray, tol_pos_mm: float, tol_rot_deg: float):
+        """Errors of joints against targets by FK, worst over end effectors.
+
+        Args:
+            joints: (..., dof) configurations.
+            targets: (..., n_ee, 7) poses whose leading dimensions broadcast against joints'.
+        Returns:
+            pos_err_mm, rot_err_deg, success, each shaped like joints' leading dimensions.
+        """
+        lead = joints.shape[:-1]
+        reached = self.robot.fk(joints.reshape(-1, self.robot.dof)).reshape(*lead, self.robot.n_ee, 7)
+        pos, rot = pose_errors(targets, reached)
+        pos, rot = pos.max(axis=-1), rot.max(axis=-1)
+        ok = (pos <= tol_pos_mm) & (rot <= tol_rot_deg) & self.robot.within_limits(joints)
+        return pos, rot, ok
+
+
+def _rank_within(groups: np.ndarray) -> np.ndarray:
+    """Position of each element within its run of equal values in a sorted array: [0, 0, 1, 2, 2] -> [0, 1, 0, 0, 1]."""
+    if len(groups) == 0:
+        return np.zeros(0, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
+    run_start = np.repeat(starts, np.diff(np.r_[starts, len(groups)]))
+    return np.arange(len(groups)) - run_start

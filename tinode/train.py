@@ -1,0 +1,603 @@
+"""Training the conditional CNF: the loop behind `tinode train`.
+
+One run trains one :class:`~tinode.network.Dynamics` for one robot with one
+objective (flow matching or maximum likelihood, see :mod:`tinode.flow`) and
+writes ``.tinode`` checkpoints (see :mod:`tinode.modelfile`) at intervals, at
+the end, and on Ctrl-C or SIGTERM.
+
+Every random draw is a function of (seed, rank, step): the training data
+stream (shard ``i`` of :mod:`tinode.datasets.shards`), and the per-step torch
+generator behind latents, times and Hutchinson probes. A checkpoint therefore
+needs no RNG snapshot to continue exactly where it stopped: resuming from step
+k replays the same stream an uninterrupted run would have seen (with the same
+number of ranks).
+
+The learning rate warms up linearly over ``warmup`` steps, then follows a
+cosine from ``lr`` down to ``lr * lr_floor`` over the budget. With a time
+budget the cosine follows elapsed / budget, so a run of any speed anneals
+fully by its deadline; with both budgets the further-along one rules.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import math
+import os
+import re
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .batches import FreshSamples, StoredSamples
+from .distributed import World
+from .errors import TinodeError
+from .metrics import error_summary
+from .pose import FEATURES_PER_EE, pose_errors, pose_features
+from .progress import Progress, format_duration
+
+OBJECTIVES = ("fm", "ml")
+DEFAULT_BATCH = {"fm": 4096, "ml": 1024}
+# Settings a resumed run may change: its budget and how often it reports and saves.
+RESUMABLE = ("steps", "time_s", "val_every", "checkpoint_every")
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Everything that defines a training run (stored in the model file).
+
+    objective: 'fm' (flow matching) or 'ml' (maximum likelihood).
+    width, depth, activation: the network (see NetworkConfig).
+    batch: samples per step per rank; 0 picks DEFAULT_BATCH of the objective.
+    lr, lr_floor, warmup: peak learning rate, final rate as a fraction of it,
+        linear warm-up steps.
+    weight_decay: AdamW decoupled weight decay.
+    clip: gradient-norm clipping threshold (0: off).
+    ema: decay of the weight average used for validation and inference (0: off).
+    steps, time_s: budget in steps and/or wall seconds (None: unlimited; one is needed).
+    seed: network initialisation and data stream.
+    time_sampling: fm's distribution of t ('uniform' or 'logit-normal').
+    ml_steps, ml_method, trace, probe: ml's integrator and divergence estimator.
+    chunk: samples drawn (one FK launch, one cache shard) at a time on the fly.
+    val_every, checkpoint_every: intervals, '500' (steps) or '2m' (time); '0' = only at the end.
+    val_targets, val_seed, val_steps, val_method, val_stds: the validation: raw IK
+        error on FK of val_targets uniform configurations drawn from val_seed,
+        sampled with val_method / val_steps at each latent std.
+    """
+
+    objective: str = "fm"
+    width: int = 512
+    depth: int = 4
+    activation: str = "silu"
+    batch: int = 0
+    lr: float = 1e-3
+    lr_floor: float = 0.02
+    warmup: int = 200
+    weight_decay: float = 0.0
+    clip: float = 1.0
+    ema: float = 0.999
+    steps: int | None = None
+    time_s: float | None = None
+    seed: int = 0
+    time_sampling: str = "uniform"
+    ml_steps: int = 8
+    ml_method: str = "rk4"
+    trace: str = "hutchinson"
+    probe: str = "rademacher"
+    chunk: int = 262144
+    val_every: str = "2m"
+    checkpoint_every: str = "5m"
+    val_targets: int = 1000
+    val_seed: int = 20261212
+    val_steps: int = 4
+    val_method: str = "rk4"
+    val_stds: tuple[float, ...] = field(default=(1.0, 0.5))
+
+    def __post_init__(self):
+        if self.objective in DEFAULT_BATCH and self.batch == 0:
+            object.__setattr__(self, "batch", DEFAULT_BATCH[self.objective])
+        object.__setattr__(self, "val_stds", tuple(float(s) for s in self.val_stds))
+
+    def validate(self) -> "TrainSettings":
+        """Raise TinodeError naming the option of the first bad setting; return self."""
+        from .flow import PROBES, TIME_SAMPLINGS, TRACES
+        from .network import ACTIVATIONS
+        from .odeint import METHODS
+
+        choices = {"objective": OBJECTIVES, "activation": tuple(ACTIVATIONS), "time_sampling": TIME_SAMPLINGS,
+                   "ml_method": tuple(METHODS), "trace": TRACES, "probe": PROBES,
+                   "val_method": tuple(METHODS)}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise TinodeError(f"{option_name(name)}: unknown value {getattr(self, name)!r}; choose one of "
+                                  f"{', '.join(allowed)}")
+        for name in ("width", "depth", "batch", "ml_steps", "chunk", "val_targets", "val_steps"):
+            if int(getattr(self, name)) < 1:
+                raise TinodeError(f"{option_name(name)}: must be at least 1, got {getattr(self, name)}")
+        for name in ("lr",):
+            if not self.lr > 0:
+                raise TinodeError(f"{option_name(name)}: must be positive, got {self.lr}")
+        for name in ("warmup", "weight_decay", "clip", "seed"):
+            if getattr(self, name) < 0:
+                raise TinodeError(f"{option_name(name)}: must not be negative, got {getattr(self, name)}")
+        if not 0 <= self.ema < 1:
+            raise TinodeError(f"--ema: decay must be in [0, 1) (0 turns the average off), got {self.ema}")
+        if not 0 <= self.lr_floor <= 1:
+            raise TinodeError(f"--lr-floor: must be in [0, 1] (a fraction of --lr), got {self.lr_floor}")
+        if self.steps is None and self.time_s is None:
+            raise TinodeError("no training budget: give --steps N and/or --time DURATION (e.g. 20m)")
+        if self.steps is not None and self.steps < 1:
+            raise TinodeError(f"--steps: must be at least 1, got {self.steps}")
+        if self.time_s is not None and not self.time_s > 0:
+            raise TinodeError(f"--time: must be positive, got {self.time_s} s")
+        if not self.val_stds or min(self.val_stds) <= 0:
+            raise TinodeError(f"validation latent stds must be positive, got {list(self.val_stds)}")
+        parse_interval(self.val_every, "--val-every")
+        parse_interval(self.checkpoint_every, "--checkpoint-every")
+        return self
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["val_stds"] = list(self.val_stds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainSettings":
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def option_name(setting: str) -> str:
+    """The CLI option that sets a TrainSettings field ('time_s' -> '--time')."""
+    return "--time" if setting == "time_s" else "--" + setting.replace("_", "-")
+
+
+_DURATION = re.compile(r"(\d+(?:\.\d*)?|\.\d+)\s*(h|m|s)", re.IGNORECASE)
+
+
+def parse_duration(text: str, option: str = "--time") -> float:
+    """Seconds in '1h30m', '20m', '90s', '1.5h' or a plain number of seconds."""
+    text = str(text).strip()
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    pos, total = 0, 0.0
+    for m in _DURATION.finditer(text):
+        if m.start() != pos:
+            break
+        total += float(m.group(1)) * {"h": 3600, "m": 60, "s": 1}[m.group(2).lower()]
+        pos = m.end()
+    if pos != len(text) or not text:
+        raise TinodeError(f"{option}: cannot read duration {text!r}; write e.g. 90s, 20m or 1h30m")
+    return total
+
+
+def parse_interval(text: str, option: str) -> tuple[str, float]:
+    """('steps', n) for a plain integer, ('seconds', s) for a duration; n or s = 0 means never."""
+    text = str(text).strip()
+    if re.fullmatch(r"\d+", text):
+        return "steps", float(int(text))
+    return "seconds", parse_duration(text, option)
+
+
+def resumed_settings(stored: dict, given: dict) -> TrainSettings:
+    """The settings of a resumed run: the stored ones, with ``given`` options applied.
+
+    ``given`` maps TrainSettings fields to values the user set explicitly. The
+    budget and the report/save intervals may change; any other field that
+    differs from the stored run is refused, since it would not be the same run.
+    """
+    settings = TrainSettings.from_dict(stored)
+    changes = {}
+    for key, value in given.items():
+        if key in RESUMABLE:
+            changes[key] = value
+        elif value != getattr(settings, key):
+            raise TinodeError(f"{option_name(key)}: {value!r} differs from the resumed run's "
+                              f"{getattr(settings, key)!r}; a resumed run keeps its settings "
+                              "(start a new run to change them)")
+    return dataclasses.replace(settings, **changes)
+
+
+def settings_for_run(given: dict, resume: dict | None = None) -> TrainSettings:
+    """Validated settings: ``given`` over the defaults, or over a resumed model dict's settings."""
+    if resume is None:
+        return TrainSettings(**given).validate()
+    stored = resume.get("training", {}).get("settings") if isinstance(resume.get("training"), dict) else None
+    if not isinstance(stored, dict):
+        raise TinodeError("--resume: the model file holds no training settings")
+    return resumed_settings(stored, given).validate()
+
+
+def _seed(*keys: int) -> int:
+    """A 63-bit torch seed mixed from integer keys."""
+    return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+class Validation:
+    """Raw IK error on a fixed held-out set: FK of uniform configurations drawn from ``seed``.
+
+    The same targets and base latents are used at every validation and by any
+    run with the same val settings, so numbers compare across runs.
+    """
+
+    def __init__(self, robot, settings: TrainSettings, device):
+        import torch
+
+        self.robot, self.settings = robot, settings
+        rng = np.random.default_rng(settings.val_seed)
+        self.poses = robot.fk(robot.sample(settings.val_targets, rng))
+        cond = pose_features(self.poses).astype(np.float32)
+        self.cond = torch.from_numpy(cond).to(device)
+        gen = torch.Generator().manual_seed(settings.val_seed)
+        self.z = torch.randn(settings.val_targets, robot.dof, generator=gen).to(device)
+
+    def run(self, net) -> list[dict]:
+        """Per latent std: {'std', 'pos_mm', 'rot_deg'} error stats (worst end effector per sample)."""
+        import torch
+
+        from .flow import sample
+
+        out = []
+        with torch.no_grad():
+            for std in self.settings.val_stds:
+                qn = sample(net, self.cond, std * self.z, self.settings.val_steps, self.settings.val_method)
+                q = self.robot.denormalize(qn.clamp(-1, 1).double().cpu().numpy())
+                pos, rot = pose_errors(self.poses, self.robot.fk(q))
+                out.append({"std": std, "pos_mm": error_summary(pos.max(axis=1)),
+                            "rot_deg": error_summary(rot.max(axis=1))})
+        return out
+
+
+def format_raw(raw: list[dict]) -> str:
+    """'std 1: 120.3 mm 39.10 deg | std 0.5: ...' (medians)."""
+    return " | ".join(f"std {r['std']:g}: {r['pos_mm']['median']:.1f} mm {r['rot_deg']['median']:.2f} deg"
+                      for r in raw)
+
+
+class _Mean:
+    """Running mean of detached loss tensors, summed on their device (no sync per step)."""
+
+    def __init__(self, device, total: float = 0.0, n: int = 0):
+        import torch
+
+        self.device = device
+        self.total, self.n = torch.tensor(float(total), device=device), int(n)
+
+    def add(self, value) -> None:
+        self.total += value
+        self.n += 1
+
+    def mean(self) -> float | None:
+        return float(self.total) / self.n if self.n else None
+
+    def reset(self) -> None:
+        self.total.zero_()
+        self.n = 0
+
+    def state(self) -> list:
+        """[sum, count] as plain numbers (for the model file)."""
+        return [float(self.total), self.n]
+
+
+class _Every:
+    """An interval in steps (due at multiples of it, so resumed runs keep the grid) or seconds; 0: never."""
+
+    def __init__(self, spec: str, option: str, step: int):
+        self.kind, self.value = parse_interval(spec, option)
+        self.last_step, self.last_time = step, time.monotonic()
+
+    def due(self, step: int) -> bool:
+        if self.value <= 0:
+            return False
+        if self.kind == "steps":
+            return step // self.value > self.last_step // self.value
+        return time.monotonic() - self.last_time >= self.value
+
+    def mark(self, step: int) -> None:
+        self.last_step, self.last_time = step, time.monotonic()
+
+
+@contextlib.contextmanager
+def _deferred_interrupt():
+    """Turn the first SIGINT/SIGTERM into a flag checked between steps; a second one interrupts at once."""
+    hit = {"signal": None}
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+
+    def handler(signum, frame):
+        if hit["signal"] is not None:
+            raise KeyboardInterrupt
+        hit["signal"] = signum
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield lambda: hit["signal"] is not None
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _to_cpu(obj):
+    """A copy of a nested state (dicts, lists, tensors) with every tensor on the CPU."""
+    import torch
+
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_cpu(v) for v in obj)
+    return obj
+
+
+class Trainer:
+    """One training run (new or resumed); :meth:`run` trains to the budget and saves.
+
+    Args:
+        robot: the Robot to train for.
+        settings: validated TrainSettings.
+        output: the model file to write (checkpoints and the final model).
+        world: this process's World (device, rank).
+        data: a shard directory to train from (None: draw on the fly).
+        cache: with on-the-fly data, a directory to save the drawn shards in.
+        resume: a model dict (tinode.modelfile.read_model_file) to continue.
+        progress: where status and log lines go (rank 0 only).
+    """
+
+    def __init__(self, robot, settings: TrainSettings, output: str | os.PathLike, world: World,
+                 data: str | os.PathLike | None = None, cache: str | os.PathLike | None = None,
+                 resume: dict | None = None, progress: Progress | None = None):
+        import torch
+
+        from .network import Dynamics, NetworkConfig
+
+        self.robot, self.settings, self.world = robot, settings, world
+        self.output = Path(output)
+        self.data = None if data is None else Path(data)
+        self.progress = progress or Progress(enabled=world.main)
+        if not world.main:
+            self.progress.enabled = False
+        device = world.device
+        if device.type == "cuda":
+            torch.set_float32_matmul_precision("high")
+
+        self.config = NetworkConfig(dof=robot.dof, cond_dim=FEATURES_PER_EE * robot.n_ee, width=settings.width,
+                                    depth=settings.depth, activation=settings.activation)
+        torch.manual_seed(settings.seed)
+        self.net = Dynamics(self.config).to(device)
+        self.params = list(self.net.parameters())
+        self.opt = torch.optim.AdamW(self.params, lr=settings.lr, weight_decay=settings.weight_decay)
+        self.ema = None
+        if settings.ema > 0:
+            self.ema = copy.deepcopy(self.net).requires_grad_(False)
+        self.step, self.elapsed_prior, self.samples = 0, 0.0, 0
+        self.history: list[dict] = []
+        self.metrics: dict = {}
+        # Loss since the last validation, kept in checkpoints so a resumed run's first
+        # validation reports the same mean an uninterrupted one would.
+        self.val_loss = _Mean(world.device)
+        if resume is not None:
+            self._restore(resume)
+        world.broadcast(self.net)
+        if self.ema is not None:
+            world.broadcast(self.ema)
+
+        if self.data is not None:
+            self.source = StoredSamples(robot, self.data, world)
+        else:
+            self.source = FreshSamples(robot, settings.seed, settings.chunk, world,
+                                       None if cache is None else Path(cache))
+        self.validation = Validation(robot, settings, device) if world.main else None
+        self.gen = torch.Generator(device=device)
+        self._t0 = time.monotonic()
+
+    # -- state -----------------------------------------------------------------------------------------
+
+    def _restore(self, data: dict) -> None:
+        """Load weights, optimizer, EMA, counters and history from a model dict."""
+        where = "--resume"
+        stored = data["robot"]
+        if stored.get("fingerprint") != self.robot.fingerprint:
+            raise TinodeError(f"{where}: the model was trained for robot {stored.get('name')!r} with end "
+                              f"effector(s) {', '.join(stored.get('ee_links', []))}, not this "
+                              f"{self.robot.name!r} with {', '.join(self.robot.ee_links)}")
+        if data["network"] != self.config.to_dict():
+            raise TinodeError(f"{where}: the model's network {data['network']} differs from "
+                              f"{self.config.to_dict()}")
+        resume = data.get("resume")
+        if not isinstance(resume, dict):
+            raise TinodeError(f"{where}: the model file has no resume state (an exported, inference-only "
+                              "copy?); resume from the training output instead")
+        try:
+            self.net.load_state_dict(resume["weights"])
+            self.opt.load_state_dict(resume["optimizer"])
+            if self.ema is not None:
+                self.ema.load_state_dict(data["weights"])
+            training = data["training"]
+            self.step = int(training["step"])
+            self.elapsed_prior = float(training["elapsed_s"])
+            self.samples = int(training["samples"])
+            self.history = list(training["history"])
+            self.metrics = dict(data["metrics"])
+            self.val_loss = _Mean(self.world.device, *resume["val_loss"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise TinodeError(f"{where}: the model's resume state does not load ({first[:160]})") from None
+
+    @property
+    def elapsed(self) -> float:
+        """Training wall time [s] of the whole run, earlier sessions included."""
+        return self.elapsed_prior + time.monotonic() - self._t0
+
+    @property
+    def inference_net(self):
+        """The network validation uses and the model file stores: the EMA copy when kept."""
+        return self.ema if self.ema is not None else self.net
+
+    def fraction(self) -> float:
+        """How far through the budget the run is (>= 1: done)."""
+        s = self.settings
+        parts = []
+        if s.steps is not None:
+            parts.append(self.step / s.steps)
+        if s.time_s is not None:
+            parts.append(self.elapsed / s.time_s)
+        return max(parts)
+
+    def lr_at(self, fraction: float) -> float:
+        """Learning rate at this step: linear warm-up, then cosine to lr * lr_floor by the budget's end."""
+        s = self.settings
+        warm = min(1.0, (self.step + 1) / s.warmup) if s.warmup > 0 else 1.0
+        cosine = 0.5 * (1 + math.cos(math.pi * min(max(fraction, 0.0), 1.0)))
+        return s.lr * warm * (s.lr_floor + (1 - s.lr_floor) * cosine)
+
+    def model_dict(self, with_resume: bool = True, finished: bool = False) -> dict:
+        """The model file's dict at this point (see tinode.modelfile)."""
+        import torch
+
+        from .modelfile import FORMAT, VERSION
+
+        out = {"format": FORMAT, "version": VERSION, "network": self.config.to_dict(),
+               "weights": _to_cpu(self.inference_net.state_dict()),
+               "robot": {**self.robot.describe(), "fingerprint": self.robot.fingerprint},
+               "training": {"settings": self.settings.to_dict(), "history": list(self.history),
+                            "step": self.step, "elapsed_s": self.elapsed, "samples": self.samples,
+                            "finished": finished, "world_size": self.world.size,
+                            "device": self.world.device.type, "data": None if self.data is None else str(self.data),
+                            "n_parameters": self.net.n_parameters(), "torch": str(torch.__version__)},
+               "metrics": dict(self.metrics)}
+        if with_resume:
+            out["resume"] = {"weights": _to_cpu(self.net.state_dict()),
+                             "optimizer": _to_cpu(self.opt.state_dict()), "val_loss": self.val_loss.state()}
+        return out
+
+    def save(self, finished: bool = False) -> None:
+        """Write the model file atomically (rank 0 only)."""
+        from .modelfile import save_model
+
+        if self.world.main:
+            save_model(self.output, self.model_dict(finished=finished))
+
+    # -- training --------------------------------------------------------------------------------------
+
+    def loss(self, qn, cond):
+        """The objective's scalar loss on (N, dof) normalized joints and (N, cond_dim) features."""
+        from .flow import fm_loss, ml_loss
+
+        s = self.settings
+        if s.objective == "fm":
+            return fm_loss(self.net, qn, cond, self.gen, s.time_sampling)
+        return ml_loss(self.net, qn, cond, s.ml_steps, s.ml_method, s.trace, self.gen, s.probe)
+
+    def train_step(self, fraction: float):
+        """One optimizer step; returns (detached loss, learning rate used)."""
+        import torch
+
+        s = self.settings
+        lr = self.lr_at(fraction)
+        for group in self.opt.param_groups:
+            group["lr"] = lr
+        self.gen.manual_seed(_seed(s.seed, self.world.rank, self.step))
+        qn, cond = self.source.batch(self.step, s.batch, self.gen)
+        loss = self.loss(qn, cond)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.world.average_gradients(self.params)
+        if s.clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.params, s.clip)
+        self.opt.step()
+        if self.ema is not None:
+            # Bias-corrected warm-up: early on the average follows the weights closely.
+            decay = min(s.ema, (1 + self.step) / (10 + self.step))
+            with torch.no_grad():
+                torch._foreach_lerp_(list(self.ema.parameters()), self.params, 1 - decay)
+        self.step += 1
+        self.samples += s.batch * self.world.size
+        return loss.detach(), lr
+
+    def validate(self, loss_mean: float | None) -> dict:
+        """Run the validation (rank 0), append it to the history and make it the metrics."""
+        raw = self.validation.run(self.inference_net)
+        entry = {"step": self.step, "elapsed_s": self.elapsed, "samples": self.samples,
+                 "lr": self.lr_at(self.fraction()), "loss": loss_mean, "raw": raw}
+        self.history.append(entry)
+        s = self.settings
+        self.metrics = {"raw": raw, "step": self.step, "targets": s.val_targets, "val_seed": s.val_seed,
+                        "integrator": f"{s.val_method}-{s.val_steps}", "ema": self.ema is not None,
+                        "note": "raw network output clamped to the limits, no refinement; position error of "
+                                "the worst end effector per sample [mm], full geodesic rotation angle [deg]"}
+        loss_text = "" if loss_mean is None else f" loss {loss_mean:.4f}"
+        self.progress.line(f"val step {self.step} {format_duration(self.elapsed)}{loss_text} | "
+                           f"{format_raw(raw)}")
+        return entry
+
+    def _status(self, loss: float, rate: float, lr: float, fraction: float) -> str:
+        s = self.settings
+        budget = []
+        if s.steps is not None:
+            budget.append(f"step {self.step}/{s.steps}")
+        else:
+            budget.append(f"step {self.step}")
+        budget.append(format_duration(self.elapsed) + (f"/{format_duration(s.time_s)}" if s.time_s else ""))
+        return (f"{s.objective} {Progress.bar(fraction)} {' '.join(budget)} loss {loss:.4f} "
+                f"{rate:.2f} steps/s {rate * s.batch * self.world.size:.0f} samples/s lr {lr:.2e}")
+
+    def run(self) -> dict:
+        """Train to the budget, validating and checkpointing at intervals; returns the final model dict.
+
+        Raises:
+            KeyboardInterrupt: after saving a checkpoint, on Ctrl-C or SIGTERM.
+        """
+        s = self.settings
+        val_every = _Every(s.val_every, "--val-every", self.step)
+        save_every = _Every(s.checkpoint_every, "--checkpoint-every", self.step)
+        device = self.world.device
+        window, since_val = _Mean(device), self.val_loss
+        window_start = (time.monotonic(), self.step)
+        p = self.progress
+        p.line(f"training {s.objective} for {self.robot.name} ({self.robot.dof} joints, "
+               f"{', '.join(self.robot.ee_links)}): width {s.width} x {s.depth} {s.activation}, "
+               f"{self.net.n_parameters():,} parameters, batch {s.batch}"
+               f"{f' x {self.world.size} ranks' if self.world.size > 1 else ''}, {device}"
+               f"{f', resuming at step {self.step}' if self.step else ''}")
+        with _deferred_interrupt() as interrupted:
+            while True:
+                fraction, stop = self.world.agree(self.fraction(), interrupted())
+                if stop or fraction >= 1:
+                    break
+                loss, lr = self.train_step(fraction)
+                window.add(loss)
+                since_val.add(loss)
+                if p.due():
+                    now = time.monotonic()
+                    rate = (self.step - window_start[1]) / max(now - window_start[0], 1e-9)
+                    p.status(self._status(window.mean(), rate, lr, fraction))
+                    window, window_start = _Mean(device), (now, self.step)
+                if self.world.main and val_every.due(self.step):
+                    self.validate(since_val.mean())
+                    since_val.reset()
+                    val_every.mark(self.step)
+                if save_every.due(self.step):
+                    self.save()
+                    save_every.mark(self.step)
+            if stop:
+                self.save()
+                p.close()
+                p.line(f"interrupted at step {self.step}: saved {self.output}; continue with "
+                       f"--resume {self.output}")
+                raise KeyboardInterrupt
+        p.close()
+        if self.world.main and not (self.history and self.history[-1]["step"] == self.step):
+            self.validate(since_val.mean())
+        self.save(finished=True)
+        p.line(f"done: {self.step} steps, {self.samples:,} samples in {format_duration(self.elapsed)}; "
+               f"saved {self.output}")
+        return self.model_dict(with_resume=False, finished=True)
