@@ -80,36 +80,39 @@ class Checker:
     """Judges IK answers by yourdfpy's FK and the URDF's joint limits, as yourdfpy parses them.
 
     Args:
-        robot: a tinode Robot (its URDF text, base, end effector and joint names are used).
+        robot: a tinode Robot (its URDF text, base, end effectors and joint names are used).
         pos_mm, rot_deg: success thresholds (DESIGN.md defaults).
     """
 
     def __init__(self, robot, pos_mm: float = POS_MM, rot_deg: float = ROT_DEG):
-        if robot.n_ee != 1:
-            raise ValueError("the checker handles one end effector")
         self.urdf = common.load_yourdfpy(robot.urdf_text)
         self.joint_names = list(robot.joint_names)
-        self.ee, self.base = robot.ee_links[0], robot.base
+        self.ee_links, self.base = list(robot.ee_links), robot.base
         joints = {j.name: j for j in self.urdf.robot.joints}
         self.lower = np.array([_limit(joints[n], "lower") for n in self.joint_names])
         self.upper = np.array([_limit(joints[n], "upper") for n in self.joint_names])
         self.pos_mm, self.rot_deg = pos_mm, rot_deg
 
     def check(self, targets: np.ndarray, joints: np.ndarray) -> Verdict:
-        """Verdict on (k, n, dof) ``joints`` for (k, 7) ``targets`` (x, y, z, qw, qx, qy, qz)."""
+        """Verdict on (k, n, dof) ``joints`` for (k, 7 * n_ee) ``targets`` (x, y, z, qw, qx, qy, qz
+        per end effector); errors are the worst over end effectors."""
         from tinode.pose import matrix_to_quat, pose_errors
 
-        targets = np.asarray(targets, dtype=np.float64)
         joints = np.asarray(joints, dtype=np.float64)
         k, n, dof = joints.shape
+        targets = np.asarray(targets, dtype=np.float64).reshape(k, len(self.ee_links), 7)
         flat = joints.reshape(k * n, dof)
         finite = np.all(np.isfinite(flat), axis=1)
         pos = np.full(k * n, np.inf)
         rot = np.full(k * n, np.inf)
         if finite.any():
-            T = common.yourdfpy_transforms(self.urdf, self.joint_names, flat[finite], self.ee, self.base)
-            reached = np.concatenate([T[:, :3, 3], matrix_to_quat(T[:, :3, :3])], axis=1)
-            pos[finite], rot[finite] = pose_errors(np.repeat(targets, n, axis=0)[finite], reached)
+            goals = np.repeat(targets, n, axis=0)[finite]
+            pos[finite], rot[finite] = 0.0, 0.0
+            for e, ee in enumerate(self.ee_links):
+                T = common.yourdfpy_transforms(self.urdf, self.joint_names, flat[finite], ee, self.base)
+                reached = np.concatenate([T[:, :3, 3], matrix_to_quat(T[:, :3, :3])], axis=1)
+                p, r = pose_errors(goals[:, e], reached)
+                pos[finite], rot[finite] = np.maximum(pos[finite], p), np.maximum(rot[finite], r)
         within = finite & np.all((flat >= self.lower - LIMIT_TOL) & (flat <= self.upper + LIMIT_TOL), axis=1)
         exact = within & (pos <= self.pos_mm) & (rot <= self.rot_deg)
         return Verdict(pos.reshape(k, n), rot.reshape(k, n), within.reshape(k, n), exact.reshape(k, n))
@@ -229,13 +232,17 @@ class TracIK(Adapter):
     def options(self) -> dict:
         return {"timeout_s": self.timeout_s, "epsilon": self.epsilon, "solve_type": self.solve_type}
 
+    def solve_from(self, target: np.ndarray, start: np.ndarray) -> tuple[bool, np.ndarray]:
+        """One TRAC-IK call for one (7,) target from ``start`` (dof,): (found, joints (dof,))."""
+        x, y, z, qw, qx, qy, qz = target
+        # Returns [status, q...]; a negative status means no solution (q is then junk).
+        out = self._ik(self.solver, np.asarray(start, dtype=np.float64), x, y, z, qx, qy, qz, qw)
+        return out[0] >= 0, np.asarray(out[1:], dtype=np.float64)
+
     def _solve(self, targets, joints, found, rng):
-        for t, (x, y, z, qw, qx, qy, qz) in enumerate(targets):
+        for t, target in enumerate(targets):
             for a in range(joints.shape[1]):
-                # Returns [status, q...]; a negative status means no solution (q is then junk).
-                out = self._ik(self.solver, self._random_start(rng), x, y, z, qx, qy, qz, qw)
-                found[t, a] = out[0] >= 0
-                joints[t, a] = out[1:]
+                found[t, a], joints[t, a] = self.solve_from(target, self._random_start(rng))
 
 
 class Klampt(Adapter):

@@ -1,6 +1,6 @@
 """Benchmark of the refinement kernel (kernels/refine.py) against a plain batched torch LM.
 
-    python bench/refine.py            # full run (about 10 minutes on the shared 2-core CPU)
+    python bench/refine.py            # full run (about 6 minutes on the shared 2-core CPU)
     python bench/refine.py --quick    # seconds: N = 1000 and 200, one round
 
 Prints markdown tables and writes JSON (machine, CPU, versions, date, command):

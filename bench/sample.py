@@ -17,7 +17,7 @@ empty offline cache (cold) and then against the cache the first filled.
 ``--tiles`` adds the fused kernel's per-sample cost per tile size
 (tinode.kernels.odeint.TILE_COST comes from it).
 
-    python bench/sample.py [--quick] [--tiles] [--json PATH] [--widths 256,512] [--batches 1,100]
+    python bench/sample.py [--quick] [--tiles] [--threads N] [--json PATH] [--widths 256,512] [--batches 1,100]
 """
 
 from __future__ import annotations
@@ -137,14 +137,13 @@ def measure_tiles(width: int = 512, per_thread: int = 64) -> list[dict]:
              "table_cost": kode.TILE_COST[t]} for t, v in times.items()]
 
 
-def _probe() -> None:
-    """Fresh-process first calls: every fused tile size and the split kernels, tiny network."""
-    from tinode.kernels import odeint as kode
+def _probe(tiles) -> None:
+    """Fresh-process first calls: the given fused tile sizes and the split kernels, tiny network."""
     from tinode.sampler import Sampler
 
     net = make_net(32)
     out = {}
-    for t in kode.TILE_COST:
+    for t in tiles:
         cond, z0 = _inputs(t)
         start = time.perf_counter()
         Sampler(net, "taichi-fused").sample(cond, z0, 1, "rk4", tile=t)
@@ -156,14 +155,15 @@ def _probe() -> None:
     print(json.dumps(out))
 
 
-def measure_first_calls() -> list[dict]:
+def measure_first_calls(tiles) -> list[dict]:
     """Compile cost: two fresh processes against one new offline cache, cold then cached."""
     env = dict(os.environ)
     rows = {}
     with tempfile.TemporaryDirectory(prefix="tinode-ticache-") as cache:
         env["TI_OFFLINE_CACHE_FILE_PATH"] = cache
         for state in ("cold", "cached"):
-            proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe"], env=env,
+            proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe",
+                                   ",".join(map(str, tiles))], env=env,
                                   capture_output=True, text=True, timeout=600)
             if proc.returncode != 0:
                 raise SystemExit(f"probe failed: {proc.stderr[-2000:]}")
@@ -181,18 +181,26 @@ def main(argv=None) -> int:
     ap.add_argument("--tiles", action="store_true", help="also measure the fused kernel's cost per tile size")
     ap.add_argument("--widths", type=_ints, default=None, help="comma-separated hidden widths")
     ap.add_argument("--batches", type=_ints, default=None, help="comma-separated batch sizes")
-    ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="CPU threads for torch and Taichi (default: Taichi's and torch's own, all cores)")
+    ap.add_argument("--probe", type=_ints, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.threads:
+        # Read by Taichi's init, which has not run yet in this process.
+        os.environ["TI_CPU_MAX_NUM_THREADS"] = str(args.threads)
     if args.probe:
-        _probe()
+        _probe(args.probe)
         return 0
     import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     from tinode.kernels import odeint as kode
 
     widths = args.widths or (QUICK_WIDTHS if args.quick else WIDTHS)
     batches = args.batches or (QUICK_BATCHES if args.quick else BATCHES)
-    first_calls = measure_first_calls()
+    first_calls = measure_first_calls((1, 16) if args.quick else tuple(kode.TILE_COST))
     load_start = os.getloadavg()[0]
     rows = []
     for width in widths:

@@ -12,8 +12,10 @@ def _path_options(f):
         model_option,
         click.option("-o", "--output", type=click.Path(dir_okay=False),
                      help="Trajectory as .csv, .npz or .h5 (by extension); default CSV on stdout."),
-        click.option("--candidates", type=click.IntRange(min=1), default=32, show_default=True,
-                     help="Candidate latents, one candidate trajectory each."),
+        click.option("--candidates", type=click.IntRange(min=1), default=8, show_default=True,
+                     help="Candidate latents per round, one candidate trajectory each."),
+        click.option("--rounds", type=click.IntRange(min=1), default=4, show_default=True,
+                     help="While no candidate passes, draw this many rounds of fresh candidates at most."),
         click.option("--max-step", type=click.FloatRange(min=0, min_open=True), default=0.1,
                      show_default=True, help="Largest joint change between waypoints [rad, m]."),
         click.option("--no-refine", is_flag=True, help="Keep the raw flow output (then raise the "
@@ -40,8 +42,9 @@ def command():
     K candidate latents are each shared by every waypoint and integrated in one
     batch; each waypoint is refined; a candidate is rejected when a waypoint
     misses the tolerances or a joint moves more than --max-step between
-    consecutive waypoints (closing segment included for circles). Of the
-    accepted, the one with the least total joint motion is written.
+    consecutive waypoints (closing segment included for circles). While none
+    passes, fresh rounds of K are drawn (--rounds). Of the accepted, the one with
+    the least total joint motion (sum of joint-space steps) is written.
     """
 
 
@@ -103,12 +106,13 @@ def _run(model, spec, o):
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"])
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
-                    tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"])
+                    tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
+                    rounds=o["rounds"])
     counts = (f"{res.candidates} candidates: {len(res.accepted)} accepted, {res.rejected_step} rejected "
               f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
               f"{o['tol_rot_deg']} deg ({res.rejected_both} for both); {res.raw_continuous} continuous raw")
     if res.joints is None:
-        raise TinodeError(f"no candidate passed ({counts}); try more --candidates or a larger --max-step"
+        raise TinodeError(f"no candidate passed ({counts}); try more --candidates or --rounds, or a larger --max-step"
                           + (", and larger tolerances with --no-refine" if o["no_refine"] else ""))
 
     n_way, names = spec.waypoints, list(model.joint_names)

@@ -3,7 +3,17 @@
 The tree is a list of *nodes*, one per movable joint, in topological order
 (parents first). Fixed joints are folded into the next node's origin or into an
 end effector's tip transform by the caller, so the kernel only ever moves
-through joints that move. A node's frame is the frame of its joint's child link.
+through joints that move. A node's link frame is the frame of its joint's child link.
+
+One generic kernel serves every robot: the structure arrives as the arrays
+below, so nothing is compiled per robot. Per node it carries the *axis frame*
+F = R U instead of the link frame R, with U a fixed rotation whose third column
+is the joint axis: the joint then turns F about its own z axis, which mixes two
+columns and needs one sine and one cosine, and F's third column is the joint
+axis in the base frame (the Jacobian's angular column). From the parent's axis
+frame to the node's at zero joint value is a fixed step, rotation
+``G = U_parent^T Ro U`` and translation ``U_parent^T po``, precomposed by
+:func:`node_row`, so a node costs one 3x3 product and one rotated vector.
 
 A sample keeps one running frame in registers while the tree is a chain; only
 nodes whose children do not follow them directly store their frame in a small
@@ -11,20 +21,26 @@ per-sample scratch slot, so a serial arm touches no scratch memory at all.
 
 Array layouts (``dof`` active joints, ``n_ee`` end effectors):
 
-- ``node_int`` (n_nodes, 4 + n_ee) int32: joint type (1 revolute, 2 prismatic),
-  active index of the joint value (-1: none, the node is held at ``offset``),
-  slot to read the parent frame from (-1: the previous node's frame, -2: the
-  base frame), slot to store this frame in (-1: none), then one 0/1 column per
-  end effector telling whether the node lies on its path.
-- ``node_float`` (n_nodes, 17): joint axis in the node frame (3), origin
-  rotation relative to the parent frame row-major (9) and translation (3),
-  multiplier and offset: the joint value is ``mult * q[qidx] + offset`` (mimic
-  joints reuse their leader's index).
+- ``node_int`` (n_nodes, 4 + 2 n_ee) int32: joint type (1 revolute, 2
+  prismatic), active index of the joint value (-1: none, the node is held at
+  ``offset``), slot to read the parent frame from (-1: the previous node's
+  frame, -2: the base frame), slot to store this frame in (-1: none), then one
+  0/1 column per end effector telling whether the node lies on its path, then
+  one Jacobian mode per end effector (JAC_*, see :func:`set_jacobian_modes`).
+- ``node_float`` (n_nodes, 38): the joint as the URDF gives it — axis in the
+  link frame (3), origin rotation relative to the parent's link frame
+  row-major (9) and translation (3), multiplier and offset: the joint value is
+  ``mult * q[qidx] + offset`` (mimic joints reuse their leader's index) — then
+  what the kernel reads besides mult and offset: the step's rotation G (9)
+  and translation (3), and the node's axis frame U (9), all row-major.
 - ``ee_node`` (n_ee,) int32: the node an end effector hangs from (-1: the base).
-- ``ee_tip`` (n_ee, 12): tip rotation row-major (9) and translation (3).
+- ``ee_tip`` (n_ee, 12): tip rotation row-major (9) and translation (3) in
+  that node's link frame.
 """
 
 
+import math
+from fractions import Fraction
 from typing import NamedTuple
 
 import numpy as np
@@ -35,11 +51,15 @@ from .runtime import ensure_init
 REVOLUTE = 1
 PRISMATIC = 2
 
-# Column indices of node_int.
+# Column indices of node_int; the n_ee ancestor columns from I_ANC are followed
+# by n_ee Jacobian-mode columns.
 I_TYPE, I_QIDX, I_SLOT_IN, I_SLOT_OUT, I_ANC = 0, 1, 2, 3, 4
+# Jacobian modes: what a node does to its column of an end effector's Jacobian.
+JAC_NONE, JAC_SET, JAC_ADD, JAC_ZERO = 0, 1, 2, 3
 # Column offsets of node_float.
 F_AXIS, F_ROT, F_POS, F_MULT, F_OFFSET = 0, 3, 12, 15, 16
-NODE_FLOAT_COLS = 17
+F_STEP_ROT, F_STEP_POS, F_AXIS_FRAME = 17, 26, 29
+NODE_FLOAT_COLS = 38
 
 SLOT_PREVIOUS = -1
 SLOT_BASE = -2
@@ -60,63 +80,203 @@ class Chain(NamedTuple):
         return int(self.ee_node.shape[0])
 
 
+def axis_frame(axis: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation whose third column is the unit vector ``axis``."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = helper - (helper @ axis) * axis
+    u /= np.linalg.norm(u)
+    return np.column_stack([u, np.cross(axis, u), axis])
+
+
+def node_row(origin: np.ndarray, axis: np.ndarray, mult: float, offset: float,
+             parent_row: np.ndarray | None) -> np.ndarray:
+    """A node's ``node_float`` row (NODE_FLOAT_COLS,) in float64.
+
+    Args:
+        origin: (4, 4) joint origin in the parent node's link frame (the base
+            frame for a root node), fixed joints before it folded in.
+        axis: (3,) unit joint axis in the joint's frame.
+        mult, offset: the joint value is ``mult * q[qidx] + offset``.
+        parent_row: the parent node's row, None for a root node.
+    """
+    U = axis_frame(axis)
+    Up = np.eye(3) if parent_row is None else parent_row[F_AXIS_FRAME:F_AXIS_FRAME + 9].reshape(3, 3)
+    row = np.zeros(NODE_FLOAT_COLS)
+    row[F_AXIS:F_AXIS + 3] = axis
+    row[F_ROT:F_ROT + 9] = origin[:3, :3].reshape(9)
+    row[F_POS:F_POS + 3] = origin[:3, 3]
+    row[F_MULT] = mult
+    row[F_OFFSET] = offset
+    row[F_STEP_ROT:F_STEP_ROT + 9] = (Up.T @ origin[:3, :3] @ U).reshape(9)
+    row[F_STEP_POS:F_STEP_POS + 3] = Up.T @ origin[:3, 3]
+    row[F_AXIS_FRAME:F_AXIS_FRAME + 9] = U.reshape(9)
+    return row
+
+
+def set_jacobian_modes(node_int: np.ndarray) -> None:
+    """Fill the Jacobian-mode columns of ``node_int`` from its qidx and ancestor columns.
+
+    The first node of a column on an end effector's path sets the column, later
+    ones (mimic joints) add to it, and one node off the path zeroes each column
+    the path does not touch, so no pass zeroes the whole Jacobian first and
+    only mimic joints read an entry back before the last pass.
+    """
+    n_ee = (node_int.shape[1] - I_ANC) // 2
+    for e in range(n_ee):
+        mode = node_int[:, I_ANC + n_ee + e]
+        mode[:] = JAC_NONE
+        touched = set()
+        for k, col in enumerate(node_int[:, I_QIDX]):
+            if col >= 0 and node_int[k, I_ANC + e]:
+                mode[k] = JAC_ADD if col in touched else JAC_SET
+                touched.add(col)
+        for k, col in enumerate(node_int[:, I_QIDX]):
+            if col >= 0 and col not in touched:
+                mode[k] = JAC_ZERO
+                touched.add(col)
+
+
+# sin/cos without libm: r = x - n pi/2 with |r| <= pi/4, then Taylor polynomials
+# in r^2, each stopping where its next term falls below the dtype's rounding at
+# |r| = pi/4 (float64: 5e-17 for sin, 2e-18 for cos; float32: 2e-9, 1e-10). The
+# reduction uses pi/2 rounded to the dtype, which adds |n| times its rounding
+# error (float64: 6e-17 per quadrant, float32: 4e-8): fast-math would fold a
+# split constant (Cody-Waite) back into one anyway.
+_SIN_COEF = tuple(float(Fraction((-1) ** k, math.factorial(2 * k + 1))) for k in range(1, 8))
+_COS_COEF = tuple(float(Fraction((-1) ** k, math.factorial(2 * k))) for k in range(1, 9))
+
+
+def _real_type(arr) -> tuple:
+    """(ti.f64,) or (ti.f32,): the float type of a kernel array, in a form ti.static passes on."""
+    return (ti.f64,) if arr.get_type().element_type == ti.f64 else (ti.f32,)
+
+
+def _sincos_coefficients(dt) -> tuple:
+    """Coefficients of r^3, r^5, ... (sin) and of r^2, r^4, ... (cos) for ``dt``."""
+    return (_SIN_COEF, _COS_COEF) if dt == ti.f64 else (_SIN_COEF[:4], _COS_COEF[:5])
+
+
 @ti.func
-def axis_rotation(axis, angle):
-    """Rotation matrix of ``angle`` about the unit vector ``axis`` (Rodrigues)."""
-    c = ti.cos(angle)
-    s = ti.sin(angle)
-    t = 1 - c
-    x, y, z = axis[0], axis[1], axis[2]
-    return ti.Matrix([
-        [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
-        [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
-        [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
-    ])
+def _pair(z, coef: ti.template(), j: ti.template(), dt: ti.template()):
+    """coef[2j] + coef[2j+1] z, as far as coef reaches (0 past its end)."""
+    v = z * 0
+    if ti.static(2 * j + 1 < len(coef)):
+        v = dt(coef[2 * j]) + dt(coef[2 * j + 1]) * z
+    elif ti.static(2 * j < len(coef)):
+        v += dt(coef[2 * j])
+    return v
+
+
+@ti.func
+def _poly(z, coef: ti.template(), dt: ti.template()):
+    """sum_j coef[j] z^j for up to 8 coefficients.
+
+    The long float64 polynomials use Estrin's scheme, a tree of depth 3 instead
+    of Horner's chain of 7 dependent multiply-adds; the short float32 ones keep
+    Horner's. Each measured faster for its dtype (the compiler packs a float32
+    tree into vector lanes and loses more in shuffles than it gains).
+    """
+    ti.static_assert(len(coef) <= 8)
+    v = z * 0
+    if ti.static(len(coef) > 5):
+        z2 = z * z
+        v = (_pair(z, coef, 0, dt) + _pair(z, coef, 1, dt) * z2
+             + (_pair(z, coef, 2, dt) + _pair(z, coef, 3, dt) * z2) * (z2 * z2))
+    else:
+        v += dt(coef[-1])
+        for t in ti.static(range(len(coef) - 2, -1, -1)):
+            v = v * z + dt(coef[t])
+    return v
+
+
+@ti.func
+def sincos(x, dt: ti.template()):
+    """(sin x, cos x) in ``dt`` (ti.f32 or ti.f64) without libm or branches.
+
+    Error: the dtype's rounding plus about |x| eps/2 from the reduction
+    (float64: 2e-16 at |x| = pi; float32: 4e-8 per quadrant); |x| < 2^30.
+    """
+    sin_coef, cos_coef = ti.static(_sincos_coefficients(dt))
+    k = ti.round(x * dt(2 / math.pi))
+    n = ti.cast(k, ti.i32)
+    r = x - k * dt(math.pi / 2)
+    r2 = r * r
+    s = r + r * r2 * _poly(r2, sin_coef, dt)
+    c = 1 + r2 * _poly(r2, cos_coef, dt)
+    # Quadrant n mod 4: (s, c), (c, -s), (-s, -c), (-c, s).
+    swap = (n & 1) != 0
+    sin_x = ti.select(swap, c, s)
+    cos_x = ti.select(swap, s, c)
+    sin_x = ti.select((n & 2) != 0, -sin_x, sin_x)
+    cos_x = ti.select(((n + 1) & 2) != 0, -cos_x, cos_x)
+    return sin_x, cos_x
+
+
+@ti.func
+def _pick(cond, a, b):
+    """``a`` where ``cond`` else ``b``, elementwise over two 4-vectors, without a branch."""
+    return ti.Vector([ti.select(cond, a[j], b[j]) for j in ti.static(range(4))])
 
 
 @ti.func
 def matrix_to_quat(R):
-    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (Shepperd's method)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    q = ti.Vector([tr * 0, tr * 0, tr * 0, tr * 0])
-    if tr > 0:
-        s = ti.sqrt(tr + 1) * 2
-        q = ti.Vector([s / 4, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = ti.sqrt(1 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = ti.Vector([(R[2, 1] - R[1, 2]) / s, s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = ti.sqrt(1 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = ti.Vector([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = ti.sqrt(1 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = ti.Vector([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4])
-    if q[0] < 0:
-        q = -q
-    return q / q.norm()
+    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix, without branches.
+
+    Row j of 4 q q^T, read off the matrix, is 4 q_j q: the row with the largest
+    diagonal entry (Shepperd's pivot) normalized is q up to sign. Selects instead
+    of branches: random poses mispredict a branch on the pivot about half the time.
+    """
+    one = R[0, 0] * 0 + 1
+    d21, d02, d10 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    s01, s02, s12 = R[0, 1] + R[1, 0], R[0, 2] + R[2, 0], R[1, 2] + R[2, 1]
+    t0 = one + R[0, 0] + R[1, 1] + R[2, 2]
+    t1 = one + R[0, 0] - R[1, 1] - R[2, 2]
+    t2 = one - R[0, 0] + R[1, 1] - R[2, 2]
+    t3 = one - R[0, 0] - R[1, 1] + R[2, 2]
+    a = _pick(t0 >= t1, ti.Vector([t0, d21, d02, d10]), ti.Vector([d21, t1, s01, s02]))
+    ta = ti.max(t0, t1)
+    b = _pick(t2 >= t3, ti.Vector([d02, s01, t2, s12]), ti.Vector([d10, s02, s12, t3]))
+    tb = ti.max(t2, t3)
+    v = _pick(ta >= tb, a, b)
+    return v * (ti.select(v[0] < 0, -one, one) / v.norm())
+
+
+@ti.func
+def _load_mat(arr: ti.template(), row, col):
+    """3x3 matrix stored row-major from column ``col`` of ``arr[row]``."""
+    return ti.Matrix([[arr[row, col + 3 * r + c] for c in ti.static(range(3))]
+                      for r in ti.static(range(3))])
 
 
 @ti.func
 def _load_rt(arr: ti.template(), row, col):
     """Rotation (row-major 9) and translation (3) stored from column ``col`` of ``arr[row]``."""
-    R = ti.Matrix([
-        [arr[row, col + 0], arr[row, col + 1], arr[row, col + 2]],
-        [arr[row, col + 3], arr[row, col + 4], arr[row, col + 5]],
-        [arr[row, col + 6], arr[row, col + 7], arr[row, col + 8]],
-    ])
-    p = ti.Vector([arr[row, col + 9], arr[row, col + 10], arr[row, col + 11]])
-    return R, p
+    return _load_mat(arr, row, col), ti.Vector([arr[row, col + 9 + r] for r in ti.static(range(3))])
 
 
 @ti.func
 def _load_slot(scratch: ti.template(), i, slot):
-    R = ti.Matrix([
-        [scratch[i, slot, 0], scratch[i, slot, 1], scratch[i, slot, 2]],
-        [scratch[i, slot, 3], scratch[i, slot, 4], scratch[i, slot, 5]],
-        [scratch[i, slot, 6], scratch[i, slot, 7], scratch[i, slot, 8]],
-    ])
-    p = ti.Vector([scratch[i, slot, 9], scratch[i, slot, 10], scratch[i, slot, 11]])
-    return R, p
+    """Frame (axis-frame rotation, position) stored in ``scratch[i, slot]``."""
+    F = ti.Matrix([[scratch[i, slot, 3 * r + c] for c in ti.static(range(3))]
+                   for r in ti.static(range(3))])
+    return F, ti.Vector([scratch[i, slot, 9 + r] for r in ti.static(range(3))])
+
+
+@ti.func
+def _turn_z(A, s, c):
+    """A Rz, Rz the rotation about z with sine ``s`` and cosine ``c``: mixes A's first two columns."""
+    return ti.Matrix([[c * A[r, 0] + s * A[r, 1], c * A[r, 1] - s * A[r, 0], A[r, 2]]
+                      for r in ti.static(range(3))])
+
+
+@ti.func
+def _joint_value(i, k, q: ti.template(), node_int: ti.template(), node_float: ti.template()):
+    """Joint value of node ``k`` for sample ``i`` [rad or m]."""
+    value = node_float[k, F_OFFSET]
+    qidx = node_int[k, I_QIDX]
+    if qidx >= 0:
+        value += node_float[k, F_MULT] * q[i, qidx]
+    return value
 
 
 @ti.func
@@ -129,19 +289,13 @@ def sample_fk(i, q: ti.template(), node_int: ti.template(), node_float: ti.templ
     ``jac[i, e, 0:6, :]`` (linear rows first, base frame). Shared by the FK and
     refinement kernels so both see one definition of the robot.
     """
+    dt = ti.static(_real_type(q))[0]
     n_nodes = node_int.shape[0]
     n_ee = ee_node.shape[0]
     zero = q[i, 0] * 0
     one = zero + 1
-    R = ti.Matrix([[one, zero, zero], [zero, one, zero], [zero, zero, one]])
+    F = ti.Matrix([[one, zero, zero], [zero, one, zero], [zero, zero, one]])
     p = ti.Vector([zero, zero, zero])
-    if ti.static(with_jac):
-        # Nested ranges, not ti.ndrange: a serial ndrange splits its flat index
-        # with integer divisions, which doubled the cost of the Jacobian.
-        for e in range(n_ee):
-            for r in range(6):
-                for c in range(jac.shape[3]):
-                    jac[i, e, r, c] = zero
     for e in range(n_ee):
         if ee_node[e] == -1:
             Rt, pt = _load_rt(ee_tip, e, 0)
@@ -150,49 +304,69 @@ def sample_fk(i, q: ti.template(), node_int: ti.template(), node_float: ti.templ
                 pose[i, e, r] = pt[r]
             for r in ti.static(range(4)):
                 pose[i, e, 3 + r] = qt[r]
+    # The sine and cosine of the next node's angle are computed one node
+    # ahead: they do not depend on the frame, so the CPU overlaps their long
+    # dependency chain with this node's matrix products.
+    value_next = _joint_value(i, 0, q, node_int, node_float)
+    s_next, c_next = sincos(value_next, dt)
     for k in range(n_nodes):
+        value, s, c = value_next, s_next, c_next
+        if k + 1 < n_nodes:
+            value_next = _joint_value(i, k + 1, q, node_int, node_float)
+            s_next, c_next = sincos(value_next, dt)
         slot_in = node_int[k, I_SLOT_IN]
         if slot_in == SLOT_BASE:
-            R = ti.Matrix([[one, zero, zero], [zero, one, zero], [zero, zero, one]])
+            F = ti.Matrix([[one, zero, zero], [zero, one, zero], [zero, zero, one]])
             p = ti.Vector([zero, zero, zero])
         elif slot_in >= 0:
-            R, p = _load_slot(scratch, i, slot_in)
-        Ro, po = _load_rt(node_float, k, F_ROT)
-        p = p + R @ po
-        R = R @ Ro
-        axis = ti.Vector([node_float[k, F_AXIS], node_float[k, F_AXIS + 1], node_float[k, F_AXIS + 2]])
-        qidx = node_int[k, I_QIDX]
-        mult = node_float[k, F_MULT]
-        value = node_float[k, F_OFFSET]
-        if qidx >= 0:
-            value += mult * q[i, qidx]
-        w = R @ axis
-        if ti.static(with_jac):
-            if qidx >= 0:
-                # Angular columns collect sum(mult * w); linear columns collect
-                # -sum(mult * w x p_joint) now and get (angular x p_ee) added
-                # once the end effector is known, which also sums mimic joints.
-                wp = w.cross(p)
-                for e in range(n_ee):
-                    if node_int[k, I_ANC + e] != 0:
-                        for r in ti.static(range(3)):
-                            if node_int[k, I_TYPE] == REVOLUTE:
-                                jac[i, e, 3 + r, qidx] += mult * w[r]
-                                jac[i, e, r, qidx] -= mult * wp[r]
-                            else:
-                                jac[i, e, r, qidx] += mult * w[r]
-        if node_int[k, I_TYPE] == REVOLUTE:
-            R = R @ axis_rotation(axis, value)
+            F, p = _load_slot(scratch, i, slot_in)
+        G, t = _load_rt(node_float, k, F_STEP_ROT)
+        revolute = node_int[k, I_TYPE] == REVOLUTE
+        p = p + F @ t
+        # F G Rz(angle): the joint turns the axis frame about its z axis. The
+        # same product in two orders: each measured faster for its dtype (the
+        # compiler vectorizes them differently).
+        if ti.static(dt == ti.f32):
+            F = F @ G
+            if revolute:
+                F = _turn_z(F, s, c)
         else:
+            if revolute:
+                G = _turn_z(G, s, c)
+            F = F @ G
+        w = ti.Vector([F[0, 2], F[1, 2], F[2, 2]])
+        if ti.static(with_jac):
+            qidx = node_int[k, I_QIDX]
+            if qidx >= 0:
+                # A column's angular rows get sum(mult w) and its linear rows
+                # sum(-mult w x p_joint) here; (angular x p_ee) is added once
+                # the end effector is known, which also covers mimic joints.
+                mult = node_float[k, F_MULT]
+                ang = ti.select(revolute, mult, zero) * w
+                lin = mult * ti.select(revolute, -w.cross(p), w)
+                for e in range(n_ee):
+                    mode = node_int[k, I_ANC + n_ee + e]
+                    if mode == JAC_SET or mode == JAC_ZERO:
+                        keep = ti.select(mode == JAC_SET, one, zero)
+                        for r in ti.static(range(3)):
+                            jac[i, e, r, qidx] = keep * lin[r]
+                            jac[i, e, 3 + r, qidx] = keep * ang[r]
+                    elif mode == JAC_ADD:
+                        for r in ti.static(range(3)):
+                            jac[i, e, r, qidx] += lin[r]
+                            jac[i, e, 3 + r, qidx] += ang[r]
+        if not revolute:
             p = p + w * value
         slot_out = node_int[k, I_SLOT_OUT]
         if slot_out >= 0:
-            for r, c in ti.static(ti.ndrange(3, 3)):
-                scratch[i, slot_out, 3 * r + c] = R[r, c]
+            for r, cc in ti.static(ti.ndrange(3, 3)):
+                scratch[i, slot_out, 3 * r + cc] = F[r, cc]
             for r in ti.static(range(3)):
                 scratch[i, slot_out, 9 + r] = p[r]
         for e in range(n_ee):
             if ee_node[e] == k:
+                # The link frame is F U^T, U the node's axis frame.
+                R = F @ _load_mat(node_float, k, F_AXIS_FRAME).transpose()
                 Rt, pt = _load_rt(ee_tip, e, 0)
                 pe = p + R @ pt
                 qe = matrix_to_quat(R @ Rt)

@@ -16,8 +16,8 @@ Array layouts (float32 unless said). Every layer's outputs are padded to a
 multiple of 16 units (zero weights, zero constants: padded units stay 0);
 P is the sum of the padded output widths.
 
-- ``meta`` (L, 5) int32 per layer: d_in, d_out, padded d_out, the layer's
-  first row in ``weights`` and its first column in the constants.
+- ``meta`` (L, 5) int32 per layer: d_in, d_out, d_out padded to 16, the
+  layer's first row in ``weights`` and its first column in the constants.
 - ``weights`` (rows, 16): W_l in blocks of 16 output units, row
   ``first + blk * d_in + i`` holding W_l[16 blk : 16 blk + 16, i], so the 16
   weights that one input feeds are one contiguous vector.
@@ -81,10 +81,10 @@ OB = 16
 # Elementwise work and the register block run on vectors of at most this
 # many samples, so unrolled code (and compile time) stays bounded.
 LANES = 16
-# Time per sample of a tile size relative to tile 16 (fused kernel, one CPU
-# thread, width 512, RK4; bench/sample.py --tiles): small tiles waste no work
-# on padding but reuse each weight less.
-TILE_COST = {1: 5.3, 2: 2.85, 4: 1.83, 8: 1.34, 16: 1.0}
+# Time per sample of a tile size relative to tile 16 (fused kernel, width 512,
+# RK4, every tile full; bench/sample.py --tiles, docs/sampling.md): small tiles
+# waste no work on padding but reuse each weight less.
+TILE_COST = {1: 4.6, 2: 2.8, 4: 1.75, 8: 1.43, 16: 1.0}
 
 
 class FlatNet(NamedTuple):
@@ -314,7 +314,8 @@ def _fused_kernel(tile: int, act: int, block_dim: int):
                                     bias = consts[C_BIAS, o]
                                     r = (dst + blk * OB + b) * per_row
                                     for m in range(per_row):
-                                        y = squash(scratch[wk, r + m] + bias, scratch[wk, (r_gc + o) * per_row + m] + gt,
+                                        y = squash(scratch[wk, r + m] + bias,
+                                                   scratch[wk, (r_gc + o) * per_row + m] + gt,
                                                    scratch[wk, (r_sc + o) * per_row + m] + st)
                                         if hidden:
                                             y = activated(y, act)
@@ -415,11 +416,19 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, method: str, 
         raise ValueError(f"tile must divide {LANES} or be a multiple of it, got {tile}")
     if n == 0:
         return
-    if scratch is None:
-        scratch = np.empty(scratch_shape(net, n, tile), dtype=np.float32)
-    kernel = _fused_kernel(tile, ACTIVATIONS[net.activation], 1 if ensure_init() == "cpu" else 32)
+    on_cpu = ensure_init() == "cpu"
+    lanes = min(tile, LANES)
+    shape = scratch_shape(net, n, tile)
+    if scratch is None and not on_cpu:
+        # In device memory: a host array would cross the bus both ways on every call.
+        view = ti.Vector.ndarray(lanes, ti.f32, (shape[0], shape[1] * (tile // lanes)))
+    else:
+        if scratch is None:
+            scratch = np.empty(shape, dtype=np.float32)
+        view = scratch.reshape(scratch.shape[0], -1, lanes)
+    kernel = _fused_kernel(tile, ACTIVATIONS[net.activation], 1 if on_cpu else 32)
     iota_at = net.meta.size
-    kernel(state, ints, consts, net.weights, scratch.reshape(scratch.shape[0], -1, min(tile, LANES)),
+    kernel(state, ints, consts, net.weights, view,
            net.n_layers, stages, int(steps), net.width, iota_at, iota_at + int(net.meta[:, M_DIN].max()))
 
 

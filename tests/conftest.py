@@ -47,3 +47,17 @@ def assert_one_line_error(code, stderr, *needles):
     assert lines[0].startswith("error: "), stderr
     for needle in needles:
         assert needle in lines[0], (needle, lines[0])
+
+
+@pytest.fixture(scope="session")
+def panda_model():
+    """The built-in Panda model (robots/panda.tinode)."""
+    import tinode
+    return tinode.load_model("panda")
+
+
+@pytest.fixture(scope="session")
+def tocabi_model():
+    """The built-in TOCABI dual-arm model (robots/tocabi.tinode)."""
+    import tinode
+    return tinode.load_model("tocabi")

@@ -82,6 +82,21 @@ def test_jacobian_matches_finite_differences(name, ee, rng):
     np.testing.assert_allclose(J, finite_difference_jacobian(robot, q), atol=1e-6)
 
 
+@pytest.mark.parametrize("name", ["panda", "tocabi"])
+def test_float64_fk_and_jacobian_at_rounding_level(name, rng):
+    """float64 stays float64-accurate: the refinement converges to 0.1 mm on these numbers."""
+    import torch
+    from refine_reference import fk_jacobian
+
+    robot = tinode.load_robot(name)
+    q = robot.sample(200, rng)
+    poses, J = robot.fk_jacobian(q)
+    ref = yourdfpy_fk(BUILTIN / f"{name}.urdf", robot.joint_names, robot.ee_links, robot.base, q)
+    np.testing.assert_allclose(pose_matrices(poses), ref, rtol=0, atol=1e-12)
+    _, _, J_ref = fk_jacobian(robot.chain, torch.as_tensor(q))
+    np.testing.assert_allclose(J, J_ref.numpy(), rtol=0, atol=1e-12)
+
+
 def test_float32_matches_float64(rng):
     robot = tinode.load_robot("tocabi")
     q = robot.sample(500, rng)

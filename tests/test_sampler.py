@@ -19,6 +19,7 @@ from tinode.flow import sample as torch_sample
 from tinode.kernels import odeint as kode
 from tinode.kernels.runtime import ensure_init
 from tinode.network import Dynamics, NetworkConfig
+from tinode import sampler as sampler_module
 from tinode.sampler import Sampler
 
 TAICHI = ("taichi-fused", "taichi-split")
@@ -116,19 +117,34 @@ def test_repeats_share_condition_rows(backend):
     assert float((sampler.sample(cond, z0, 2, "rk4", repeats=counts) - ref).abs().max()) < TOL
 
 
-def test_auto_follows_the_rule_and_matches_torch():
+@pytest.mark.parametrize("backend", TAICHI)
+def test_large_batches_run_in_chunks(backend, monkeypatch):
+    # Chunks of 7 samples: boundaries inside and between the targets' runs of samples.
+    monkeypatch.setattr(sampler_module, "CHUNK", 7)
     net = make_net(40)
-    sampler = Sampler(net)
-    expected = "taichi-fused" if ensure_init() != "cpu" else None
-    for n in (1, 100, 5000):
-        chosen = sampler.choose(n)
-        assert chosen in ("torch", "taichi-fused", "taichi-split")
-        if expected:
-            assert chosen == expected
-    assert sampler.choose(1) == "taichi-fused"
+    cond, z0 = inputs(net, 30, rows=6)
+    counts = torch.tensor([4, 9, 1, 0, 11, 5])
+    ref = reference(net, cond.repeat_interleave(counts, 0), z0, 2, "rk4")
+    out = Sampler(net, backend).sample(cond, z0, 2, "rk4", repeats=counts)
+    assert float((out - ref).abs().max()) < TOL
+    full = cond.repeat_interleave(counts, 0)
+    assert float((Sampler(net, backend).sample(full, z0, 2, "rk4") - ref).abs().max()) < TOL
+
+
+def test_auto_follows_the_rule_and_matches_torch():
+    on_cpu = ensure_init() == "cpu"
+    # Width 40 follows the 256 entry of AUTO_CPU, 600 the 1024 one.
+    for width, small, largest_small in ((40, "taichi-fused", 10_000), (512, "taichi-fused", 1_000),
+                                        (600, "torch", 100)):
+        sampler = Sampler(make_net(width, depth=1))
+        for n in (1, 2, 100, 101, 1000, 1001, 10_000, 10_001):
+            expected = small if n <= largest_small else "taichi-split"
+            assert sampler.choose(n) == (expected if on_cpu else "taichi-fused")
+    assert Sampler(make_net(40), "taichi-split").choose(1) == "taichi-split"
+    net = make_net(40)
     cond, z0 = inputs(net, 10)
     ref = reference(net, cond, z0, 2, "rk4")
-    assert float((sampler.sample(cond, z0, 2, "rk4") - ref).abs().max()) < TOL
+    assert float((Sampler(net).sample(cond, z0, 2, "rk4") - ref).abs().max()) < TOL
 
 
 def test_non_contiguous_inputs():

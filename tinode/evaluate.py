@@ -57,10 +57,11 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     poses = robot.fk(robot.sample(targets, rng))
     counts = np.full(targets, samples)
 
-    solver.sample_raw(poses[:2], np.full(2, 2), latent_std, rng)  # compile outside the timings
+    integrator = solver.integrator(refine=False)
+    solver.sample_raw(poses[:2], np.full(2, 2), latent_std, rng, integrator)  # compile outside the timings
     say(f"raw sampling {targets} x {samples}")
     t0 = time.perf_counter()
-    raw = solver.sample_raw(poses, counts, latent_std, rng)
+    raw = solver.sample_raw(poses, counts, latent_std, rng, integrator)
     raw_s = time.perf_counter() - t0
     pos, rot, _ = solver.errors(raw.reshape(targets, samples, -1), poses[:, None], tol_pos_mm, tol_rot_deg)
 
@@ -86,8 +87,8 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     return {
         "model": str(model.path), "robot": robot.name, "joints": robot.dof, "ee_links": list(robot.ee_links),
         "parameters": model.n_parameters, "width": model.config.width, "depth": model.config.depth,
-        "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std, "steps": solver.steps,
-                     "method": solver.method, "seed": seed, "backend": solver.sampler.choose(len(raw)),
+        "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std, "steps": integrator[1],
+                     "method": integrator[0], "solve_integrator": list(solver.integrator(True, 1)), "seed": seed, "backend": solver.sampler.choose(len(raw)),
                      "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters},
         "raw": {"position_mm": error_summary(pos), "rotation_deg": error_summary(rot),
                 "rotation_half_angle_deg": error_summary(rot / 2),

@@ -45,6 +45,7 @@ def diversity(joints, mask=None) -> float:
         pair = mm[:, :, None] & mm[:, None, :] & ~np.eye(n, dtype=bool)
         counts = pair.sum(axis=(1, 2))
         good = counts > 0
-        means.append((d * pair).sum(axis=(1, 2))[good] / counts[good])
+        # where(), not d * pair: an uncounted NaN answer (a solver that found nothing) must not spread.
+        means.append(np.where(pair, d, 0.0).sum(axis=(1, 2))[good] / counts[good])
     means = np.concatenate(means)
     return float(means.mean()) if means.size else float("nan")

@@ -62,7 +62,7 @@ class PathResult:
         pos_err_mm, rot_err_deg: (N,) its errors per waypoint (worst over end effectors).
         accepted: (A, N, dof) every accepted trajectory, the chosen one first.
         accepted_errors: (A, N) position and (A, N) rotation errors of those, as a pair.
-        candidates: K.
+        candidates: candidate trajectories tried, all rounds together.
         rejected_error: candidates with a waypoint missing the tolerances.
         rejected_step: candidates with a step over ``max_step``.
         rejected_both: candidates counted in both of the above.
@@ -85,51 +85,40 @@ class PathResult:
     timings: dict = field(default_factory=dict)
 
 
-def plan_path(solver, spec: PathSpec, candidates: int = 32, max_step: float = 0.1, refine: bool = True,
+def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
               latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
-              tol_rot_deg: float = 0.1, max_iters: int = 30) -> PathResult:
+              tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4) -> PathResult:
     """Joint trajectories through every waypoint of ``spec``.
 
     Args:
         solver: an :class:`tinode.solver.IKSolver`.
         spec: waypoint targets (N, n_ee, 7) and whether the path is closed.
-        candidates: K latents, one candidate trajectory each.
+        candidates: K latents per round, one candidate trajectory each.
         max_step: the continuity limit per joint between waypoints [rad, m].
         refine: refine each waypoint from its raw solution (else keep the raw output).
         latent_std, seed: latent spread and seed.
         tol_pos_mm, tol_rot_deg: what every waypoint must meet.
         max_iters: refinement iterations per waypoint.
+        rounds: while no candidate has passed, draw K fresh latents, this many times at most.
     """
-    if candidates < 1:
-        raise TinodeError(f"candidates must be at least 1, got {candidates}")
+    if candidates < 1 or rounds < 1:
+        raise TinodeError(f"candidates and rounds must be at least 1, got {candidates} and {rounds}")
     if not max_step > 0:
         raise TinodeError(f"max step must be positive, got {max_step}")
     t0 = time.perf_counter()
     robot = solver.robot
     if spec.targets.shape[1] != robot.n_ee:
         raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
-    n_way, dof = spec.waypoints, robot.dof
     rng = np.random.default_rng(seed)
-    z = rng.standard_normal((candidates, dof), dtype=np.float32) * np.float32(latent_std)
-    # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
-    # once for its K candidates; trajectories are then read candidate-major.
-    ts = time.perf_counter()
-    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), repeats=candidates)
-    timings = {"sample": time.perf_counter() - ts, "refine": 0.0}
-    raw = raw.reshape(n_way, candidates, dof).transpose(1, 0, 2).reshape(-1, dof)
-    targets = np.tile(spec.targets, (candidates, 1, 1))
-    raw_traj = raw.reshape(candidates, n_way, dof)
-    raw_continuous = int(is_continuous(raw_traj, max_step, spec.closed).sum())
-    q = raw
-    if refine:
-        ts = time.perf_counter()
-        q = _refine.refine(robot.chain, raw, targets, robot.lower, robot.upper, tol_pos=tol_pos_mm / 1000,
-                           tol_rot=math.radians(tol_rot_deg), max_iters=max_iters).q
-        timings["refine"] = time.perf_counter() - ts
-    traj = q.reshape(candidates, n_way, dof)
-    pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg)
-    exact = ok.all(axis=1)
-    smooth = is_continuous(traj, max_step, spec.closed)
+    timings = {"sample": 0.0, "refine": 0.0}
+    parts = []
+    for _ in range(rounds):
+        parts.append(_candidates(solver, spec, candidates, max_step, refine, latent_std, rng, tol_pos_mm,
+                                 tol_rot_deg, max_iters, timings))
+        if parts[-1]["accepted"].any():
+            break
+    traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
+                                                 ("traj", "pos", "rot", "exact", "smooth", "raw_smooth"))
     accepted = np.flatnonzero(exact & smooth)
     accepted = accepted[np.argsort(joint_motion(traj[accepted], spec.closed), kind="stable")]
     timings["total"] = time.perf_counter() - t0
@@ -139,7 +128,32 @@ def plan_path(solver, spec: PathSpec, candidates: int = 32, max_step: float = 0.
         pos_err_mm=None if best is None else pos[best],
         rot_err_deg=None if best is None else rot[best],
         accepted=traj[accepted], accepted_errors=(pos[accepted], rot[accepted]),
-        candidates=candidates, rejected_error=int((~exact).sum()), rejected_step=int((~smooth).sum()),
-        rejected_both=int((~exact & ~smooth).sum()), raw_continuous=raw_continuous,
+        candidates=len(traj), rejected_error=int((~exact).sum()), rejected_step=int((~smooth).sum()),
+        rejected_both=int((~exact & ~smooth).sum()), raw_continuous=int(raw_smooth.sum()),
         largest_step=float("nan") if best is None else float(largest_step(traj[best], spec.closed)),
         timings=timings)
+
+
+def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, tol_rot_deg, max_iters,
+                timings) -> dict:
+    """One round: K latents through every waypoint, refined and judged. Adds to ``timings``."""
+    robot = solver.robot
+    n_way, dof = spec.waypoints, robot.dof
+    z = rng.standard_normal((k, dof), dtype=np.float32) * np.float32(latent_std)
+    # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
+    # once for its K candidates; trajectories are then read candidate-major.
+    ts = time.perf_counter()
+    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k)
+    timings["sample"] += time.perf_counter() - ts
+    raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2).reshape(-1, dof)
+    q = raw
+    if refine:
+        ts = time.perf_counter()
+        q = _refine.refine(robot.chain, raw, np.tile(spec.targets, (k, 1, 1)), robot.lower, robot.upper,
+                           tol_pos=tol_pos_mm / 1000, tol_rot=math.radians(tol_rot_deg), max_iters=max_iters).q
+        timings["refine"] += time.perf_counter() - ts
+    traj = q.reshape(k, n_way, dof)
+    pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg)
+    exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
+    return {"traj": traj, "pos": pos, "rot": rot, "exact": exact, "smooth": smooth, "accepted": exact & smooth,
+            "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed)}

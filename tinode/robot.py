@@ -319,7 +319,7 @@ def _compile(paths, qidx, leader, where) -> _fk.Chain:
     slot = {n: s for s, n in enumerate(needs_slot)}
 
     n_ee = len(paths)
-    node_int = np.zeros((len(ordered), _fk.I_ANC + n_ee), dtype=np.int32)
+    node_int = np.zeros((len(ordered), _fk.I_ANC + 2 * n_ee), dtype=np.int32)
     node_float = np.zeros((len(ordered), _fk.NODE_FLOAT_COLS))
     for k, n in enumerate(ordered):
         v = nodes[n]
@@ -340,14 +340,13 @@ def _compile(paths, qidx, leader, where) -> _fk.Chain:
         node_int[k, _fk.I_QIDX] = qidx.get(lead.name, -1)
         node_int[k, _fk.I_SLOT_IN] = slot_in
         node_int[k, _fk.I_SLOT_OUT] = slot.get(n, -1)
-        node_float[k, _fk.F_AXIS:_fk.F_AXIS + 3] = axis / norm
-        node_float[k, _fk.F_ROT:_fk.F_POS + 3] = _rt_row(v["origin"])
-        node_float[k, _fk.F_MULT] = mult
-        node_float[k, _fk.F_OFFSET] = offset
+        node_float[k] = _fk.node_row(v["origin"], axis / norm, mult, offset,
+                                     None if parent is None else node_float[index[parent]])
     for e, path in enumerate(paths):
         for j in path:
             if j.name in index:
                 node_int[index[j.name], _fk.I_ANC + e] = 1
+    _fk.set_jacobian_modes(node_int)
     ee_node = np.array([-1 if p is None else index[p] for p, _ in ee_info], dtype=np.int32)
     ee_tip = np.stack([_rt_row(T) for _, T in ee_info])
     return _fk.Chain(node_int=node_int, node_float=node_float, ee_node=ee_node, ee_tip=ee_tip,

@@ -9,11 +9,13 @@ Backends:
 - ``taichi-fused``: one Taichi kernel integrates everything (kernels/odeint.py).
 - ``taichi-split``: torch does the matrix products, Taichi kernels the rest.
 - ``auto``: the fastest for the arch and batch by this project's benchmark
-  (docs/sampling.md, bench/sample.py): on a CPU the fused kernel below
-  :data:`FUSED_MAX_BATCH` samples (where its single launch and cache-resident
-  tiles beat torch's per-op overhead), torch above it (where MKL's fused
-  multiply-add matrix products beat Taichi's, which cannot use FMA); on a GPU
-  the fused kernel (not measured here: one launch instead of hundreds).
+  (docs/sampling.md, bench/sample.py). On a CPU, by width, :data:`AUTO_CPU`:
+  the fused kernel for small batches of narrow networks (one launch beats
+  hundreds of torch operations), torch for small batches of wide ones (its
+  matrix-vector products use every core; a fused tile uses one), and the
+  split kernel for large batches (MKL's fused multiply-add matrix products
+  beat the fused kernel's, which Taichi compiles without FMA). On a GPU: the
+  fused kernel (not measured here: one launch instead of hundreds).
 
 The Taichi backends read a snapshot of the weights taken when the sampler is
 made; make a new sampler after changing the network.
@@ -31,10 +33,19 @@ from .network import Dynamics
 
 BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
 
-# Largest batch (samples per call) for which "auto" picks the fused kernel on
-# a CPU, per hidden width (see docs/sampling.md); wider networks than listed use
-# the last entry.
-FUSED_MAX_BATCH = {256: 1000, 512: 1000, 1024: 1000}
+# Samples per Taichi call at most: Taichi indexes arrays with 32-bit integers,
+# and the constants alone hold (4 + 2 k) x P floats for k conditions.
+CHUNK = 1 << 16
+
+# "auto" on a CPU, by hidden width (a network uses the first entry at least as
+# wide, else the last): (largest batch, backend) pairs in order, the split
+# kernel beyond the last. From bench/sample.py's grid on 2 threads, the
+# backend fastest in most runs at each batch (docs/sampling.md).
+AUTO_CPU = {
+    256: ((10_000, "taichi-fused"),),
+    512: ((1_000, "taichi-fused"),),
+    1024: ((100, "torch"),),
+}
 
 
 class Sampler:
@@ -85,9 +96,9 @@ class Sampler:
             return self.backend
         if arch() != "cpu":
             return "taichi-fused"
-        widths = sorted(FUSED_MAX_BATCH)
+        widths = sorted(AUTO_CPU)
         width = next((w for w in widths if self.config.width <= w), widths[-1])
-        return "taichi-fused" if n <= FUSED_MAX_BATCH[width] else "torch"
+        return next((backend for largest, backend in AUTO_CPU[width] if n <= largest), "taichi-split")
 
     def constants(self, cond: torch.Tensor, method: str) -> torch.Tensor:
         """The kernels' (4 + 2k, P) constants of (k, cond_dim) conditions (kernels/odeint.py)."""
@@ -122,14 +133,25 @@ class Sampler:
             if backend == "torch":
                 full = cond if repeats is None else cond.index_select(0, rows.long())
                 return flow.sample(self.net, full, z0, steps, method)
-            # numpy views: Taichi takes them with less overhead per launch than tensors.
-            consts = self.constants(cond, method).numpy()
-            if backend == "taichi-fused":
-                state = z0.clone()
-                kode.integrate_fused(self.flat, consts, kode.fused_ints(self.flat, rows.numpy()), state.numpy(),
-                                     steps, method, tile)
-                return state
-            return self._split(consts, rows.numpy(), z0, steps, method)
+            if len(z0) <= CHUNK:
+                return self._taichi(backend, cond, z0, rows, steps, method, tile)
+            # Rows never decrease, so a chunk of samples uses one range of conditions.
+            parts = []
+            for a in range(0, len(z0), CHUNK):
+                r = rows[a:a + CHUNK]
+                lo, hi = int(r[0]), int(r[-1]) + 1
+                parts.append(self._taichi(backend, cond[lo:hi], z0[a:a + CHUNK], r - lo, steps, method, tile))
+            return torch.cat(parts)
+
+    def _taichi(self, backend, cond, z0, rows, steps, method, tile) -> torch.Tensor:
+        # numpy views: Taichi takes them with less overhead per launch than tensors.
+        consts = self.constants(cond, method).numpy()
+        if backend == "taichi-fused":
+            state = z0.clone()
+            kode.integrate_fused(self.flat, consts, kode.fused_ints(self.flat, rows.numpy()), state.numpy(),
+                                 steps, method, tile)
+            return state
+        return self._split(consts, rows.numpy(), z0, steps, method)
 
     def _split(self, consts, rows, z0, steps, method) -> torch.Tensor:
         state = torch.empty(3, *z0.shape)

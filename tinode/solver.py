@@ -24,8 +24,14 @@ from .kernels import refine as _refine
 from .pose import pose_errors
 from .sampler import Sampler
 
-DEFAULT_STEPS = 4
-DEFAULT_METHOD = "rk4"
+# The integrator each job needs (docs/sampling.md, "Integrator per job"): raw
+# output is only as good as the integration, so RK4 with 4 steps; a refined
+# seed only has to land in the right basin, and midpoint with 2 steps keeps
+# RK4-4's diversity at a quarter of the network evaluations; a single solution
+# per target needs no diversity, and Euler with 2 steps converges best per seed.
+RAW_INTEGRATOR = ("rk4", 4)
+DIVERSE_INTEGRATOR = ("midpoint", 2)
+SINGLE_INTEGRATOR = ("euler", 2)
 # Per-seed exact rate assumed before a model's own is known (DESIGN.md: ~80 %
 # for CNF seeds), and the floor that keeps round sizes finite on hard targets.
 DEFAULT_EXACT_RATE = 0.67
@@ -98,23 +104,33 @@ class IKSolver:
     Args:
         model: an IKModel (``tinode.load_model``).
         backend: sampler backend ('auto', 'torch', 'taichi-fused', 'taichi-split').
-        steps, method: fixed-step integration of the flow (default RK4, 4 steps:
-            docs/sampling.md shows more steps buy no accuracy).
+        steps, method: fixed-step integration of the flow; by default chosen per job
+            (see :meth:`integrator`).
     """
 
     def __init__(self, model, backend: str = "auto", steps: int | None = None, method: str | None = None):
         self.model = model
         self.robot = model.robot
         self.sampler = Sampler(model.network, backend=backend)
-        self.steps = int(steps or DEFAULT_STEPS)
-        self.method = method or DEFAULT_METHOD
+        self.steps = steps
+        self.method = method
 
-    def flow(self, targets: np.ndarray, z: np.ndarray, repeats=None) -> np.ndarray:
+    def integrator(self, refine: bool, n: int = 1) -> tuple[str, int]:
+        """(method, steps) for a job: the caller's choice, else RK4-4 for raw output,
+        midpoint-2 for several refined solutions per target, Euler-2 for one."""
+        if self.method or self.steps:
+            return self.method or RAW_INTEGRATOR[0], int(self.steps or RAW_INTEGRATOR[1])
+        if not refine:
+            return RAW_INTEGRATOR
+        return SINGLE_INTEGRATOR if n == 1 else DIVERSE_INTEGRATOR
+
+    def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None) -> np.ndarray:
         """Raw joints: latents pushed through the flow, clamped to the limits.
 
         Args:
             targets: (M, n_ee, 7) poses, one per latent; or (k, n_ee, 7) with ``repeats``.
             z: (M, dof) float32 latents (already scaled by the latent std).
+            integrator: (method, steps), e.g. from :meth:`integrator`.
             repeats: None, an int n (each target serves n consecutive latents) or a (k,)
                 array of counts; the conditioning of a shared target is computed once.
         Returns:
@@ -125,20 +141,20 @@ class IKSolver:
             repeats = torch.as_tensor(np.asarray(repeats, dtype=np.int64))
         with torch.inference_mode():
             x = self.sampler.sample(cond, torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32)),
-                                    steps=self.steps, method=self.method, repeats=repeats)
+                                    steps=integrator[1], method=integrator[0], repeats=repeats)
         q = self.robot.denormalize(x.double().numpy())
         return np.clip(q, self.robot.lower, self.robot.upper)
 
     def sample_raw(self, targets: np.ndarray, counts: np.ndarray, latent_std: float,
-                   rng: np.random.Generator) -> np.ndarray:
+                   rng: np.random.Generator, integrator: tuple[str, int]) -> np.ndarray:
         """Raw joints for ``counts[i]`` fresh latents per target (k, n_ee, 7): (sum(counts), dof), target-major."""
         z = rng.standard_normal((int(np.sum(counts)), self.robot.dof), dtype=np.float32) * np.float32(latent_std)
-        return self.flow(targets, z, repeats=counts)
+        return self.flow(targets, z, integrator, repeats=counts)
 
     def solve(self, targets, n: int = 1, latent_std: float = 1.0, refine: bool = True,
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
               max_iters: int = 30, seeds_per_solution: float | None = None,
-              retry_budget: int = 8) -> Solutions:
+              max_seeds: int | None = None) -> Solutions:
         """Solve IK for every target.
 
         Args:
@@ -152,7 +168,9 @@ class IKSolver:
             max_iters: refinement iterations per seed.
             seeds_per_solution: latents per wanted solution in the first round (default from
                 the model's measured exact rate, else 1.5).
-            retry_budget: at most ``retry_budget * n`` latents per target over all rounds.
+            max_seeds: latents per target over all rounds at most (default max(32, 4 n):
+                a hard target near the joint limits may need a few dozen seeds for one
+                exact solution, while an unreachable one should not cost hundreds).
         Returns:
             :class:`Solutions`.
         """
@@ -166,10 +184,11 @@ class IKSolver:
         rng = np.random.default_rng(seed)
         tol_pos, tol_rot = tol_pos_mm / 1000.0, math.radians(tol_rot_deg)
         timings = {"sample": 0.0, "refine": 0.0}
+        integrator = self.integrator(refine, n)
 
         if not refine:
             ts = time.perf_counter()
-            q = self.sample_raw(targets, np.full(k, n), latent_std, rng)
+            q = self.sample_raw(targets, np.full(k, n), latent_std, rng, integrator)
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
@@ -184,20 +203,22 @@ class IKSolver:
         rate = (1.0 / seeds_per_solution if seeds_per_solution
                 else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
         rate = min(max(rate, MIN_RATE), 1.0)
+        budget = max(32, 4 * n) if max_seeds is None else int(max_seeds)
         while True:
             deficit = n - found
-            budget_left = retry_budget * n - seeds
+            budget_left = budget - seeds
             active = (deficit > 0) & (budget_left > 0)
             if not active.any():
                 break
-            # Enough seeds that a target most likely finishes this round at the
-            # exact rate seen so far: the mean plus two binomial deviations.
-            want = np.ceil((deficit + 2 * np.sqrt(deficit * (1 - rate))) / rate).astype(np.int64)
+            # Enough seeds that most targets finish this round at the exact rate
+            # seen so far (the mean plus one binomial deviation: n = 1 at 80 %
+            # takes 2 seeds, 96 % finish); the rest retry with fresh latents.
+            want = np.ceil((deficit + np.sqrt(deficit * (1 - rate))) / rate).astype(np.int64)
             counts = np.where(active, np.minimum(want, budget_left), 0)
             idx = np.repeat(np.arange(k), counts)
 
             ts = time.perf_counter()
-            q0 = self.sample_raw(targets[active], counts[active], latent_std, rng)
+            q0 = self.sample_raw(targets[active], counts[active], latent_std, rng, integrator)
             timings["sample"] += time.perf_counter() - ts
             ts = time.perf_counter()
             res = _refine.refine(self.robot.chain, q0, targets[idx], self.robot.lower, self.robot.upper,

@@ -1,0 +1,441 @@
+"""Batched Panda IK: tinode against TRAC-IK, Klamp't, pytorch-kinematics and pinocchio, one run.
+
+Every solver gets the same targets (FK of seeded uniform configurations,
+``bench.alternatives.make_targets``) and is judged by the same independent
+check (``bench.alternatives.Checker``: yourdfpy FK, 0.1 mm, 0.1 deg full angle,
+joints within the URDF's limits). Sections:
+
+- ``rows``: one exact solution per target for every solver; tinode also with
+  100 per target (100k solutions; the yourdfpy check, ~0.4 ms a solution, runs
+  on a seeded random subset whose size is reported, beside tinode's own rate
+  over all of them). tinode's rows come per setting (``SETTINGS``: its
+  defaults, RK4 with 4 steps; Euler with 2; Euler with 2 and one seed per
+  wanted solution in the first round).
+- ``raw``: tinode without refinement (one raw solution per target) per sampler
+  backend and integrator, with the raw error percentiles from the check.
+- ``diversity``: mean pairwise joint distance among the exact solutions of a
+  target (``tinode.metrics.diversity``): tinode n=100 on every target; tinode
+  and each alternative with 10 attempts per target (each alternative from 10
+  random starts, the only way they give several) on the first 100 targets.
+- ``budget``: exact rate against wall time: tinode with fewer seeds and
+  iterations per target (per integrator), TRAC-IK with shorter timeouts.
+
+tinode's times exclude the first call of each setting (Taichi compiles or
+loads its kernels there); that call's time is reported apart as
+``first_call_s`` (and ``compile_s``, its excess over the timed calls). tinode
+rows report the median of ``--repeats`` calls with the same seed (the same work
+each time; one call where the first took over ``LONG_CALL_S``); the
+alternatives run once.
+
+    python bench/solve.py [--quick] [--model NAME|FILE] [--targets K] [--per-target N]
+                          [--threads T] [--joints NPZ] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make `bench` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench import alternatives as alt  # noqa: E402
+from bench import common  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+# Until a built-in model ships, the checkpoints the lead's training runs rewrite.
+TRAINING_CHECKPOINTS = {"panda": REPO / "runs" / "panda-w512.tinode",
+                        "tocabi": REPO / "runs" / "tocabi-w512.tinode"}
+TARGETS, QUICK_TARGETS = 1000, 12
+PER_TARGET, QUICK_PER_TARGET = 100, 5
+CHECK_SUBSET, QUICK_CHECK_SUBSET = 5000, 40
+DIVERSITY_TARGETS, QUICK_DIVERSITY_TARGETS = 100, 6
+DIVERSITY_ATTEMPTS, QUICK_DIVERSITY_ATTEMPTS = 10, 3
+# tinode's refined rows, (integrator, steps, seeds per solution in the first round): the solver's
+# defaults (RK4, 4 steps, first round sized from an assumed exact rate), a cheap integrator (on a
+# CPU sampling dominates the time, and refinement makes up for a less accurate integration), and
+# that with one seed per wanted solution in the first round (failures are redrawn in later rounds).
+SETTINGS = [("rk4", 4, None), ("euler", 2, None), ("euler", 2, 1.0)]
+# Calls longer than this are timed once after the first call, not --repeats times.
+LONG_CALL_S = 5.0
+# (backend, method, steps) of the raw rows.
+RAW = [(b, m, s) for b in ("taichi-fused", "taichi-split", "torch")
+       for m, s in (("rk4", 4), ("rk4", 2), ("midpoint", 2), ("euler", 4))]
+QUICK_RAW = [("auto", "rk4", 4), ("auto", "euler", 2)]
+# tinode n=1 with a smaller budget: (first-round seeds per solution, retry budget, max iterations).
+# The default budget (auto, 8, 30) is the n=1 row itself.
+TINODE_BUDGETS = [(1.0, 1, 5), (1.0, 1, 10), (1.0, 1, 30), (1.0, 2, 30)]
+QUICK_TINODE_BUDGETS = [(1.0, 1, 10)]
+TRACIK_TIMEOUTS_MS = (0.5, 1.0, 2.0)
+QUICK_TRACIK_TIMEOUTS_MS = (1.0,)
+GOAL_N1_SPEEDUP, GOAL_N1_RATE = 10.0, 0.999
+GOAL_N100_S, GOAL_N100_RATE = 2.0, 0.99
+
+
+def resolve_model(name: str) -> tuple[str, str]:
+    """What ``--model NAME`` loads: (name or path, how it was chosen).
+
+    A built-in robot without a shipped model falls back to the lead's training
+    checkpoint for it (``runs/<robot>-w512.tinode``) when that exists.
+    """
+    from tinode import robots
+
+    spec = robots.builtin(name)
+    if spec is None:
+        return name, "file given with --model"
+    if spec.model_path is not None:
+        return name, f"built-in {name} model"
+    fallback = TRAINING_CHECKPOINTS.get(name)
+    if fallback is not None and fallback.is_file():
+        return str(fallback), (f"no built-in {name} model shipped yet: the training run's checkpoint "
+                               f"{fallback.relative_to(REPO)}")
+    return name, f"built-in {name} model"
+
+
+def describe_model(model, how: str) -> dict:
+    """JSON-ready facts of the model a benchmark used: file, size, training so far, raw accuracy."""
+    path = Path(model.path)
+    stat = path.stat()
+    raw = {f"std {r['std']}": {"pos_mm_median": r["pos_mm"]["median"], "rot_deg_median": r["rot_deg"]["median"]}
+           for r in model.metrics.get("raw", [])}
+    return {"source": how, "path": str(path), "robot": model.robot.name,
+            "file_mtime": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(stat.st_mtime)),
+            "width": model.config.width, "depth": model.config.depth, "activation": model.config.activation,
+            "parameters": model.n_parameters, "training_step": model.training.get("step"),
+            "training_elapsed_s": model.training.get("elapsed_s"), "raw_validation": raw}
+
+
+def model_line(info: dict) -> str:
+    """One line naming the model: source, size, training time, raw validation error."""
+    elapsed = info.get("training_elapsed_s")
+    trained = f"{elapsed / 60:.0f} min" if elapsed else "?"
+    err = "".join(f", raw median {v['pos_mm_median']:.1f} mm / {v['rot_deg_median']:.1f} deg at latent {k}"
+                  for k, v in info["raw_validation"].items())
+    return (f"model: {info['source']} ({info['path']}, written {info['file_mtime']}): width {info['width']} x "
+            f"{info['depth']}, {info['parameters']:,} parameters, step {info['training_step']}, "
+            f"trained {trained}{err}")
+
+
+def load(model_arg: str):
+    """(IKModel, its description) for ``--model``."""
+    from tinode import load_model
+
+    source, how = resolve_model(model_arg)
+    model = load_model(source)
+    return model, describe_model(model, how)
+
+
+def set_threads(threads: int | None) -> dict:
+    """Put torch on ``threads`` threads; returns the thread counts torch and Taichi use."""
+    import torch
+
+    from tinode.kernels import odeint as kode
+    from tinode.kernels.runtime import ensure_init
+
+    if threads:
+        torch.set_num_threads(threads)
+    ensure_init()
+    return {"torch": torch.get_num_threads(), "taichi_cpu": kode._cpu_threads(),
+            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}
+
+
+class Saved:
+    """The joints each row's check looked at, for ``--joints`` (an .npz the tests recheck)."""
+
+    def __init__(self, targets: np.ndarray):
+        self.arrays = {"targets": np.asarray(targets)}
+
+    def add(self, row_id: str, target_index: np.ndarray, joints: np.ndarray, exact: np.ndarray) -> None:
+        self.arrays[f"{row_id}/target_index"] = np.asarray(target_index, dtype=np.int64)
+        self.arrays[f"{row_id}/joints"] = np.asarray(joints, dtype=np.float64)
+        self.arrays[f"{row_id}/exact"] = np.asarray(exact, dtype=bool)
+
+    def write(self, path: Path) -> None:
+        write_npz(path, self.arrays)
+
+
+def write_npz(path: Path, arrays: dict) -> None:
+    """Write named arrays to a compressed .npz through a temporary file and a rename."""
+    from tinode.fileio import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+
+
+def check_subset(checker, targets, joints, size: int, rng, saved: Saved | None, row_id: str):
+    """Check (k, n, dof) answers, all of them or a random ``size`` of them.
+
+    Returns:
+        (Verdict over the checked (m, 1) answers, how many were checked, (m,) flat indices).
+    """
+    k, n, dof = joints.shape
+    flat = joints.reshape(k * n, dof)
+    idx = np.arange(k * n) if size >= k * n else np.sort(rng.choice(k * n, size, replace=False))
+    t_idx = idx // n
+    verdict = checker.check(targets[t_idx], flat[idx][:, None, :])
+    if saved is not None:
+        saved.add(row_id, t_idx, flat[idx], verdict.exact[:, 0])
+    return verdict, len(idx), idx
+
+
+def time_tinode(call, repeats: int):
+    """(first call's result, its seconds, median seconds of ``repeats`` further calls, all of them).
+
+    A first call longer than LONG_CALL_S is followed by one timed call only.
+    """
+    start = time.perf_counter()
+    res = call()
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(repeats if first <= LONG_CALL_S else min(repeats, 1)):
+        start = time.perf_counter()
+        res = call()
+        times.append(time.perf_counter() - start)
+    return res, first, (statistics.median(times) if times else first), times
+
+
+def tinode_row(solver, row_id: str, setting: str, targets, n: int, checker, check_size: int, rng,
+               repeats: int, saved: Saved | None, **solve_kw) -> tuple[dict, object]:
+    """Time ``solver.solve`` and check its answers; returns (row, Solutions)."""
+    res, first, wall, times = time_tinode(lambda: solver.solve(targets, n=n, **solve_kw), repeats)
+    verdict, checked, _ = check_subset(checker, targets, res.joints, check_size, rng, saved, row_id)
+    k = len(targets)
+    rate = verdict.exact_rate
+    row = {"id": row_id, "solver": "tinode", "setting": setting, "integrator": f"{solver.method}-{solver.steps}",
+           "targets": k, "per_target": n,
+           "solutions": k * n, "wall_s": wall, "times_s": times, "first_call_s": first,
+           "compile_s": max(first - wall, 0.0), "solutions_per_s": k * n / wall,
+           "exact_rate": rate, "checked": checked, "own_rate": res.exact_rate,
+           "exact_per_s": rate * k * n / wall, "targets_solved": res.targets_solved,
+           "seeds_per_target": float(res.seeds.mean()),
+           "phase_s": {key: float(v) for key, v in res.timings.items()}}
+    return row, res
+
+
+def alternative_row(adapter, row_id: str, setting: str, targets, n: int, seed: int, checker,
+                    saved: Saved | None) -> tuple[dict, object]:
+    """Run one alternative via ``bench.alternatives.evaluate``; returns (row, Verdict)."""
+    base, sols, verdict = alt.evaluate(adapter, targets, n, seed, checker)
+    k = len(targets)
+    if saved is not None:
+        saved.add(row_id, np.repeat(np.arange(k), n), sols.joints.reshape(k * n, -1), verdict.exact.ravel())
+    row = {"id": row_id, "solver": adapter.name, "version": adapter.version, "setting": setting,
+           "targets": k, "per_target": n, "solutions": k * n, "wall_s": sols.wall_s,
+           "solutions_per_s": k * n / sols.wall_s, "exact_rate": verdict.exact_rate, "checked": k * n,
+           "own_rate": base["claimed_rate"], "exact_per_s": base["exact_per_s"],
+           "targets_solved": base["targets_solved"], "options": base["options"]}
+    return row, (sols, verdict)
+
+
+def _setting(options: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in options.items())
+
+
+def measure(model, targets, args, saved: Saved | None) -> dict:
+    """Every section of the benchmark (see the module docstring)."""
+    from tinode.metrics import diversity, error_summary
+    from tinode.solver import IKSolver
+
+    robot = model.robot
+    checker = alt.Checker(robot)
+    rng = np.random.default_rng(args.seed + 100)
+    k, n_many = len(targets), args.per_target
+    quick = args.quick
+    reps = args.repeats
+    kw = {"latent_std": args.latent_std, "seed": args.seed}
+    rows, raw_rows, div_rows, budget_rows, skipped = [], [], [], [], []
+
+    solvers = {f"{m}-{n}": IKSolver(model, steps=n, method=m) for m, n, _ in SETTINGS}
+    for method, steps, spp in SETTINGS:
+        name = f"{method}-{steps}"
+        label = name + (f", seeds/solution {spp}" if spp else "")
+        tag = f"{method}{steps}-spp{spp or 'auto'}"
+        row1, _ = tinode_row(solvers[name], f"tinode-n1-{tag}", f"n=1, refined, {label}", targets, 1, checker,
+                             k, rng, reps, saved, seeds_per_solution=spp, **kw)
+        row_many, res_many = tinode_row(solvers[name], f"tinode-n{n_many}-{tag}", f"n={n_many}, refined, {label}",
+                                        targets, n_many, checker, args.check_subset, rng, reps, saved,
+                                        seeds_per_solution=spp, **kw)
+        row_many["diversity"] = diversity(res_many.joints, res_many.success)
+        rows += [row1, row_many]
+        budget_rows.append(row1)
+        div_rows.append({"solver": "tinode", "setting": label, "targets": k, "attempts": n_many,
+                         "mask": "exact (tinode's own check)", "diversity": row_many["diversity"],
+                         "exact_rate": row_many["own_rate"]})
+
+    adapters = []
+    for cls in alt.ADAPTERS:
+        reason = alt.unavailable_reason(cls)
+        if reason or args.no_alternatives:
+            skipped.append({"solver": cls.name, "reason": reason or "--no-alternatives"})
+            continue
+        adapter = cls(robot)
+        adapters.append(adapter)
+        row, _ = alternative_row(adapter, f"{adapter.name}-n1", _setting(adapter.options()), targets, 1,
+                                 args.seed + 1, checker, saved)
+        rows.append(row)
+
+    for backend, method, steps in (QUICK_RAW if quick else RAW):
+        raw_solver = IKSolver(model, backend=backend, steps=steps, method=method)
+        res, first, wall, _ = time_tinode(lambda: raw_solver.solve(targets, n=1, refine=False, **kw), reps)
+        row_id = f"raw-{backend}-{method}{steps}"
+        verdict, checked, _ = check_subset(checker, targets, res.joints, k, rng, saved, row_id)
+        pos, rot = error_summary(verdict.pos_mm), error_summary(verdict.rot_deg)
+        raw_rows.append({"id": row_id, "backend": backend, "used": raw_solver.sampler.choose(k),
+                         "method": method, "steps": steps, "latent_std": args.latent_std, "solutions": k,
+                         "wall_ms": wall * 1e3, "first_call_ms": first * 1e3, "solutions_per_s": k / wall,
+                         "sample_ms": res.timings["sample"] * 1e3,
+                         "pos_mm_median": pos["median"], "rot_deg_median": rot["median"],
+                         "pos_mm_p90": pos["p90"], "rot_deg_p90": rot["p90"],
+                         "exact_rate": verdict.exact_rate, "checked": checked, "pos_mm": pos, "rot_deg": rot})
+
+    kd = min(k, DIVERSITY_TARGETS if not quick else QUICK_DIVERSITY_TARGETS)
+    nd = DIVERSITY_ATTEMPTS if not quick else QUICK_DIVERSITY_ATTEMPTS
+    sub = targets[:kd]
+    for name, solver in solvers.items():
+        res = solver.solve(sub, n=nd, **kw)
+        row_id = f"diversity-tinode-{name}-n{nd}"
+        verdict, _, _ = check_subset(checker, sub, res.joints, kd * nd, rng, saved, row_id)
+        exact = verdict.exact[:, 0].reshape(kd, nd)
+        div_rows.append({"id": row_id, "solver": "tinode", "setting": name, "targets": kd, "attempts": nd,
+                         "mask": "exact (checked)", "diversity": diversity(res.joints, exact),
+                         "exact_rate": verdict.exact_rate})
+    for adapter in adapters:
+        row, (sols, verdict) = alternative_row(adapter, f"diversity-{adapter.name}-n{nd}", "random restarts",
+                                               sub, nd, args.seed + 2, checker, saved)
+        div_rows.append({"id": row["id"], "solver": adapter.name, "setting": "random restarts", "targets": kd,
+                         "attempts": nd, "mask": "exact (checked)",
+                         "diversity": diversity(sols.joints, verdict.exact), "exact_rate": verdict.exact_rate,
+                         "wall_s": sols.wall_s})
+
+    for name, solver in solvers.items():
+        for spp, budget, iters in (QUICK_TINODE_BUDGETS if quick else TINODE_BUDGETS):
+            setting = f"{name}, seeds/solution {spp}, retry budget {budget}, max iters {iters}"
+            row, _ = tinode_row(solver, f"budget-tinode-{name}-{spp}-{budget}-{iters}", setting, targets, 1,
+                                checker, k, rng, reps, saved, seeds_per_solution=spp, retry_budget=budget,
+                                max_iters=iters, **kw)
+            budget_rows.append(row)
+    if any(a.name == "trac-ik" for a in adapters):
+        for ms in (QUICK_TRACIK_TIMEOUTS_MS if quick else TRACIK_TIMEOUTS_MS):
+            adapter = alt.TracIK(robot, timeout_s=ms / 1e3)
+            row, _ = alternative_row(adapter, f"budget-trac-ik-{ms}ms", _setting(adapter.options()), targets,
+                                     1, args.seed + 1, checker, saved)
+            budget_rows.append(row)
+        budget_rows += [r for r in rows if r["solver"] == "trac-ik"]
+    return {"rows": rows, "raw": raw_rows, "diversity": div_rows, "budget": budget_rows, "skipped": skipped}
+
+
+def goals(rows: list[dict], n_many: int) -> list[dict]:
+    """The goals of issues 4 and 7, for every tinode integrator row of this run."""
+    alts = [r for r in rows if r["solver"] != "tinode"]
+    trac = next((r for r in alts if r["solver"] == "trac-ik"), None)
+    fastest = max(alts, key=lambda r: r["exact_per_s"] or 0) if alts else None
+    out = []
+    for r in rows:
+        if r["solver"] != "tinode":
+            continue
+        tag = r["setting"]
+        if r["per_target"] == 1:
+            if trac and trac["exact_per_s"]:
+                ratio = r["exact_per_s"] / trac["exact_per_s"]
+                out.append({"goal": f"{tag}: >= {GOAL_N1_SPEEDUP:g}x TRAC-IK's exact solutions/s",
+                            "measured": ratio, "met": ratio >= GOAL_N1_SPEEDUP})
+            if fastest and fastest["exact_per_s"]:
+                ratio = r["exact_per_s"] / fastest["exact_per_s"]
+                out.append({"goal": f"{tag}: >= {GOAL_N1_SPEEDUP:g}x the fastest alternative's exact solutions/s "
+                                    f"({fastest['solver']}) at an equal or higher exact rate",
+                            "measured": ratio,
+                            "met": ratio >= GOAL_N1_SPEEDUP and r["exact_rate"] >= fastest["exact_rate"]})
+            out.append({"goal": f"{tag}: >= {100 * GOAL_N1_RATE:g} % exact", "measured": r["exact_rate"],
+                        "met": r["exact_rate"] >= GOAL_N1_RATE})
+        elif r["per_target"] == n_many:
+            out.append({"goal": f"{tag}: under {GOAL_N100_S:g} s", "measured": r["wall_s"],
+                        "met": r["wall_s"] < GOAL_N100_S})
+            out.append({"goal": f"{tag}: >= {100 * GOAL_N100_RATE:g} % exact (checked subset)",
+                        "measured": r["exact_rate"], "met": r["exact_rate"] >= GOAL_N100_RATE})
+    return out
+
+
+MAIN_COLUMNS = ["solver", "setting", "targets", ("per_target", "per target"), ("wall_s", "wall s"),
+                ("first_call_s", "first call s"), ("solutions_per_s", "solutions/s"),
+                ("exact_rate", "exact (checked)"), ("checked", "checked on"), ("own_rate", "exact (own claim)"),
+                ("exact_per_s", "exact/s"), ("targets_solved", "targets all exact"), ("diversity", "diversity rad")]
+RAW_COLUMNS = ["backend", "used", "method", "steps", ("latent_std", "latent std"), ("wall_ms", "ms"),
+               ("first_call_ms", "first call ms"), ("solutions_per_s", "solutions/s"),
+               ("pos_mm_median", "median mm"), ("rot_deg_median", "median deg"), ("pos_mm_p90", "p90 mm"),
+               ("rot_deg_p90", "p90 deg"), ("exact_rate", "exact")]
+DIVERSITY_COLUMNS = ["solver", "setting", "targets", "attempts", "mask", ("exact_rate", "exact rate"),
+                     ("diversity", "mean pairwise distance rad")]
+BUDGET_COLUMNS = ["solver", "setting", ("wall_s", "wall s"), ("exact_rate", "exact (checked)"),
+                  ("seeds_per_target", "seeds/target"), ("exact_per_s", "exact/s")]
+
+
+def main(argv=None) -> int:
+    ap = common.parser(__doc__.splitlines()[0])
+    ap.add_argument("--model", default="panda",
+                    help="built-in robot name or .tinode file (default: the built-in panda model, or the "
+                         "training checkpoint runs/panda-w512.tinode until one ships)")
+    ap.add_argument("--targets", type=int, default=None, help=f"targets (default {TARGETS}, {QUICK_TARGETS} "
+                                                                "with --quick)")
+    ap.add_argument("--per-target", type=int, default=None,
+                    help=f"solutions per target of the many-solutions row (default {PER_TARGET})")
+    ap.add_argument("--check-subset", type=int, default=None,
+                    help=f"answers of the many-solutions row checked by yourdfpy (default {CHECK_SUBSET})")
+    ap.add_argument("--latent-std", type=float, default=1.0, help="tinode's latent std (default 1.0)")
+    ap.add_argument("--repeats", type=int, default=None, help="timed calls per tinode row (default 3, 1 quick)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1; 0 leaves torch's own)")
+    ap.add_argument("--seed", type=int, default=7, help="target seed; latents and starts derive from it")
+    ap.add_argument("--joints", type=Path, default=None,
+                    help="write the checked joints to this .npz (default beside the JSON with --quick)")
+    ap.add_argument("--no-alternatives", action="store_true", help="tinode rows only")
+    args = ap.parse_args(argv)
+    q = args.quick
+    args.targets = args.targets or (QUICK_TARGETS if q else TARGETS)
+    args.per_target = args.per_target or (QUICK_PER_TARGET if q else PER_TARGET)
+    args.check_subset = args.check_subset or (QUICK_CHECK_SUBSET if q else CHECK_SUBSET)
+    args.repeats = args.repeats if args.repeats is not None else (1 if q else 3)
+    threads = set_threads(args.threads)
+
+    model, info = load(args.model)
+    if model.robot.n_ee != 1:
+        print(f"error: bench/solve.py compares single-arm solvers; {model.robot.name} has "
+              f"{model.robot.n_ee} end effectors", file=sys.stderr)
+        return 1
+    targets, _ = alt.make_targets(model.robot, args.targets, args.seed)
+    json_path = args.json or common.default_json_path("solve", q)
+    joints_path = args.joints or (json_path.with_suffix(".npz") if q else None)
+    saved = Saved(targets) if joints_path else None
+    load_start = os.getloadavg()[0]
+    result = measure(model, targets, args, saved)
+    if saved is not None:
+        saved.write(joints_path)
+    met = goals(result["rows"], args.per_target)
+    common.report("solve", args, result["rows"], MAIN_COLUMNS,
+                  title=f"IK on {args.targets} {model.robot.name} targets, every answer judged by yourdfpy",
+                  model=info, robot=model.robot.name, seed=args.seed, latent_std=args.latent_std,
+                  thresholds={"pos_mm": alt.POS_MM, "rot_deg": alt.ROT_DEG, "limit_tol": alt.LIMIT_TOL},
+                  raw=result["raw"], diversity=result["diversity"], budget=result["budget"],
+                  skipped=result["skipped"], goals=met, threads=threads, load_avg_start=load_start,
+                  load_avg_end=os.getloadavg()[0], joints_file=str(joints_path) if joints_path else None)
+    print(model_line(info))
+    print(f"\n## tinode raw (no refinement), {args.targets} solutions\n")
+    print(common.markdown_table(result["raw"], RAW_COLUMNS))
+    print("\n## Diversity of the exact solutions per target\n")
+    print(common.markdown_table(result["diversity"], DIVERSITY_COLUMNS))
+    print("\n## Exact rate against time budget (one solution per target)\n")
+    print(common.markdown_table(result["budget"], BUDGET_COLUMNS))
+    print(f"\nthreads {threads}; load average {load_start:.2f} at the start, {os.getloadavg()[0]:.2f} at the end")
+    for s in result["skipped"]:
+        print(f"skipped {s['solver']}: {s['reason']}")
+    for goal in met:
+        print(f"goal: {goal['goal']}: measured {goal['measured']:.4g} -> {'met' if goal['met'] else 'MISSED'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

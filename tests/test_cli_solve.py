@@ -1,0 +1,117 @@
+"""`tinode solve` end to end: fk -> solve -> independent check, output formats, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tinode
+from conftest import REPO, assert_one_line_error, run_cli
+from reference import yourdfpy_fk
+from tinode.pose import matrix_to_quat, pose_errors
+
+PANDA_JOINTS = [f"panda_joint{k}" for k in range(1, 8)]
+POSE_HEADER = "x,y,z,qw,qx,qy,qz"
+
+
+@pytest.fixture(scope="module")
+def poses_csv(tmp_path_factory, panda_model):
+    d = tmp_path_factory.mktemp("solve")
+    q = panda_model.robot.sample(30, np.random.default_rng(11))
+    joints = d / "q.csv"
+    joints.write_text(",".join(PANDA_JOINTS) + "\n" + "".join(",".join(map(repr, map(float, r))) + "\n" for r in q))
+    out = d / "poses.csv"
+    code, _, _ = run_cli("fk", "panda", joints, "-o", out)
+    assert code == 0
+    return out
+
+
+def _read_solutions(path):
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    values = np.array([[float(c) for c in line.split(",")] for line in lines[1:]])
+    return header, values
+
+
+def test_solve_end_to_end_checked_by_yourdfpy(poses_csv, tmp_path, panda_model):
+    out = tmp_path / "solutions.csv"
+    code, stdout, stderr = run_cli("solve", poses_csv, "-n", "3", "--seed", "0", "-o", out)
+    assert code == 0 and stdout == ""
+    assert "30 targets, 90 solutions" in stderr and "exact" in stderr
+    header, values = _read_solutions(out)
+    assert header == ["target", "solution", *PANDA_JOINTS, "pos_err_mm", "rot_err_deg", "success"]
+    success = values[:, -1] == 1
+    assert success.mean() >= 0.99
+    robot = panda_model.robot
+    q = values[:, 2:9]
+    T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base, q)[:, 0]
+    reached = np.concatenate([T[:, :3, 3], matrix_to_quat(T[:, :3, :3])], -1)
+    targets = np.array([[float(c) for c in line.split(",")] for line in poses_csv.read_text().splitlines()[1:]])
+    pos, rot = pose_errors(targets[values[:, 0].astype(int)], reached)
+    assert (pos[success] <= 0.1).all() and (rot[success] <= 0.1).all()
+    assert robot.within_limits(q).all()
+
+
+def test_column_order_quaternion_sign_and_stdout(poses_csv, tmp_path):
+    lines = poses_csv.read_text().splitlines()[:4]
+    rows = [list(map(float, line.split(","))) for line in lines[1:]]
+    # Columns in x,y,z,qx,qy,qz,qw order, and the quaternion negated.
+    text = "qx,qy,qz,qw,x,y,z\n" + "".join(
+        ",".join(repr(-v) for v in r[4:7]) + "," + repr(-r[3]) + "," + ",".join(map(repr, r[:3])) + "\n" for r in rows)
+    src = tmp_path / "reordered.csv"
+    src.write_text(text)
+    code, stdout, _ = run_cli("solve", src, "--seed", "1")
+    assert code == 0
+    assert stdout.splitlines()[0].startswith("target,solution,panda_joint1")
+    assert all(line.endswith(",1") for line in stdout.splitlines()[1:])
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".h5"])
+def test_array_outputs(poses_csv, tmp_path, suffix):
+    out = tmp_path / f"s{suffix}"
+    code, _, _ = run_cli("solve", poses_csv, "-n", "2", "--seed", "2", "-o", out)
+    assert code == 0
+    if suffix == ".npz":
+        data = dict(np.load(out))
+    else:
+        import h5py
+        with h5py.File(out) as f:
+            data = {k: f[k][()] for k in f}
+    assert data["joints"].shape == (30, 2, 7) and data["success"].shape == (30, 2)
+
+
+def test_raw_mode(poses_csv):
+    code, stdout, stderr = run_cli("solve", poses_csv, "--no-refine", "--seed", "3")
+    assert code == 0 and "(raw)" in stderr
+    assert len(stdout.splitlines()) == 31
+
+
+@pytest.mark.parametrize("content,needles", [
+    ("", ["empty file"]),
+    (POSE_HEADER + "\n", ["no data rows"]),
+    ("x,y,z,qw,qx,qy\n0.3,0,0.5,0,1,0\n", ["missing column 'qz'"]),
+    (POSE_HEADER + "\n0.3,0,0.5,0,1,0,0\n0.3,zero,0.5,0,1,0,0\n", ["p.csv:3", "column 'y'", "'zero'"]),
+    (POSE_HEADER + "\n0.3,0,nan,0,1,0,0\n", ["p.csv:2", "column 'z'", "not finite"]),
+    (POSE_HEADER + "\n0.3,0,0.5,0,0,0,0\n", ["p.csv:2", "zero quaternion"]),
+    ("L_Wrist2_Link.x,L_Wrist2_Link.y,L_Wrist2_Link.z,L_Wrist2_Link.qw,L_Wrist2_Link.qx,L_Wrist2_Link.qy,"
+     "L_Wrist2_Link.qz\n0.3,0,0.5,0,1,0,0\n", ["p.csv:1", "missing column 'x'"]),
+])
+def test_bad_pose_files(tmp_path, content, needles):
+    src = tmp_path / "p.csv"
+    src.write_text(content)
+    out = tmp_path / "out.csv"
+    code, _, stderr = run_cli("solve", src, "-o", out)
+    assert_one_line_error(code, stderr, *needles)
+    assert not out.exists()
+
+
+def test_plain_columns_refused_for_two_end_effectors(tmp_path):
+    src = tmp_path / "p.csv"
+    src.write_text(POSE_HEADER + "\n0.3,0.3,0.5,0,1,0,0\n")
+    code, _, stderr = run_cli("solve", src, "--model", "tocabi")
+    assert_one_line_error(code, stderr, "2 end effectors", "L_Wrist2_Link.x")
+
+
+def test_bad_output_extension_fails_before_work(poses_csv, tmp_path):
+    code, _, stderr = run_cli("solve", poses_csv, "-o", tmp_path / "out.xlsx")
+    assert_one_line_error(code, stderr, "unknown output format")

@@ -1,0 +1,101 @@
+"""Cartesian paths with the built-in models, verified by an independent FK and a recomputed step check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import REPO, assert_one_line_error, run_cli
+from reference import yourdfpy_fk
+from tinode.pathspec import load_spec
+from tinode.pose import matrix_to_quat, pose_errors
+
+EXAMPLES = REPO / "examples"
+
+
+def _read_trajectory(path):
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    return header, np.array([[float(c) for c in line.split(",")] for line in lines[1:]])
+
+
+def _verify(model, spec_path, header, values, closed=True):
+    """Every waypoint exact by yourdfpy's FK, every joint step <= 0.1 rad (closing segment included)."""
+    robot = model.robot
+    names = list(robot.joint_names)
+    assert header == ["waypoint", *names, "pos_err_mm", "rot_err_deg"]
+    spec = load_spec(spec_path, robot.ee_links)
+    q = values[:, 1:1 + robot.dof]
+    assert len(q) == spec.waypoints
+    np.testing.assert_array_equal(values[:, 0], np.arange(spec.waypoints))
+    T = yourdfpy_fk(REPO / "robots" / f"{robot.name}.urdf", names, robot.ee_links, robot.base, q)
+    reached = np.concatenate([T[..., :3, 3], matrix_to_quat(T[..., :3, :3])], -1)
+    pos, rot = pose_errors(spec.targets, reached)
+    assert pos.max() <= 0.1 and rot.max() <= 0.1
+    assert robot.within_limits(q).all()
+    loop = np.vstack([q, q[:1]]) if closed else q
+    assert np.abs(np.diff(loop, axis=0)).max() <= 0.1
+
+
+def test_panda_circle_of_the_paper(panda_model, tmp_path):
+    out = tmp_path / "traj.csv"
+    code, stdout, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "-o", out, "--seed", "0")
+    assert code == 0, stderr
+    assert "accepted" in stderr and "largest step" in stderr
+    _verify(panda_model, EXAMPLES / "panda_circle.toml", *_read_trajectory(out))
+
+
+def test_tocabi_dual_circles_of_the_paper(tocabi_model, tmp_path):
+    out = tmp_path / "traj.csv"
+    code, _, stderr = run_cli("path", "circle", EXAMPLES / "tocabi_circles.toml", "--model", "tocabi",
+                              "-o", out, "--seed", "0")
+    assert code == 0, stderr
+    _verify(tocabi_model, EXAMPLES / "tocabi_circles.toml", *_read_trajectory(out))
+
+
+def test_line_waypoints_and_all(panda_model, tmp_path):
+    spec = tmp_path / "line.toml"
+    spec.write_text('waypoints = 50\n[[line]]\nstart = [0.45, -0.15, 0.45]\nend = [0.45, 0.15, 0.45]\n'
+                    'orientation = [0, 1, 0, 0]\n')
+    out = tmp_path / "all.csv"
+    code, _, stderr = run_cli("path", "line", spec, "--all", "-o", out, "--seed", "1", "--candidates", "8")
+    assert code == 0, stderr
+    header, values = _read_trajectory(out)
+    assert header[:2] == ["path", "waypoint"]
+    first = values[values[:, 0] == 0][:, 1:]
+    _verify(panda_model, spec, header[1:], first, closed=False)
+    # Waypoints given as a poses CSV follow the same rule (open path).
+    targets = load_spec(spec, ["panda_hand"]).targets[:, 0]
+    poses = tmp_path / "poses.csv"
+    poses.write_text("x,y,z,qw,qx,qy,qz\n" + "".join(",".join(map(repr, map(float, t))) + "\n" for t in targets))
+    out2 = tmp_path / "w.csv"
+    code, _, stderr = run_cli("path", "waypoints", poses, "-o", out2, "--seed", "1", "--candidates", "8")
+    assert code == 0, stderr
+    _verify(panda_model, spec, *_read_trajectory(out2), closed=False)
+
+
+def test_no_candidate_passes_gives_counts_and_hint(tmp_path, panda_model):
+    out = tmp_path / "traj.csv"
+    code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--max-step", "1e-5",
+                              "--candidates", "4", "--rounds", "2", "-o", out)
+    assert_one_line_error(code, stderr, "no candidate passed", "8 candidates", "rejected for a step",
+                          "--candidates", "--max-step")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("text,needles", [
+    ("waypoints = 10\n[[circle]]\ncenter = [0.5, 0, 0.5]\nnormal = [1, 0, 0]\nstart = [0, 0, 1]\n"
+     "orientation = [0, 1, 0, 0]\n", ["circle[0]", "missing key 'radius'"]),
+    ("waypoints = 10\n[[line]]\nstart = [0.4, 0, 0.5]\nend = [0.4, 0.1, 0.5]\norientation = [0, 1, 0, 0]\n",
+     ["no [[circle]]", "tinode path line"]),
+])
+def test_bad_specs_on_the_command_line(tmp_path, text, needles, panda_model):
+    spec = tmp_path / "s.toml"
+    spec.write_text(text)
+    code, _, stderr = run_cli("path", "circle", spec)
+    assert_one_line_error(code, stderr, *needles)
+
+
+def test_shape_count_must_match_the_model(tmp_path, tocabi_model):
+    code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--model", "tocabi")
+    assert_one_line_error(code, stderr, "1 shape(s)", "2 end effector(s)")

@@ -1,0 +1,105 @@
+"""IKSolver: exact and diverse solutions, raw mode, unreachable targets, repeatability, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tinode
+from tinode import TinodeError
+from tinode.metrics import diversity
+from tinode.pose import pose_errors
+from tinode.solver import IKSolver, as_targets
+from conftest import REPO
+from reference import yourdfpy_fk
+
+
+@pytest.fixture(scope="module")
+def solver(panda_model):
+    return IKSolver(panda_model)
+
+
+@pytest.fixture(scope="module")
+def targets(panda_model):
+    robot = panda_model.robot
+    return robot.fk(robot.sample(50, np.random.default_rng(7))).reshape(50, 7)
+
+
+def _independent_errors(robot, joints, targets):
+    """Position [mm] and rotation [deg] errors of (k, n, dof) joints by yourdfpy's FK."""
+    k, n, dof = joints.shape
+    T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base,
+                    joints.reshape(k * n, dof))[:, 0]
+    reached = np.concatenate([T[:, :3, 3], tinode.pose.matrix_to_quat(T[:, :3, :3])], -1).reshape(k, n, 7)
+    return pose_errors(np.repeat(targets[:, None], n, 1), reached)
+
+
+def test_n_exact_solutions_per_target(solver, targets):
+    res = solver.solve(targets, n=5, seed=0)
+    robot = solver.robot
+    assert res.joints.shape == (50, 5, 7) and res.success.shape == (50, 5)
+    assert res.targets_solved >= 0.99
+    assert robot.within_limits(res.joints).all()
+    pos, rot = _independent_errors(robot, res.joints, targets)
+    assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
+    # The reported errors are the independent ones.
+    np.testing.assert_allclose(res.pos_err_mm, pos, atol=1e-6)
+    # Five solutions of one target are five different configurations.
+    assert diversity(res.joints, res.success) > 0.3
+    assert res.seeds.sum() >= 250
+
+
+def test_raw_mode_is_clamped_and_honest(solver, targets):
+    res = solver.solve(targets, n=3, refine=False, seed=1)
+    robot = solver.robot
+    assert robot.within_limits(res.joints).all()
+    assert (res.iterations == 0).all() and (res.seeds == 3).all()
+    pos, rot = _independent_errors(robot, res.joints, targets)
+    np.testing.assert_allclose(res.pos_err_mm, pos, atol=1e-6)
+    np.testing.assert_array_equal(res.success, (pos <= 0.1) & (rot <= 0.1))
+
+
+def test_unreachable_target_fails_loudly(solver, targets):
+    far = targets[:2].copy()
+    far[1, :3] = [3.0, 0.0, 0.5]          # 3 m away: outside the Panda's reach
+    res = solver.solve(far, n=2, seed=2, max_seeds=6)
+    assert res.success[0].all()
+    assert not res.success[1].any()
+    assert (res.pos_err_mm[1] > 1000).all()  # the error is reported, not hidden
+    assert res.seeds[1] == 6                  # the seed budget bounds the work
+
+
+def test_seed_repeats_and_quaternion_sign_is_irrelevant(solver, targets):
+    a = solver.solve(targets[:5], n=2, seed=3)
+    b = solver.solve(targets[:5], n=2, seed=3)
+    np.testing.assert_array_equal(a.joints, b.joints)
+    flipped = targets[:5].copy()
+    flipped[:, 3:] *= -1
+    c = solver.solve(flipped, n=2, seed=3)
+    np.testing.assert_allclose(c.joints, a.joints, atol=1e-9)
+
+
+def test_single_target_shape(solver, targets):
+    res = solver.solve(targets[0], n=4, seed=4)
+    assert res.joints.shape == (1, 4, 7)
+
+
+@pytest.mark.parametrize("bad,needle", [
+    (np.zeros((3, 6)), "shape"),
+    (np.array([[0, 0, 0.5, np.nan, 0, 0, 0]]), "non-finite"),
+    (np.array([[0, 0, 0.5, 0, 0, 0, 0]]), "zero quaternion"),
+])
+def test_bad_targets(bad, needle):
+    with pytest.raises(TinodeError, match=needle):
+        as_targets(bad, 1)
+
+
+def test_tocabi_dual_arm(tocabi_model):
+    robot = tocabi_model.robot
+    poses = robot.fk(robot.sample(20, np.random.default_rng(8)))
+    res = IKSolver(tocabi_model).solve(poses.reshape(20, 14), n=3, seed=5)
+    assert res.joints.shape == (20, 3, 19)
+    assert res.targets_solved >= 0.95
+    reached = robot.fk(res.joints.reshape(-1, 19)).reshape(20, 3, 2, 7)
+    pos, rot = pose_errors(poses[:, None], reached)
+    assert (pos.max(-1)[res.success] <= 0.1).all() and (rot.max(-1)[res.success] <= 0.1).all()
