@@ -44,11 +44,11 @@ from bench import solve as bsolve  # noqa: E402
 
 WAYPOINTS, QUICK_WAYPOINTS = 1000, 100
 # (candidates K, integrator, steps) per tinode row; the first is plan_path's and the CLI's default
-# (K 32, RK4 4 steps), the others spend less on sampling, where nearly all the time goes.
-PANDA_SETTINGS = [(32, "rk4", 4), (8, "rk4", 4), (8, "midpoint", 2), (8, "euler", 2), (4, "euler", 2)]
-TOCABI_SETTINGS = [(32, "rk4", 4), (8, "euler", 2)]
-QUICK_PANDA_SETTINGS = [(8, "rk4", 4), (4, "euler", 2)]
-QUICK_TOCABI_SETTINGS = [(4, "euler", 2)]
+# (K 8 per round, midpoint 2 steps), the others spend more or less on sampling, where most time goes.
+PANDA_SETTINGS = [(8, "midpoint", 2), (32, "rk4", 4), (8, "rk4", 4), (8, "euler", 2), (4, "euler", 2)]
+TOCABI_SETTINGS = [(8, "midpoint", 2), (32, "rk4", 4), (8, "euler", 2)]
+QUICK_PANDA_SETTINGS = [(8, "midpoint", 2), (4, "euler", 2)]
+QUICK_TOCABI_SETTINGS = [(4, "midpoint", 2)]
 # Settings whose first call takes longer than this get one timed sequence, not --repeats.
 LONG_CALL_S = 5.0
 TRIES, QUICK_TRIES = 5, 2
@@ -112,8 +112,9 @@ def tinode_path(solver, spec, robot_name: str, candidates: int, max_step: float,
     res = results[-1]
     phases = {key: sum(r.timings[key] for r in results) for key in ("sample", "refine", "total")}
     phases["other"] = phases["total"] - phases["sample"] - phases["refine"]
-    row = {"robot": robot_name, "method": "tinode plan_path", "integrator": f"{solver.method}-{solver.steps}",
-           "waypoints": spec.waypoints, "candidates": candidates, "attempts": len(results),
+    row = {"robot": robot_name, "method": "tinode plan_path", "integrator": "{}-{}".format(*solver.integrator(True, candidates)),
+           "waypoints": spec.waypoints, "candidates": res.candidates, "candidates_per_round": candidates,
+           "attempts": len(results),
            "found": res.joints is not None,
            "time_s": total, "times_s": times, "repeat_totals_s": [s[0] for s in sequences],
            "first_call_s": first, "phase_s": phases,

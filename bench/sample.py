@@ -200,7 +200,7 @@ def main(argv=None) -> int:
 
     widths = args.widths or (QUICK_WIDTHS if args.quick else WIDTHS)
     batches = args.batches or (QUICK_BATCHES if args.quick else BATCHES)
-    first_calls = measure_first_calls((1, 16) if args.quick else tuple(kode.TILE_COST))
+    first_calls = measure_first_calls((1,) if args.quick else tuple(kode.TILE_COST))
     load_start = os.getloadavg()[0]
     rows = []
     for width in widths:

@@ -57,10 +57,10 @@ CHECK_SUBSET, QUICK_CHECK_SUBSET = 5000, 40
 DIVERSITY_TARGETS, QUICK_DIVERSITY_TARGETS = 100, 6
 DIVERSITY_ATTEMPTS, QUICK_DIVERSITY_ATTEMPTS = 10, 3
 # tinode's refined rows, (integrator, steps, seeds per solution in the first round): the solver's
-# defaults (RK4, 4 steps, first round sized from an assumed exact rate), a cheap integrator (on a
-# CPU sampling dominates the time, and refinement makes up for a less accurate integration), and
-# that with one seed per wanted solution in the first round (failures are redrawn in later rounds).
-SETTINGS = [("rk4", 4, None), ("euler", 2, None), ("euler", 2, 1.0)]
+# defaults (None: the integrator per job, Euler-2 for n=1 and midpoint-2 for several; first round
+# sized from the model's measured exact rate), RK4-4 (the accurate raw integrator), midpoint-2, and
+# Euler-2 with one seed per wanted solution in the first round (failures are redrawn later).
+SETTINGS = [(None, None, None), ("rk4", 4, None), ("midpoint", 2, None), ("euler", 2, 1.0)]
 # Calls longer than this are timed once after the first call, not --repeats times.
 LONG_CALL_S = 5.0
 # (backend, method, steps) of the raw rows.
@@ -207,7 +207,7 @@ def tinode_row(solver, row_id: str, setting: str, targets, n: int, checker, chec
     verdict, checked, _ = check_subset(checker, targets, res.joints, check_size, rng, saved, row_id)
     k = len(targets)
     rate = verdict.exact_rate
-    row = {"id": row_id, "solver": "tinode", "setting": setting, "integrator": f"{solver.method}-{solver.steps}",
+    row = {"id": row_id, "solver": "tinode", "setting": setting, "integrator": "{}-{}".format(*solver.integrator(solve_kw.get("refine", True), n)),
            "targets": k, "per_target": n,
            "solutions": k * n, "wall_s": wall, "times_s": times, "first_call_s": first,
            "compile_s": max(first - wall, 0.0), "solutions_per_s": k * n / wall,
@@ -251,11 +251,14 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
     kw = {"latent_std": args.latent_std, "seed": args.seed}
     rows, raw_rows, div_rows, budget_rows, skipped = [], [], [], [], []
 
-    solvers = {f"{m}-{n}": IKSolver(model, steps=n, method=m) for m, n, _ in SETTINGS}
+    def setting_name(method, steps):
+        return "default" if method is None else f"{method}-{steps}"
+
+    solvers = {setting_name(m, n): IKSolver(model, steps=n, method=m) for m, n, _ in SETTINGS}
     for method, steps, spp in SETTINGS:
-        name = f"{method}-{steps}"
+        name = setting_name(method, steps)
         label = name + (f", seeds/solution {spp}" if spp else "")
-        tag = f"{method}{steps}-spp{spp or 'auto'}"
+        tag = f"{name.replace('-', '')}-spp{spp or 'auto'}"
         row1, _ = tinode_row(solvers[name], f"tinode-n1-{tag}", f"n=1, refined, {label}", targets, 1, checker,
                              k, rng, reps, saved, seeds_per_solution=spp, **kw)
         row_many, res_many = tinode_row(solvers[name], f"tinode-n{n_many}-{tag}", f"n={n_many}, refined, {label}",
@@ -315,9 +318,9 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
 
     for name, solver in solvers.items():
         for spp, budget, iters in (QUICK_TINODE_BUDGETS if quick else TINODE_BUDGETS):
-            setting = f"{name}, seeds/solution {spp}, retry budget {budget}, max iters {iters}"
+            setting = f"{name}, seeds/solution {spp}, max seeds {budget}, max iters {iters}"
             row, _ = tinode_row(solver, f"budget-tinode-{name}-{spp}-{budget}-{iters}", setting, targets, 1,
-                                checker, k, rng, reps, saved, seeds_per_solution=spp, retry_budget=budget,
+                                checker, k, rng, reps, saved, seeds_per_solution=spp, max_seeds=budget,
                                 max_iters=iters, **kw)
             budget_rows.append(row)
     if any(a.name == "trac-ik" for a in adapters):

@@ -1,0 +1,63 @@
+"""The sampler, refinement and training benchmarks keep working: their --quick modes, checked."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO
+from tinode.network import Dynamics, NetworkConfig
+
+
+def _run(script, tmp_path):
+    out = tmp_path / f"{script}.json"
+    proc = subprocess.run([sys.executable, str(REPO / "bench" / f"{script}.py"), "--quick", "--json", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "|" in proc.stdout  # a markdown table
+    data = json.loads(out.read_text())
+    assert data["quick"] is True and data["date"] and data["command"] and data["machine"]
+    return data
+
+
+def test_sample_quick_backends_agree_and_auto_picks_one(tmp_path):
+    data = _run("sample", tmp_path)
+    rows = data["rows"]
+    assert {r["backend"] for r in rows} == {"torch", "taichi-fused", "taichi-split"}
+    assert all(r["max_diff_vs_torch"] <= 1e-4 for r in rows)
+    cells = {(r["width"], r["batch"], r["method"], r["steps"]) for r in rows}
+    for cell in cells:
+        chosen = [r for r in rows if (r["width"], r["batch"], r["method"], r["steps"]) == cell
+                  and r["chosen_by_auto"]]
+        assert len(chosen) == 1, cell
+    assert all(r["cold_ms"] >= r["cached_ms"] * 0.5 for r in data["first_calls"])
+
+
+def test_refine_quick_kernel_and_reference_agree(tmp_path):
+    data = _run("refine", tmp_path)
+    for row in data["speed"]:
+        # The Taichi kernel and the torch reference run the same algorithm.
+        assert row["taichi_mean_iters"] == pytest.approx(row["torch_mean_iters"])
+        assert row["taichi_conv_rate"] == pytest.approx(row["torch_conv_rate"])
+        assert row["taichi_us_per_iter"] > 0
+    for row in data["convergence"]:
+        rates = [row[k] for k in row if k.startswith("<=")]
+        assert rates == sorted(rates) and 0 <= rates[0] and rates[-1] <= 1
+    near = [r for r in data["convergence"] if r["seeds"].startswith("near 3")]
+    assert near and all(r["<=10"] >= 0.99 for r in near)
+
+
+def test_train_quick_rows_for_both_objectives(tmp_path):
+    data = _run("train", tmp_path)
+    speed = [r for r in data["rows"] if r["part"] == "speed"]
+    assert {r["objective"] for r in speed} == {"fm", "ml"}
+    for r in speed:
+        assert r["steps_per_s"] > 0
+        assert r["samples_per_s"] == pytest.approx(r["steps_per_s"] * r["batch"])
+        net = Dynamics(NetworkConfig(dof=7, cond_dim=9, width=r["width"], depth=4))
+        assert r["parameters"] == net.n_parameters()
+    accuracy = [r for r in data["rows"] if r["part"] == "accuracy"]
+    assert accuracy and all(r["mm_std1"] > 0 and r["deg_std0.5"] >= 0 for r in accuracy)
