@@ -307,15 +307,16 @@ class PyTorchKinematics(Adapter):
 
     Its own joint-limit handling is on (wrap revolute joints by 2 pi, clamp,
     refine): without it most converged answers lie outside the limits. Torch
-    runs on one thread by default: on this 2-core machine shared with other
-    work, two threads made the same solve 10-25x slower (5-11 s against 0.4 s
-    for 500 attempts).
+    keeps its own thread count by default, as tinode's benchmarks do; while
+    this 2-core machine was shared with other work, two threads made the same
+    solve 10-25x slower than one (5-11 s against 0.4 s for 500 attempts), so
+    pass ``torch_threads=1`` on a busy machine.
     """
 
     name, package, module = "pytorch-kinematics", "pytorch-kinematics", "pytorch_kinematics"
 
     def __init__(self, robot, max_iterations: int = 50, lr: float = 0.5, pos_tol_m: float = 1e-5,
-                 rot_tol_rad: float = 1e-4, torch_threads: int | None = 1):
+                 rot_tol_rad: float = 1e-4, torch_threads: int | None = None):
         super().__init__(robot)
         import pytorch_kinematics as pk
         import torch

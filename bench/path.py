@@ -239,7 +239,7 @@ def robot_rows(model, info_key: str, spec, settings, args, repeats: int, attempt
 def main(argv=None) -> int:
     ap = common.parser(__doc__.splitlines()[0])
     ap.add_argument("--model", default="panda", help="Panda model: built-in name or .tinode file (default: "
-                                                     "built-in, or the training checkpoint until one ships)")
+                                                     "the built-in panda model)")
     ap.add_argument("--tocabi-model", default="tocabi", help="TOCABI model, likewise ('none' skips it)")
     ap.add_argument("--waypoints", type=int, default=None, help=f"waypoints (default {WAYPOINTS})")
     ap.add_argument("--settings", type=parse_settings, default=None,
@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-step", type=float, default=MAX_STEP, help="continuity limit [rad] (default 0.1)")
     ap.add_argument("--latent-std", type=float, default=1.0, help="tinode's latent std (default 1.0)")
     ap.add_argument("--repeats", type=int, default=None, help="timed sequences per tinode row (default 3)")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1; 0 leaves torch's own)")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (default 0: torch's own, one per core)")
     ap.add_argument("--seed", type=int, default=3, help="latent and start seed")
     ap.add_argument("--profile", action="store_true", help="also cProfile one call of the first Panda setting")
     ap.add_argument("--joints", type=Path, default=None,

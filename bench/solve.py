@@ -48,9 +48,6 @@ from bench import alternatives as alt  # noqa: E402
 from bench import common  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-# Until a built-in model ships, the checkpoints the lead's training runs rewrite.
-TRAINING_CHECKPOINTS = {"panda": REPO / "runs" / "panda-w512.tinode",
-                        "tocabi": REPO / "runs" / "tocabi-w512.tinode"}
 TARGETS, QUICK_TARGETS = 1000, 12
 PER_TARGET, QUICK_PER_TARGET = 100, 5
 CHECK_SUBSET, QUICK_CHECK_SUBSET = 5000, 40
@@ -63,10 +60,12 @@ DIVERSITY_ATTEMPTS, QUICK_DIVERSITY_ATTEMPTS = 10, 3
 SETTINGS = [(None, None, None), ("rk4", 4, None), ("midpoint", 2, None), ("euler", 2, 1.0)]
 # Calls longer than this are timed once after the first call, not --repeats times.
 LONG_CALL_S = 5.0
-# (backend, method, steps) of the raw rows.
+# (backend, method, steps) of the raw rows: None is the solver's raw default, RK4-8 (the row marked
+# "default"), then other step counts and the refined jobs' seeds (midpoint-2, Euler-2).
 RAW = [(b, m, s) for b in ("taichi-fused", "taichi-split", "torch")
-       for m, s in (("rk4", 4), ("rk4", 2), ("midpoint", 2), ("euler", 4))]
-QUICK_RAW = [("auto", "rk4", 4), ("auto", "euler", 2)]
+       for m, s in ((None, None), ("euler", 8), ("euler", 16), ("euler", 32), ("rk4", 4), ("midpoint", 2),
+                    ("euler", 2))]
+QUICK_RAW = [("auto", None, None), ("auto", "euler", 2)]
 # tinode n=1 with a smaller budget: (first-round seeds per solution, retry budget, max iterations).
 # The default budget (auto, 8, 30) is the n=1 row itself.
 TINODE_BUDGETS = [(1.0, 1, 5), (1.0, 1, 10), (1.0, 1, 30), (1.0, 2, 30)]
@@ -78,22 +77,11 @@ GOAL_N100_S, GOAL_N100_RATE = 2.0, 0.99
 
 
 def resolve_model(name: str) -> tuple[str, str]:
-    """What ``--model NAME`` loads: (name or path, how it was chosen).
-
-    A built-in robot without a shipped model falls back to the lead's training
-    checkpoint for it (``runs/<robot>-w512.tinode``) when that exists.
-    """
+    """What ``--model NAME`` loads: (name or path, how it was chosen)."""
     from tinode import robots
 
-    spec = robots.builtin(name)
-    if spec is None:
+    if robots.builtin(name) is None:
         return name, "file given with --model"
-    if spec.model_path is not None:
-        return name, f"built-in {name} model"
-    fallback = TRAINING_CHECKPOINTS.get(name)
-    if fallback is not None and fallback.is_file():
-        return str(fallback), (f"no built-in {name} model shipped yet: the training run's checkpoint "
-                               f"{fallback.relative_to(REPO)}")
     return name, f"built-in {name} model"
 
 
@@ -285,12 +273,15 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
 
     for backend, method, steps in (QUICK_RAW if quick else RAW):
         raw_solver = IKSolver(model, backend=backend, steps=steps, method=method)
+        default = method is None
+        method, steps = raw_solver.integrator(refine=False)
         res, first, wall, _ = time_tinode(lambda: raw_solver.solve(targets, n=1, refine=False, **kw), reps)
         row_id = f"raw-{backend}-{method}{steps}"
         verdict, checked, _ = check_subset(checker, targets, res.joints, k, rng, saved, row_id)
         pos, rot = error_summary(verdict.pos_mm), error_summary(verdict.rot_deg)
         raw_rows.append({"id": row_id, "backend": backend, "used": raw_solver.sampler.choose(k),
-                         "method": method, "steps": steps, "latent_std": args.latent_std, "solutions": k,
+                         "method": method, "steps": steps, "default": default, "latent_std": args.latent_std,
+                         "solutions": k,
                          "wall_ms": wall * 1e3, "first_call_ms": first * 1e3, "solutions_per_s": k / wall,
                          "sample_ms": res.timings["sample"] * 1e3,
                          "pos_mm_median": pos["median"], "rot_deg_median": rot["median"],
@@ -381,8 +372,7 @@ BUDGET_COLUMNS = ["solver", "setting", ("wall_s", "wall s"), ("exact_rate", "exa
 def main(argv=None) -> int:
     ap = common.parser(__doc__.splitlines()[0])
     ap.add_argument("--model", default="panda",
-                    help="built-in robot name or .tinode file (default: the built-in panda model, or the "
-                         "training checkpoint runs/panda-w512.tinode until one ships)")
+                    help="built-in model name or .tinode file (default: the built-in panda model)")
     ap.add_argument("--targets", type=int, default=None, help=f"targets (default {TARGETS}, {QUICK_TARGETS} "
                                                                 "with --quick)")
     ap.add_argument("--per-target", type=int, default=None,
@@ -391,7 +381,7 @@ def main(argv=None) -> int:
                     help=f"answers of the many-solutions row checked by yourdfpy (default {CHECK_SUBSET})")
     ap.add_argument("--latent-std", type=float, default=1.0, help="tinode's latent std (default 1.0)")
     ap.add_argument("--repeats", type=int, default=None, help="timed calls per tinode row (default 3, 1 quick)")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1; 0 leaves torch's own)")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (default 0: torch's own, one per core)")
     ap.add_argument("--seed", type=int, default=7, help="target seed; latents and starts derive from it")
     ap.add_argument("--joints", type=Path, default=None,
                     help="write the checked joints to this .npz (default beside the JSON with --quick)")

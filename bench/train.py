@@ -10,7 +10,7 @@ data included).
 Part 2 (accuracy, --minutes M > 0): each configuration trains for the same
 wall time M with the default recipe (warm-up, cosine to the floor over the
 time budget, EMA) and reports the raw Panda error of the final EMA weights on
-the standard validation set (1000 held-out targets, RK4-4): median position
+the standard validation set (1000 held-out targets, RK4-8, one latent each): median position
 [mm] and full-angle rotation [deg] at latent std 1.0 and 0.5.
 
     python bench/train.py --minutes 0          # speed only (about 2 minutes here)

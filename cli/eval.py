@@ -15,9 +15,9 @@ from .options import model_option
               help="Raw solutions per target.")
 @click.option("--latent-std", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
               help="Latent spread of the raw solutions.")
-@click.option("--steps", type=click.IntRange(min=1), default=None, help="Integration steps [default: 4].")
+@click.option("--steps", type=click.IntRange(min=1), default=None, help="Integration steps [default: 8].")
 @click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
-              help="Integration method [default: rk4].")
+              help="Integration method [default: rk4]; RK4-8 unless set.")
 @click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
               default="auto", show_default=True, help="Flow sampler implementation.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the targets and latents.")
@@ -46,6 +46,7 @@ def command(model, targets, samples, latent_std, steps, method, backend, seed, j
     report = evaluate(ik, targets=targets, samples=samples, latent_std=latent_std, steps=steps, method=method,
                       seed=seed, backend=backend, progress=lambda msg: click.echo(f"eval: {msg}", err=True))
     pos, rot = report.pop("_pos_mm"), report.pop("_rot_deg")
+    report.pop("_raw"), report.pop("_targets")
     click.echo(markdown(report))
     if json_path:
         write_text_atomic(json_path, json.dumps(report, indent=2) + "\n")

@@ -21,9 +21,9 @@ def sampling_options(f):
                      show_default=True, help="Spread s of the latents z ~ N(0, s²I): smaller is more "
                                              "accurate raw, larger more diverse."),
         click.option("--steps", type=click.IntRange(min=1), default=None,
-                     help="Integration steps of the flow [default: 4]."),
+                     help="Integration steps of the flow [default: per job, see --method]."),
         click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
-                     help="Integration method of the flow [default: rk4]."),
+                     help="Integration method of the flow [default: per job: rk4 with 8 steps for raw output, midpoint with 2 for several refined solutions, euler with 2 for one]."),
         click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
                      default="auto", show_default=True, help="Flow sampler implementation."),
         click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs)."),

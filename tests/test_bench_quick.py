@@ -4,6 +4,7 @@ table's machine, date and command."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -127,7 +128,8 @@ def test_path_quick_checks_are_the_independent_checks(path_run):
     payload, saved, stdout, _ = path_run
     checked = [r for r in payload["rows"] if r["checked_exact_rate"] is not None]
     assert {r["robot"] for r in checked} >= {"panda"}
-    assert any(r["id"] == "trac-ik-panda" for r in checked)
+    if importlib.util.find_spec("pytracik") is not None:
+        assert any(r["id"] == "trac-ik-panda" for r in checked)
     for r in checked:
         robot = load_robot(r["robot"])
         traj, targets = saved[f"{r['id']}/joints"], saved[f"{r['id']}/targets"]
@@ -172,5 +174,8 @@ def test_report_names_every_tables_machine_date_and_command(solve_run, path_run,
             assert section.count(needle) >= tables, needle
     assert "quoted, not measured here" in text and "4.39 mm" in text and "IKFlow" in text
     png = tmp_path / "docs" / "img" / "solve_budget.png"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    if importlib.util.find_spec("matplotlib") is None:
+        assert not png.exists() and "no plots" in proc.stderr
+    else:
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "](img/solve_budget.png)" in text

@@ -89,16 +89,21 @@ def test_matches_reference_with_convergence_test(name, rng):
     assert_same(got, want)
 
 
-def test_panda_near_seeds_converge_within_10_iterations(panda, rng):
-    q_true, targets, q0 = problems(panda, 1000, rng, 3.0)
-    res = run(panda, q0, targets, max_iters=10)
-    assert res.converged.mean() >= 0.999
-    assert np.all((res.q >= panda.lower) & (res.q <= panda.upper))
-    pos, rot = independent_errors(panda, res.q, targets)
+def assert_within_limits_and_honest(robot, res, targets):
+    """Results within limits; reported errors equal the independent ones; converged means exact."""
+    assert np.all((res.q >= robot.lower) & (res.q <= robot.upper))
+    pos, rot = independent_errors(robot, res.q, targets)
     np.testing.assert_allclose(res.pos_err, pos, rtol=0, atol=1e-9)
     np.testing.assert_allclose(res.rot_err, rot, rtol=0, atol=1e-8)
     c = res.converged
     assert np.all(pos[c] <= TOL_POS + 1e-12) and np.all(rot[c] <= TOL_ROT + 1e-9)
+
+
+def test_panda_near_seeds_converge_within_10_iterations(panda, rng):
+    q_true, targets, q0 = problems(panda, 1000, rng, 3.0)
+    res = run(panda, q0, targets, max_iters=10)
+    assert res.converged.mean() >= 0.999
+    assert_within_limits_and_honest(panda, res, targets)
     # Refinement stays near its seed: the seeds were a few degrees off one solution.
     assert np.median(np.abs(res.q - q_true).max(-1)) < math.radians(10)
 
@@ -108,12 +113,7 @@ def test_tocabi_dual_arm_targets_converge(tocabi, rng):
     _, targets, q0 = problems(tocabi, 300, rng, 3.0)
     res = run(tocabi, q0, targets, max_iters=10)
     assert res.converged.mean() >= 0.99
-    assert np.all((res.q >= tocabi.lower) & (res.q <= tocabi.upper))
-    pos, rot = independent_errors(tocabi, res.q, targets)
-    np.testing.assert_allclose(res.pos_err, pos, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(res.rot_err, rot, rtol=0, atol=1e-8)
-    c = res.converged
-    assert np.all(pos[c] <= TOL_POS + 1e-12) and np.all(rot[c] <= TOL_ROT + 1e-9)
+    assert_within_limits_and_honest(tocabi, res, targets)
 
 
 def test_converged_samples_do_not_change(panda, rng):

@@ -134,11 +134,11 @@ def test_large_batches_run_in_chunks(backend, monkeypatch):
 def test_auto_follows_the_rule_and_matches_torch():
     on_cpu = ensure_init() == "cpu"
     # Width 40 follows the 256 entry of AUTO_CPU, 600 the 1024 one.
-    for width, small, largest_small in ((40, "taichi-fused", 10_000), (512, "taichi-fused", 1_000),
-                                        (600, "torch", 100)):
+    for width, one, largest_torch in ((40, "taichi-fused", 10_000), (512, "taichi-fused", 1_000),
+                                      (600, "torch", 1_000)):
         sampler = Sampler(make_net(width, depth=1))
         for n in (1, 2, 100, 101, 1000, 1001, 10_000, 10_001):
-            expected = small if n <= largest_small else "taichi-split"
+            expected = one if n == 1 else "torch" if n <= largest_torch else "taichi-split"
             assert sampler.choose(n) == (expected if on_cpu else "taichi-fused")
     assert Sampler(make_net(40), "taichi-split").choose(1) == "taichi-split"
     net = make_net(40)

@@ -48,7 +48,8 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         progress: optional callable(str) told about each phase.
     Returns:
         a JSON-ready dict of every figure (errors in mm and degrees, times in ms);
-        the raw errors themselves under the private keys '_pos_mm' and '_rot_deg'.
+        the raw errors themselves under the private keys '_pos_mm' and '_rot_deg' (targets, samples),
+        the raw joints under '_raw' (targets, samples, dof) and the targets under '_targets' (targets, n_ee, 7).
     """
     say = progress or (lambda _msg: None)
     robot = model.robot
@@ -101,7 +102,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
                       "solve_targets_fully_solved": solved.targets_solved},
         "machine": {"arch": arch(), "processor": platform.processor() or platform.machine(),
                     "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")},
-        "_pos_mm": pos, "_rot_deg": rot,
+        "_pos_mm": pos, "_rot_deg": rot, "_raw": raw.reshape(targets, samples, -1), "_targets": poses,
     }
 
 

@@ -10,12 +10,12 @@ Backends:
 - ``taichi-split``: torch does the matrix products, Taichi kernels the rest.
 - ``auto``: the fastest for the arch and batch by this project's benchmark
   (docs/sampling.md, bench/sample.py). On a CPU, by width, :data:`AUTO_CPU`:
-  the fused kernel for small batches of narrow networks (one launch beats
-  hundreds of torch operations), torch for small batches of wide ones (its
-  matrix-vector products use every core; a fused tile uses one), and the
-  split kernel for large batches (MKL's fused multiply-add matrix products
-  beat the fused kernel's, which Taichi compiles without FMA). On a GPU: the
-  fused kernel (not measured here: one launch instead of hundreds).
+  the fused kernel for one sample of a narrow network (one launch beats
+  hundreds of torch operations), torch from there on (MKL's matrix products
+  use both cores with fused multiply-adds, which Taichi compiles without),
+  and the split kernel for the largest batches (torch's products without its
+  elementwise passes over memory). On a GPU: the fused kernel (not measured
+  here: one launch instead of hundreds).
 
 The Taichi backends read a snapshot of the weights taken when the sampler is
 made; make a new sampler after changing the network.
@@ -39,12 +39,12 @@ CHUNK = 1 << 16
 
 # "auto" on a CPU, by hidden width (a network uses the first entry at least as
 # wide, else the last): (largest batch, backend) pairs in order, the split
-# kernel beyond the last. From bench/sample.py's grid on 2 threads, the
-# backend fastest in most runs at each batch (docs/sampling.md).
+# kernel beyond the last. From bench/sample.py's grid on 2 threads of a quiet
+# machine: the backend with the best median at each batch (docs/sampling.md).
 AUTO_CPU = {
-    256: ((10_000, "taichi-fused"),),
-    512: ((1_000, "taichi-fused"),),
-    1024: ((100, "torch"),),
+    256: ((1, "taichi-fused"), (10_000, "torch")),
+    512: ((1, "taichi-fused"), (1_000, "torch")),
+    1024: ((1_000, "torch"),),
 }
 
 

@@ -25,11 +25,12 @@ from .pose import pose_errors
 from .sampler import Sampler
 
 # The integrator each job needs (docs/sampling.md, "Integrator per job"): raw
-# output is only as good as the integration, so RK4 with 4 steps; a refined
+# output is only as good as the integration, and a trained flow is stiff near
+# t = 1, so RK4 with 8 steps (the Panda model: 47 mm against 76 mm with 4); a refined
 # seed only has to land in the right basin, and midpoint with 2 steps keeps
 # RK4-4's diversity at a quarter of the network evaluations; a single solution
 # per target needs no diversity, and Euler with 2 steps converges best per seed.
-RAW_INTEGRATOR = ("rk4", 4)
+RAW_INTEGRATOR = ("rk4", 8)
 DIVERSE_INTEGRATOR = ("midpoint", 2)
 SINGLE_INTEGRATOR = ("euler", 2)
 # Per-seed exact rate assumed before a model's own is known (DESIGN.md: ~80 %
@@ -116,7 +117,7 @@ class IKSolver:
         self.method = method
 
     def integrator(self, refine: bool, n: int = 1) -> tuple[str, int]:
-        """(method, steps) for a job: the caller's choice, else RK4-4 for raw output,
+        """(method, steps) for a job: the caller's choice, else RK4-8 for raw output,
         midpoint-2 for several refined solutions per target, Euler-2 for one."""
         if self.method or self.steps:
             return self.method or RAW_INTEGRATOR[0], int(self.steps or RAW_INTEGRATOR[1])
@@ -166,8 +167,8 @@ class IKSolver:
             seed: seeds the latents, so a call is repeatable.
             tol_pos_mm, tol_rot_deg: the success thresholds.
             max_iters: refinement iterations per seed.
-            seeds_per_solution: latents per wanted solution in the first round (default from
-                the model's measured exact rate, else 1.5).
+            seeds_per_solution: latents per wanted solution in the first round (default: sized
+                from the per-seed exact rate `tinode eval --save` stored in the model, else 67 %).
             max_seeds: latents per target over all rounds at most (default max(32, 4 n):
                 a hard target near the joint limits may need a few dozen seeds for one
                 exact solution, while an unreachable one should not cost hundreds).
@@ -211,9 +212,11 @@ class IKSolver:
             if not active.any():
                 break
             # Enough seeds that most targets finish this round at the exact rate
-            # seen so far (the mean plus one binomial deviation: n = 1 at 80 %
-            # takes 2 seeds, 96 % finish); the rest retry with fresh latents.
-            want = np.ceil((deficit + np.sqrt(deficit * (1 - rate))) / rate).astype(np.int64)
+            # seen so far: the mean plus one binomial deviation, rounded (n = 1
+            # at 80 % takes 2 seeds and 96 % finish; at 95 % one seed, and the
+            # 5 % left retry, which bench/solve.py measured 1.4x faster than
+            # giving every target a second seed up front).
+            want = np.maximum(1, np.rint((deficit + np.sqrt(deficit * (1 - rate))) / rate)).astype(np.int64)
             counts = np.where(active, np.minimum(want, budget_left), 0)
             idx = np.repeat(np.arange(k), counts)
 

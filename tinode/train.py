@@ -94,7 +94,7 @@ class TrainSettings:
     checkpoint_every: str = "5m"
     val_targets: int = 1000
     val_seed: int = 20261212
-    val_steps: int = 4
+    val_steps: int = 8
     val_method: str = "rk4"
     val_stds: tuple[float, ...] = field(default=(1.0, 0.5))
 

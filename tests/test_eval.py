@@ -1,0 +1,83 @@
+"""`tinode eval` and tinode.evaluate: the NODE IK protocol's figures, checked against an independent FK."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import REPO, assert_one_line_error, run_cli
+from reference import pose_matrices, yourdfpy_fk
+from tinode.evaluate import evaluate
+from tinode.modelfile import load_model
+
+
+@pytest.fixture(scope="module")
+def report(panda_model):
+    return evaluate(panda_model, targets=12, samples=6, seed=3)
+
+
+def test_raw_errors_are_those_of_an_independent_fk(report, panda_model, tmp_path):
+    robot = panda_model.robot
+    urdf = tmp_path / "panda.urdf"
+    urdf.write_text(robot.urdf_text)
+    raw, targets = report["_raw"], report["_targets"]
+    assert raw.shape == (12, 6, robot.dof) and targets.shape == (12, 1, 7)
+    assert robot.within_limits(raw.reshape(-1, robot.dof)).all()
+    reached = yourdfpy_fk(urdf, robot.joint_names, robot.ee_links, robot.base, raw.reshape(-1, robot.dof))
+    want = pose_matrices(np.repeat(targets, 6, axis=0))
+    pos_mm = 1000 * np.linalg.norm(reached[:, 0, :3, 3] - want[:, 0, :3, 3], axis=1)
+    cos = (np.einsum("nij,nij->n", want[:, 0, :3, :3], reached[:, 0, :3, :3]) - 1) / 2
+    rot_deg = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    np.testing.assert_allclose(report["_pos_mm"].ravel(), pos_mm, atol=1e-6)
+    np.testing.assert_allclose(report["_rot_deg"].ravel(), rot_deg, atol=1e-4)
+
+    summary = report["raw"]
+    assert summary["position_mm"]["median"] == pytest.approx(np.median(pos_mm), abs=1e-6)
+    assert summary["rotation_deg"]["p90"] == pytest.approx(np.percentile(rot_deg, 90), abs=1e-4)
+    assert summary["rotation_half_angle_deg"]["mean"] == pytest.approx(rot_deg.mean() / 2, abs=1e-4)
+    assert summary["within_10mm_10deg"] == pytest.approx(((pos_mm <= 10) & (rot_deg <= 10)).mean())
+
+
+def test_flow_seeds_beat_uniform_seeds(report):
+    # A trained model's seeds refine far more often than uniform ones (95 % against 49 % at 1000 x 250)
+    # and are less spread out than uniform samples.
+    cnf, uniform = report["refined"]["cnf_seeds"], report["refined"]["uniform_seeds"]
+    assert cnf["seeds"] == uniform["seeds"] == 72
+    assert cnf["exact_rate"] > uniform["exact_rate"] + 0.2
+    assert cnf["exact_within_10_iters"] <= cnf["exact_rate"]
+    assert cnf["mean_iterations"] < uniform["mean_iterations"]
+    assert 0 < report["diversity_rad"]["raw"] < report["diversity_rad"]["uniform"]
+    assert report["parameters"] == sum(p.numel() for p in load_model("panda").network.parameters())
+
+
+def test_cli_table_json_and_save(tmp_path):
+    model = tmp_path / "panda.tinode"
+    shutil.copyfile(REPO / "robots" / "panda.tinode", model)
+    out = tmp_path / "eval.json"
+    code, stdout, stderr = run_cli("eval", "--model", model, "--targets", 10, "--samples", 5, "--seed", 1,
+                                   "--json", out, "--save")
+    assert code == 0, stderr
+    data = json.loads(out.read_text())
+    assert data["protocol"]["targets"] == 10 and data["protocol"]["samples"] == 5
+    assert not any(key.startswith("_") for key in data)
+    median = data["raw"]["position_mm"]["median"]
+    assert f"| raw position mm (mean / median / p90 / p98) |" in stdout and f"{median:.2f}" in stdout
+    assert "half angle as NODE IK prints" in stdout
+    # --save puts the summary into the model file, where the solver and `tinode info` find it.
+    saved = load_model(model).metrics
+    assert saved["eval"]["raw"] == data["raw"]
+    assert saved["refined_exact_rate"] == data["refined"]["cnf_seeds"]["exact_rate"]
+    code, stdout, _ = run_cli("info", model)
+    assert code == 0 and f"eval      10 x 5" in stdout and f"raw median {median:.1f} mm" in stdout
+
+
+def test_bad_model_is_one_line_error(tmp_path):
+    bad = tmp_path / "nope.tinode"
+    bad.write_bytes(b"not a model")
+    code, _, stderr = run_cli("eval", "--model", bad, "--targets", 2, "--samples", 2)
+    assert_one_line_error(code, stderr, str(bad))
+    code, _, stderr = run_cli("eval", "--targets", 0)
+    assert code == 2 and "--targets" in stderr
