@@ -175,7 +175,7 @@ def test_report_names_every_tables_machine_date_and_command(solve_run, path_run,
     assert "quoted, not measured here" in text and "4.39 mm" in text and "IKFlow" in text
     png = tmp_path / "docs" / "img" / "solve_budget.png"
     if importlib.util.find_spec("matplotlib") is None:
-        assert not png.exists() and "no plots" in proc.stderr
+        assert not png.exists() and "no plots" in proc.stderr and "](img/" not in text
     else:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "](img/solve_budget.png)" in text
+        assert "](img/solve_budget.png)" in text

@@ -81,6 +81,9 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
            "uniform": diversity(robot.sample(targets * samples, rng).reshape(targets, samples, -1))}
 
     say("solve with refinement (1 exact solution per target)")
+    # Untimed call first: the solve's integrator and batch sizes may load other compiled kernels.
+    solver.solve(poses[:2], n=1, latent_std=latent_std, seed=seed + 1, tol_pos_mm=tol_pos_mm,
+                 tol_rot_deg=tol_rot_deg, max_iters=max_iters)
     solved = solver.solve(poses, n=1, latent_std=latent_std, seed=seed + 1, tol_pos_mm=tol_pos_mm,
                           tol_rot_deg=tol_rot_deg, max_iters=max_iters)
     exact = int(solved.success.sum())
