@@ -149,10 +149,9 @@ def markdown_table(rows: Sequence[dict], columns: Sequence) -> str:
 
 def write_json(path: str | os.PathLike, payload: dict) -> None:
     """Write ``payload`` as indented JSON through a temporary file and a rename."""
-    from tinode.fileio import atomic_path
+    from tinode.fileio import write_text_atomic
 
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(payload, indent=2, default=_jsonable) + "\n", encoding="utf-8")
+    write_text_atomic(path, json.dumps(payload, indent=2, default=_jsonable) + "\n")
 
 
 def _jsonable(value):

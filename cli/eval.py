@@ -46,7 +46,8 @@ def command(model, targets, samples, latent_std, steps, method, backend, seed, j
     report = evaluate(ik, targets=targets, samples=samples, latent_std=latent_std, steps=steps, method=method,
                       seed=seed, backend=backend, progress=lambda msg: click.echo(f"eval: {msg}", err=True))
     pos, rot = report.pop("_pos_mm"), report.pop("_rot_deg")
-    report.pop("_raw"), report.pop("_targets")
+    for private in ("_raw", "_targets"):
+        del report[private]
     click.echo(markdown(report))
     if json_path:
         write_text_atomic(json_path, json.dumps(report, indent=2) + "\n")

@@ -115,7 +115,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
     for _ in range(rounds):
         parts.append(_candidates(solver, spec, candidates, max_step, refine, latent_std, rng, tol_pos_mm,
                                  tol_rot_deg, max_iters, timings))
-        if parts[-1]["accepted"].any():
+        if (parts[-1]["exact"] & parts[-1]["smooth"]).any():
             break
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
                                                  ("traj", "pos", "rot", "exact", "smooth", "raw_smooth"))
@@ -155,5 +155,5 @@ def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, 
     traj = q.reshape(k, n_way, dof)
     pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg)
     exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
-    return {"traj": traj, "pos": pos, "rot": rot, "exact": exact, "smooth": smooth, "accepted": exact & smooth,
+    return {"traj": traj, "pos": pos, "rot": rot, "exact": exact, "smooth": smooth,
             "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed)}

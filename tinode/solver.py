@@ -24,12 +24,12 @@ from .kernels import refine as _refine
 from .pose import pose_errors
 from .sampler import Sampler
 
-# The integrator each job needs (docs/sampling.md, "Integrator per job"): raw
-# output is only as good as the integration, and a trained flow is stiff near
-# t = 1, so RK4 with 8 steps (the Panda model: 47 mm against 76 mm with 4); a refined
-# seed only has to land in the right basin, and midpoint with 2 steps keeps
-# RK4-4's diversity at a quarter of the network evaluations; a single solution
-# per target needs no diversity, and Euler with 2 steps converges best per seed.
+# The integrator each job needs (docs/models.md, "Integrator per job"): raw
+# output is only as good as the integration, so RK4 with 8 steps (the Panda
+# model: 43 mm median against 84 mm with 4 steps); a refined seed only has to
+# land in the right basin, and midpoint with 2 steps keeps most of RK4's
+# diversity at an eighth of RK4-8's network evaluations; a single solution per
+# target needs no diversity, and Euler with 2 steps converges as often, cheapest.
 RAW_INTEGRATOR = ("rk4", 8)
 DIVERSE_INTEGRATOR = ("midpoint", 2)
 SINGLE_INTEGRATOR = ("euler", 2)
