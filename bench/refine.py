@@ -187,7 +187,8 @@ def main(argv=None) -> dict:
     robots = [load_robot("panda"), load_robot("tocabi")]
     rng = np.random.default_rng(2026)
     sizes = [1000] if args.quick else [1000, 10_000, 100_000]
-    rounds = 1 if args.quick else 5
+    # Best of 3 even when quick: one round lets a single stall make t(K) - t(0) negative.
+    rounds = 3 if args.quick else 5
     n_conv = 200 if args.quick else 1000
     variants = QUICK_VARIANTS if args.quick else list(VARIANTS)
     sections = record["section_wall_s"] = {}
