@@ -590,6 +590,7 @@ class Trainer:
                     save_every.mark(self.step)
             if stop:
                 self.save()
+                self.world.barrier()
                 p.close()
                 p.line(f"interrupted at step {self.step}: saved {self.output}; continue with "
                        f"--resume {self.output}")
@@ -598,6 +599,7 @@ class Trainer:
         if self.world.main and not (self.history and self.history[-1]["step"] == self.step):
             self.validate(since_val.mean())
         self.save(finished=True)
+        self.world.barrier()
         p.line(f"done: {self.step} steps, {self.samples:,} samples in {format_duration(self.elapsed)}; "
                f"saved {self.output}")
         return self.model_dict(with_resume=False, finished=True)
