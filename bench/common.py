@@ -96,25 +96,49 @@ def run_info() -> dict:
             "command": command_line(), "machine": machine()}
 
 
+# Calls whose first run takes longer than this are timed once more, not ``repeats`` times.
+LONG_CALL_S = 5.0
+
+
 @dataclass(frozen=True)
 class Timing:
-    """Wall-clock seconds of repeated calls (after warm-up)."""
+    """Wall-clock seconds of repeated calls after warm-up, and the first call apart.
+
+    ``first`` is the first warm-up call (where Taichi compiles or loads its
+    kernels; None without warm-up); ``result`` is the last call's return value.
+    """
 
     best: float
     median: float
-    repeats: int
+    times: list
+    first: float | None
+    result: object
+
+    @property
+    def repeats(self) -> int:
+        return len(self.times)
 
 
-def time_call(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> Timing:
-    """Time ``fn()``: ``warmup`` untimed calls, then ``repeats`` timed ones [s]."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
+def time_call(fn: Callable[[], object], repeats: int = 5, warmup: int = 1,
+              long_call_s: float = LONG_CALL_S) -> Timing:
+    """Time ``fn()``: ``warmup`` calls (the first one timed), then ``repeats`` timed ones [s].
+
+    After a first call longer than ``long_call_s`` only one timed call follows.
+    """
+    result, first = None, None
+    for i in range(warmup):
         start = time.perf_counter()
-        fn()
+        result = fn()
+        if i == 0:
+            first = time.perf_counter() - start
+    if first is not None and first > long_call_s:
+        repeats = min(repeats, 1)
+    times = []
+    for _ in range(max(repeats, 1)):
+        start = time.perf_counter()
+        result = fn()
         times.append(time.perf_counter() - start)
-    return Timing(best=min(times), median=statistics.median(times), repeats=repeats)
+    return Timing(best=min(times), median=statistics.median(times), times=times, first=first, result=result)
 
 
 def _cell(value) -> str:

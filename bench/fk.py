@@ -178,11 +178,8 @@ def _probe() -> None:
     for dtype, jac in _PROBE_VARIANTS:
         qd = q.astype(dtype)
         call = (lambda: robot.fk_jacobian(qd)) if jac else (lambda: robot.fk(qd))
-        start = time.perf_counter()
-        call()
-        first = time.perf_counter() - start
-        out[f"{dtype}{'+jac' if jac else ''}"] = {"first_ms": first * 1e3,
-                                                   "steady_ms": common.time_call(call, 5, 0).best * 1e3}
+        t = common.time_call(call, 5)
+        out[f"{dtype}{'+jac' if jac else ''}"] = {"first_ms": t.first * 1e3, "steady_ms": t.best * 1e3}
     print(json.dumps(out))
 
 

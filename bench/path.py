@@ -49,8 +49,6 @@ PANDA_SETTINGS = [(8, "midpoint", 2), (32, "rk4", 4), (8, "rk4", 4), (8, "euler"
 TOCABI_SETTINGS = [(8, "midpoint", 2), (32, "rk4", 4), (8, "euler", 2)]
 QUICK_PANDA_SETTINGS = [(8, "midpoint", 2), (4, "euler", 2)]
 QUICK_TOCABI_SETTINGS = [(4, "midpoint", 2)]
-# Settings whose first call takes longer than this get one timed sequence, not --repeats.
-LONG_CALL_S = 5.0
 TRIES, QUICK_TRIES = 5, 2
 MAX_ATTEMPTS, QUICK_MAX_ATTEMPTS = 5, 1
 MAX_STEP = 0.1
@@ -99,7 +97,7 @@ def tinode_path(solver, spec, robot_name: str, candidates: int, max_step: float,
     run(seed)
     first = time.perf_counter() - start
     sequences = []
-    for _ in range(repeats if first <= LONG_CALL_S else 1):
+    for _ in range(repeats if first <= common.LONG_CALL_S else 1):
         results, times = [], []
         for a in range(max_attempts):
             start = time.perf_counter()

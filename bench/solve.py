@@ -24,7 +24,7 @@ tinode's times exclude the first call of each setting (Taichi compiles or
 loads its kernels there); that call's time is reported apart as
 ``first_call_s`` (and ``compile_s``, its excess over the timed calls). tinode
 rows report the median of ``--repeats`` calls with the same seed (the same work
-each time; one call where the first took over ``LONG_CALL_S``); the
+each time; one call where the first took over ``common.LONG_CALL_S``); the
 alternatives run once.
 
     python bench/solve.py [--quick] [--model NAME|FILE] [--targets K] [--per-target N]
@@ -34,7 +34,6 @@ alternatives run once.
 from __future__ import annotations
 
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -58,8 +57,6 @@ DIVERSITY_ATTEMPTS, QUICK_DIVERSITY_ATTEMPTS = 10, 3
 # sized from the model's measured exact rate), RK4-4 (the accurate raw integrator), midpoint-2, and
 # Euler-2 with one seed per wanted solution in the first round (failures are redrawn later).
 SETTINGS = [(None, None, None), ("rk4", 4, None), ("midpoint", 2, None), ("euler", 2, 1.0)]
-# Calls longer than this are timed once after the first call, not --repeats times.
-LONG_CALL_S = 5.0
 # (backend, method, steps) of the raw rows: None is the solver's raw default, RK4-8 (the row marked
 # "default"), then other step counts and the refined jobs' seeds (midpoint-2, Euler-2).
 RAW = [(b, m, s) for b in ("taichi-fused", "taichi-split", "torch")
@@ -172,26 +169,11 @@ def check_subset(checker, targets, joints, size: int, rng, saved: Saved | None, 
     return verdict, len(idx), idx
 
 
-def time_tinode(call, repeats: int):
-    """(first call's result, its seconds, median seconds of ``repeats`` further calls, all of them).
-
-    A first call longer than LONG_CALL_S is followed by one timed call only.
-    """
-    start = time.perf_counter()
-    res = call()
-    first = time.perf_counter() - start
-    times = []
-    for _ in range(repeats if first <= LONG_CALL_S else min(repeats, 1)):
-        start = time.perf_counter()
-        res = call()
-        times.append(time.perf_counter() - start)
-    return res, first, (statistics.median(times) if times else first), times
-
-
 def tinode_row(solver, row_id: str, setting: str, targets, n: int, checker, check_size: int, rng,
                repeats: int, saved: Saved | None, **solve_kw) -> tuple[dict, object]:
     """Time ``solver.solve`` and check its answers; returns (row, Solutions)."""
-    res, first, wall, times = time_tinode(lambda: solver.solve(targets, n=n, **solve_kw), repeats)
+    t = common.time_call(lambda: solver.solve(targets, n=n, **solve_kw), repeats)
+    res, first, wall, times = t.result, t.first, t.median, t.times
     verdict, checked, _ = check_subset(checker, targets, res.joints, check_size, rng, saved, row_id)
     k = len(targets)
     rate = verdict.exact_rate
@@ -275,7 +257,8 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
         raw_solver = IKSolver(model, backend=backend, steps=steps, method=method)
         default = method is None
         method, steps = raw_solver.integrator(refine=False)
-        res, first, wall, _ = time_tinode(lambda: raw_solver.solve(targets, n=1, refine=False, **kw), reps)
+        t = common.time_call(lambda: raw_solver.solve(targets, n=1, refine=False, **kw), reps)
+        res, first, wall = t.result, t.first, t.median
         row_id = f"raw-{backend}-{method}{steps}"
         verdict, checked, _ = check_subset(checker, targets, res.joints, k, rng, saved, row_id)
         pos, rot = error_summary(verdict.pos_mm), error_summary(verdict.rot_deg)

@@ -106,3 +106,21 @@ def test_markdown_table_and_json_writer(tmp_path):
     common.write_json(path, {"v": np.float64(2.5), "arr": np.arange(3)})
     assert json.loads(path.read_text()) == {"v": 2.5, "arr": [0, 1, 2]}
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]  # no temporary file left behind
+
+
+def test_time_call_times_the_first_call_apart_and_shortens_long_ones():
+    calls = []
+
+    def fn():
+        calls.append(len(calls))
+        return len(calls)
+
+    t = common.time_call(fn, repeats=4, warmup=2, long_call_s=float("inf"))
+    assert len(calls) == 6 and t.result == 6 and t.repeats == 4
+    assert t.first is not None and t.best == min(t.times) <= t.median
+    calls.clear()
+    t = common.time_call(fn, repeats=4, long_call_s=0.0)  # every first call counts as long
+    assert len(calls) == 2 and t.repeats == 1 and t.result == 2
+    calls.clear()
+    t = common.time_call(fn, repeats=3, warmup=0)
+    assert len(calls) == 3 and t.first is None
