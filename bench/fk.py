@@ -1,7 +1,8 @@
 """Batched forward kinematics of the Panda: tinode's Taichi kernel against yourdfpy and plain numpy.
 
 Rows: 100, 10k and 100k configurations (100 and 1000 with --quick) for tinode
-float32 and float64 (``Robot.fk``), tinode FK + Jacobian (``Robot.fk_jacobian``),
+float32 and float64 (``Robot.fk``), tinode FK + Jacobian (``Robot.fk_jacobian``;
+``out=`` marks float64 calls writing into arrays allocated once, as a loop would),
 a numpy implementation vectorized over the batch (written here from yourdfpy's
 parse of the URDF, independent of the kernel), and yourdfpy's own FK in a Python
 loop (``update_cfg`` + ``get_transform``; on large batches a subset is timed and
@@ -125,11 +126,13 @@ def measure_batches(robot, sizes, subset: int, rng: np.random.Generator):
         q64 = robot.sample(n, rng)
         q32 = q64.astype(np.float32)
         reps = _repeats(n)
+        reused = (np.empty((n, 1, 7)), np.empty((n, 1, 6, robot.dof)))
         timed = {
             ("tinode", "float32", "fk"): lambda: robot.fk(q32),
             ("tinode", "float64", "fk"): lambda: robot.fk(q64),
             ("tinode", "float32", "fk+jacobian"): lambda: robot.fk_jacobian(q32),
             ("tinode", "float64", "fk+jacobian"): lambda: robot.fk_jacobian(q64),
+            ("tinode", "float64", "fk+jacobian out="): lambda: robot.fk_jacobian(q64, out=reused),
             ("numpy", "float64", "fk"): lambda: npfk(q64[:, cols]),
         }
         times = {key: common.time_call(fn, repeats=reps if key[0] == "tinode" else max(3, reps // 5))

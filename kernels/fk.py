@@ -407,12 +407,31 @@ def scratch_for(chain: Chain, n: int, dtype) -> np.ndarray:
     return np.empty((n, chain.n_slots, 12), dtype=dtype)
 
 
-def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False):
+def _output(given, shape: tuple, dtype, name: str) -> np.ndarray:
+    """``given`` checked as a kernel output of ``shape`` and ``dtype``, or a fresh array."""
+    if given is None:
+        return np.empty(shape, dtype=dtype)
+    if not isinstance(given, np.ndarray) or given.shape != shape or given.dtype != dtype:
+        raise ValueError(f"out {name}: need a numpy array of shape {shape} and dtype {np.dtype(dtype)}, "
+                         f"got {getattr(given, 'shape', type(given).__name__)} "
+                         f"{getattr(given, 'dtype', '')}".rstrip())
+    if not (given.flags.c_contiguous and given.flags.writeable):
+        raise ValueError(f"out {name}: must be C-contiguous and writeable")
+    return given
+
+
+def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False, out: tuple | None = None):
     """Poses (and geometric Jacobians) of a batch of joint configurations.
 
     Args:
         chain: the compiled tree.
         q: (N, dof) joint values, float32 or float64 (radians, metres).
+        out: optional (poses, jacobians) arrays to write into (either may be
+            None), shaped and typed as the return values. A loop over large
+            batches should pass them: a fresh output over glibc's 32 MB mmap
+            threshold costs a page fault per 4 KiB page on every call (the
+            float64 Jacobian of 100k Panda configurations took 55-86 ms that
+            way, 13.5 ms into reused arrays).
     Returns:
         poses (N, n_ee, 7) as x, y, z [m], qw, qx, qy, qz with qw >= 0, and
         jacobians (N, n_ee, 6, dof) in the base frame, linear rows first, or
@@ -425,8 +444,12 @@ def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False):
     n = q.shape[0]
     if q.ndim != 2 or q.shape[1] != chain.dof:
         raise ValueError(f"q must have shape (N, {chain.dof}), got {q.shape}")
-    pose = np.empty((n, chain.n_ee, 7), dtype=q.dtype)
-    jac = np.empty((n, chain.n_ee, 6, chain.dof) if with_jacobian else (1, 1, 6, 1), dtype=q.dtype)
+    out_pose, out_jac = out if out is not None else (None, None)
+    pose = _output(out_pose, (n, chain.n_ee, 7), q.dtype, "poses")
+    if with_jacobian:
+        jac = _output(out_jac, (n, chain.n_ee, 6, chain.dof), q.dtype, "jacobians")
+    else:
+        jac = np.empty((1, 1, 6, 1), dtype=q.dtype)
     if n == 0:
         return pose, (jac if with_jacobian else None)
     _fk_kernel(q, *chain_arrays(chain, q.dtype), scratch_for(chain, n, q.dtype), pose, jac, with_jacobian)

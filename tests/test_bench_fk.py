@@ -34,7 +34,8 @@ def test_quick_run_has_every_row(quick_run):
     rows = payload["rows"]
     expected = {(impl, dtype, what, n) for n in QUICK_SIZES for impl, dtype, what in [
         ("tinode", "float32", "fk"), ("tinode", "float64", "fk"), ("tinode", "float32", "fk+jacobian"),
-        ("tinode", "float64", "fk+jacobian"), ("numpy", "float64", "fk"), ("yourdfpy loop", "float64", "fk")]}
+        ("tinode", "float64", "fk+jacobian"), ("tinode", "float64", "fk+jacobian out="),
+        ("numpy", "float64", "fk"), ("yourdfpy loop", "float64", "fk")]}
     assert {(r["impl"], r["dtype"], r["what"], r["n"]) for r in rows} == expected
     for r in rows:
         assert r["best_ms"] > 0 and r["median_ms"] >= r["best_ms"]

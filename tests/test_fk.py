@@ -111,3 +111,29 @@ def test_single_configuration_shape():
     robot = tinode.load_robot("tocabi")
     assert robot.fk(np.zeros(19)).shape == (2, 7)
     assert robot.jacobian(np.zeros(19)).shape == (2, 6, 19)
+
+
+def test_out_arrays_are_written_and_returned(rng):
+    robot = tinode.load_robot("tocabi")
+    q = robot.sample(300, rng)
+    pose, jac = np.full((300, 2, 7), np.nan), np.full((300, 2, 6, 19), np.nan)
+    got = robot.fk_jacobian(q, out=(pose, jac))
+    assert got[0] is pose and got[1] is jac
+    want = robot.fk_jacobian(q)
+    np.testing.assert_array_equal(pose, want[0])
+    np.testing.assert_array_equal(jac, want[1])
+    one = np.full((2, 7), np.nan, dtype=np.float32)
+    robot.fk(q[7].astype(np.float32), out=one)
+    np.testing.assert_array_equal(one, robot.fk(q[7].astype(np.float32)))
+
+
+@pytest.mark.parametrize("bad, message", [
+    (np.empty((300, 2, 7), dtype=np.float32), r"shape \(300, 2, 7\) and dtype float64, got \(300, 2, 7\) float32"),
+    (np.empty((299, 2, 7)), r"got \(299, 2, 7\) float64"),
+    (np.empty((300, 2, 14))[..., ::2], "C-contiguous"),
+    ([[0.0] * 7] * 600, "got list"),
+])
+def test_bad_out_array_is_refused(bad, message, rng):
+    robot = tinode.load_robot("tocabi")
+    with pytest.raises(ValueError, match=message):
+        robot.fk(robot.sample(300, rng), out=bad)

@@ -109,23 +109,30 @@ class Robot:
             raise ValueError(f"{self.name}: q must have shape (N, {self.dof}), got {np.shape(q)}")
         return q, single
 
-    def fk(self, q) -> np.ndarray:
+    def fk(self, q, out: np.ndarray | None = None) -> np.ndarray:
         """End-effector poses of joint configurations.
 
         Args:
             q: (N, dof) or (dof,) joint values [rad, m]; float32 or float64.
+            out: optional C-contiguous array of the return value's shape and
+                dtype to write into (loops over large batches avoid fresh
+                memory on every call).
         Returns:
             (N, n_ee, 7) or (n_ee, 7) poses x, y, z [m], qw, qx, qy, qz (qw >= 0)
             in the base frame, in the dtype of ``q``.
         """
         q, single = self._batch(q)
-        poses, _ = _fk.forward(self.chain, q)
+        poses, _ = _fk.forward(self.chain, q, out=(_batched(out, single), None))
         return poses[0] if single else poses
 
-    def fk_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
-        """Poses and geometric Jacobians in one pass: ((N, n_ee, 7), (N, n_ee, 6, dof))."""
+    def fk_jacobian(self, q, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Poses and geometric Jacobians in one pass: ((N, n_ee, 7), (N, n_ee, 6, dof)).
+
+        ``out`` is an optional (poses, jacobians) pair to write into, as for :meth:`fk`.
+        """
         q, single = self._batch(q)
-        poses, jac = _fk.forward(self.chain, q, with_jacobian=True)
+        given = (None, None) if out is None else tuple(_batched(a, single) for a in out)
+        poses, jac = _fk.forward(self.chain, q, with_jacobian=True, out=given)
         return (poses[0], jac[0]) if single else (poses, jac)
 
     def jacobian(self, q) -> np.ndarray:
@@ -156,6 +163,11 @@ class Robot:
         return {"name": self.name, "urdf": self.urdf_text, "base": self.base,
                 "ee_links": list(self.ee_links), "joint_names": list(self.joint_names),
                 "lower": self.lower.tolist(), "upper": self.upper.tolist()}
+
+
+def _batched(out, single: bool):
+    """An ``out`` array for one configuration seen as a batch of one (a view, so writes land in it)."""
+    return out[None] if single and isinstance(out, np.ndarray) else out
 
 
 def _like(a: np.ndarray, ref):
