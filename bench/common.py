@@ -15,7 +15,9 @@ import os
 import platform
 import shlex
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from importlib import metadata
@@ -139,6 +141,25 @@ def time_call(fn: Callable[[], object], repeats: int = 5, warmup: int = 1,
         result = fn()
         times.append(time.perf_counter() - start)
     return Timing(best=min(times), median=statistics.median(times), times=times, first=first, result=result)
+
+
+def cold_and_cached(script, *args: str, timeout: float = 600) -> dict:
+    """What ``script --probe *args`` prints as JSON on its last line, run twice in fresh processes.
+
+    The "cold" run gets an empty Taichi offline cache, the "cached" run the
+    cache the cold one filled: a new user's first call and everyone's later ones.
+    """
+    env = dict(os.environ)
+    runs = {}
+    with tempfile.TemporaryDirectory(prefix="tinode-ticache-") as cache:
+        env["TI_OFFLINE_CACHE_FILE_PATH"] = cache
+        for state in ("cold", "cached"):
+            proc = subprocess.run([sys.executable, str(Path(script).resolve()), "--probe", *args], env=env,
+                                  capture_output=True, text=True, timeout=timeout)
+            if proc.returncode != 0:
+                raise SystemExit(f"{Path(script).name} --probe failed: {proc.stderr[-2000:]}")
+            runs[state] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return runs
 
 
 def _cell(value) -> str:

@@ -20,10 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -188,14 +185,7 @@ def _probe() -> None:
 
 def measure_first_calls() -> list[dict]:
     """Cold (empty offline cache) and cached first-call times, each in a fresh process."""
-    env = dict(os.environ)
-    runs = {}
-    with tempfile.TemporaryDirectory(prefix="tinode-ticache-") as cache:
-        env["TI_OFFLINE_CACHE_FILE_PATH"] = cache
-        for label in ("cold", "cached"):
-            proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe"],
-                                  env=env, capture_output=True, text=True, check=True)
-            runs[label] = json.loads(proc.stdout.strip().splitlines()[-1])
+    runs = common.cold_and_cached(__file__)
     rows = [{"variant": "import tinode + Taichi init", "cold_ms": runs["cold"]["import_init_ms"],
              "cached_ms": runs["cached"]["import_init_ms"]}]
     for dtype, jac in _PROBE_VARIANTS:

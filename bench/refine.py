@@ -16,11 +16,15 @@ Prints markdown tables and writes JSON (machine, CPU, versions, date, command):
   seeds near a solution (normal joint noise of 3 and 15 degrees) and from
   uniform random seeds;
 - choices: the same per variant of the rotation weight and damping schedule,
-  and the kernel's speed for several worker counts.
+  and the kernel's speed for several worker counts;
+- first call: the kernel's first call (100 seeds) in a fresh process, with an
+  empty Taichi offline cache and with the cache filled, per robot.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import os
 import sys
@@ -177,11 +181,38 @@ def workers_table(robot, n, repeats, rng) -> list[dict]:
             for w, t in best.items()]
 
 
+FIRST_CALL_ROBOTS = ("panda", "tocabi")
+
+
+def _probe() -> None:
+    """In a fresh process: each robot's first refine call on 100 near seeds, then its steady time."""
+    rng = np.random.default_rng(0)
+    out = {}
+    for name in FIRST_CALL_ROBOTS:
+        robot = load_robot(name)
+        _, targets, q0 = ref.problems(robot, 100, rng, NEAR_DEG)
+        t = common.time_call(lambda: kr.refine(robot.chain, q0, targets, robot.lower, robot.upper), 3)
+        out[name] = {"first_ms": t.first * 1e3, "steady_ms": t.best * 1e3}
+    print(json.dumps(out))
+
+
+def first_calls() -> list[dict]:
+    """Cold and offline-cached first-call times per robot (fresh processes)."""
+    runs = common.cold_and_cached(__file__)
+    return [{"robot": name, "cold_ms": runs["cold"][name]["first_ms"],
+             "cached_ms": runs["cached"][name]["first_ms"], "steady_ms": runs["cached"][name]["steady_ms"]}
+            for name in FIRST_CALL_ROBOTS]
+
+
 def main(argv=None) -> dict:
     ap = common.parser(__doc__.splitlines()[0])
-    ap.add_argument("--skip", nargs="*", default=[], choices=["speed", "convergence", "choices"],
+    ap.add_argument("--skip", nargs="*", default=[], choices=["speed", "convergence", "choices", "first"],
                     help="sections to leave out")
+    ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.probe:
+        _probe()
+        return {}
     record = {"benchmark": "refine", "quick": bool(args.quick), **common.run_info(),
               "settings": {"near_seed_deg": NEAR_DEG, "tol_pos_m": TOL_POS, "tol_rot_rad": TOL_ROT}}
     robots = [load_robot("panda"), load_robot("tocabi")]
@@ -224,6 +255,14 @@ def main(argv=None) -> dict:
                 common.markdown_table(record["workers"], ["robot", "N", "workers",
                                                           "us_per_seed_10_iters"])]
         sections["choices"] = time.perf_counter() - t0
+    if "first" not in args.skip:
+        t0 = time.perf_counter()
+        record["first_calls"] = first_calls()
+        out += ["\n## First call (fresh processes, 100 seeds; the robot's first call compiles the kernel)\n",
+                common.markdown_table(record["first_calls"], [
+                    "robot", ("cold_ms", "cold cache ms"), ("cached_ms", "offline-cached ms"),
+                    ("steady_ms", "steady ms")])]
+        sections["first"] = time.perf_counter() - t0
     record["load_avg_end"] = round(os.getloadavg()[0], 2)
     path = args.json or common.default_json_path("refine", args.quick)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -26,9 +26,7 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -157,18 +155,10 @@ def _probe(tiles) -> None:
 
 def measure_first_calls(tiles) -> list[dict]:
     """Compile cost: two fresh processes against one new offline cache, cold then cached."""
-    env = dict(os.environ)
     rows = {}
-    with tempfile.TemporaryDirectory(prefix="tinode-ticache-") as cache:
-        env["TI_OFFLINE_CACHE_FILE_PATH"] = cache
-        for state in ("cold", "cached"):
-            proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--probe",
-                                   ",".join(map(str, tiles))], env=env,
-                                  capture_output=True, text=True, timeout=600)
-            if proc.returncode != 0:
-                raise SystemExit(f"probe failed: {proc.stderr[-2000:]}")
-            for kernel, seconds in json.loads(proc.stdout.strip().splitlines()[-1]).items():
-                rows.setdefault(kernel, {"kernel": kernel})[f"{state}_ms"] = seconds * 1e3
+    for state, run in common.cold_and_cached(__file__, ",".join(map(str, tiles))).items():
+        for kernel, seconds in run.items():
+            rows.setdefault(kernel, {"kernel": kernel})[f"{state}_ms"] = seconds * 1e3
     return list(rows.values())
 
 

@@ -226,6 +226,10 @@ def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.templ
     Joints the full step would push past a limit are moved to the limit and
     held there while the other joints are solved again for what remains of
     the residual, so a joint resting on its limit does not stall the rest.
+    The two solves are two passes of one loop rather than two calls: every
+    call site of a ``ti.func`` is inlined, and the size of the inlined code
+    is what a process pays again on its first call even with Taichi's
+    offline cache (docs/refinement.md, "First call").
     """
     m = jac.shape[1] * 6
     n = jac.shape[3]
@@ -233,23 +237,25 @@ def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.templ
         rvec[w, a] = res[cur, a]
     for j in range(n):
         fix[w, j] = 0
-    ok = _solve_free(w, cur, mu, rot_weight, jac, rvec, fix, G, A, b, dq, dual)
-    if ok:
-        n_fixed = 0
-        for j in range(n):
-            x = qbuf[cur, j] + dq[w, j]
-            if x < lower[j] or x > upper[j]:
-                fix[w, j] = 1
-                n_fixed += 1
-                dq[w, j] = ti.min(ti.max(x, lower[j]), upper[j]) - qbuf[cur, j]
-        if n_fixed > 0:
-            for a in range(m):
-                r = res[cur, a]
-                for j in range(n):
-                    if fix[w, j] != 0:
-                        r -= jac[cur, a // 6, a % 6, j] * dq[w, j]
-                rvec[w, a] = r
+    ok = 1
+    n_fixed = 0
+    for solve in range(2):
+        if solve == 0 or (ok and n_fixed > 0):
             ok = _solve_free(w, cur, mu, rot_weight, jac, rvec, fix, G, A, b, dq, dual)
+            if ok and solve == 0:
+                for j in range(n):
+                    x = qbuf[cur, j] + dq[w, j]
+                    if x < lower[j] or x > upper[j]:
+                        fix[w, j] = 1
+                        n_fixed += 1
+                        dq[w, j] = ti.min(ti.max(x, lower[j]), upper[j]) - qbuf[cur, j]
+                if n_fixed > 0:
+                    for a in range(m):
+                        r = res[cur, a]
+                        for j in range(n):
+                            if fix[w, j] != 0:
+                                r -= jac[cur, a // 6, a % 6, j] * dq[w, j]
+                        rvec[w, a] = r
     if ok:
         for j in range(n):
             qbuf[trial, j] = ti.min(ti.max(qbuf[cur, j] + dq[w, j], lower[j]), upper[j])
@@ -279,30 +285,37 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
     chunk = (n_samples + workers - 1) // workers
     for w in range(workers):
         for i in range(w * chunk, ti.min(n_samples, (w + 1) * chunk)):
+            # The seed is evaluated as the first trial, so FK and the residual
+            # have one call site each (see _trial_step on why that matters).
             cur = w
             trial = workers + w
             for j in range(n):
-                qbuf[cur, j] = ti.min(ti.max(q0[i, j], lower[j]), upper[j])
-            _fk.sample_fk(cur, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch, pose, jac, True)
-            cost, pos_err, rot_err = _residual(cur, i, pose, targets, res, rot_weight)
+                qbuf[trial, j] = ti.min(ti.max(q0[i, j], lower[j]), upper[j])
+            cost = lam0 * 0
+            pos_err = cost
+            rot_err = cost
             lam = lam0
             it = 0
-            while it < max_iters and not (pos_err <= tol_pos and rot_err <= tol_rot):
-                it += 1
-                accepted = 0
-                if _trial_step(w, cur, trial, lam + lam_cost * cost, rot_weight, jac, res, qbuf,
-                               rvec, fix, G, A, b, dq, lower, upper, dual):
+            step_ok = 1
+            while True:
+                if step_ok:
                     _fk.sample_fk(trial, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch,
                                   pose, jac, True)
                     c_t, p_t, r_t = _residual(trial, i, pose, targets, res, rot_weight)
-                    if c_t < cost:
-                        accepted = 1
+                    if it == 0 or c_t < cost:
+                        if it > 0:
+                            lam = ti.max(lam / lam_down, lam_min)
                         cost, pos_err, rot_err = c_t, p_t, r_t
                         cur, trial = trial, cur
-                if accepted:
-                    lam = ti.max(lam / lam_down, lam_min)
+                    else:
+                        lam = ti.min(lam * lam_up, lam_max)
                 else:
                     lam = ti.min(lam * lam_up, lam_max)
+                if it >= max_iters or (pos_err <= tol_pos and rot_err <= tol_rot):
+                    break
+                it += 1
+                step_ok = _trial_step(w, cur, trial, lam + lam_cost * cost, rot_weight, jac, res, qbuf,
+                                      rvec, fix, G, A, b, dq, lower, upper, dual)
             for j in range(n):
                 q_out[i, j] = qbuf[cur, j]
             pos_out[i] = pos_err

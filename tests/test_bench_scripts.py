@@ -48,6 +48,10 @@ def test_refine_quick_kernel_and_reference_agree(tmp_path):
         assert rates == sorted(rates) and 0 <= rates[0] and rates[-1] <= 1
     near = [r for r in data["convergence"] if r["seeds"].startswith("near 3")]
     assert near and all(r["<=10"] >= 0.99 for r in near)
+    first = {r["robot"]: r for r in data["first_calls"]}
+    assert set(first) == {"panda", "tocabi"}
+    # The Panda's call compiles (cold) or loads (cached) the kernel; steady calls do neither.
+    assert first["panda"]["cold_ms"] > first["panda"]["cached_ms"] * 0.5 > first["panda"]["steady_ms"] > 0
 
 
 def test_train_quick_rows_for_both_objectives(tmp_path):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import tinode
 from conftest import REPO, assert_one_line_error, run_cli
 from reference import yourdfpy_fk
 from tinode.pose import matrix_to_quat, pose_errors

@@ -64,14 +64,14 @@ def test_cli_table_json_and_save(tmp_path):
     assert data["protocol"]["targets"] == 10 and data["protocol"]["samples"] == 5
     assert not any(key.startswith("_") for key in data)
     median = data["raw"]["position_mm"]["median"]
-    assert f"| raw position mm (mean / median / p90 / p98) |" in stdout and f"{median:.2f}" in stdout
+    assert "| raw position mm (mean / median / p90 / p98) |" in stdout and f"{median:.2f}" in stdout
     assert "half angle as NODE IK prints" in stdout
     # --save puts the summary into the model file, where the solver and `tinode info` find it.
     saved = load_model(model).metrics
     assert saved["eval"]["raw"] == data["raw"]
     assert saved["refined_exact_rate"] == data["refined"]["cnf_seeds"]["exact_rate"]
     code, stdout, _ = run_cli("info", model)
-    assert code == 0 and f"eval      10 x 5" in stdout and f"raw median {median:.1f} mm" in stdout
+    assert code == 0 and "eval      10 x 5" in stdout and f"raw median {median:.1f} mm" in stdout
 
 
 def test_bad_model_is_one_line_error(tmp_path):
