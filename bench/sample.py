@@ -4,11 +4,13 @@ Grid: batch 1, 100, 1k, 10k x hidden width 256, 512, 1024 (depth 4, dof 7,
 condition 9, silu, RK4 with 4 steps), plus Euler and midpoint rows and a
 shared-target row (100 targets x 100 latents through ``repeats``), for the
 backends ``torch`` (tinode.flow.sample), ``taichi-fused`` and ``taichi-split``
-(tinode.sampler.Sampler). Each cell: one warm-up call per backend, then
-rounds in which every backend runs once in turn (so a load spike from other
-jobs hits all of them alike); median and best ms per call, samples/s. Every
-backend's result is checked against torch's (max |difference| <= 1e-4) and
-the run fails otherwise.
+(tinode.sampler.Sampler, float32 products), and on CPUs with AMX bfloat16
+tiles ``taichi-split-bf16`` (the split backend with bfloat16 hidden-layer
+products, what ``matmul="auto"`` picks there). Each cell: one warm-up call per
+backend, then rounds in which every backend runs once in turn (so a load
+spike from other jobs hits all of them alike); median and best ms per call,
+samples/s. Every backend's result is checked against torch's (max
+|difference| <= 1e-4; 5e-2 for bfloat16) and the run fails otherwise.
 
 Taichi compiles a kernel variant (one per fused tile size and activation) on
 its first call; that cost is measured apart, in fresh processes against a new,
@@ -40,8 +42,12 @@ BATCHES = (1, 100, 1_000, 10_000)
 QUICK_WIDTHS = (256,)
 QUICK_BATCHES = (1, 100)
 BACKENDS = ("torch", "taichi-fused", "taichi-split")
+# The split backend with bfloat16 hidden products, where the CPU has AMX for them.
+SPLIT_BF16 = "taichi-split-bf16"
 DOF, COND, DEPTH = 7, 9, 4
 AGREE = 1e-4
+# bfloat16 keeps 8 bits of mantissa: its products differ from float32's by ~0.5 %.
+AGREE_BF16 = 5e-2
 # Enough rounds for a median, fewer for cells where one call takes seconds.
 ROUND_BUDGET_S = 3.0
 MIN_ROUNDS, MAX_ROUNDS = 3, 15
@@ -68,6 +74,16 @@ def _inputs(n: int, targets: int | None = None, seed: int = 1):
     return torch.randn(targets or n, COND, generator=g), torch.randn(n, DOF, generator=g)
 
 
+def variants_here() -> dict:
+    """Row label -> (Sampler backend, matmul): every backend in float32, plus split in bfloat16 with AMX."""
+    from tinode.sampler import cpu_has_amx_bf16
+
+    variants = {b: (b, "float32") for b in BACKENDS}
+    if cpu_has_amx_bf16():
+        variants[SPLIT_BF16] = ("taichi-split", "bfloat16")
+    return variants
+
+
 def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int | None = None) -> list[dict]:
     """One grid cell: every backend on the same network and inputs, interleaved rounds."""
     from tinode.sampler import Sampler
@@ -75,33 +91,37 @@ def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int |
     net = make_net(width)
     targets = batch // repeats if repeats else None
     cond, z0 = _inputs(batch, targets)
-    samplers = {b: Sampler(net, b) for b in BACKENDS}
+    variants = variants_here()
+    samplers = {label: Sampler(net, b, matmul=mm) for label, (b, mm) in variants.items()}
+    auto = Sampler(net)
     calls = {b: (lambda s=s: s.sample(cond, z0, steps, method, repeats=repeats)) for b, s in samplers.items()}
     first, results = {}, {}
     for b, fn in calls.items():
         start = time.perf_counter()
         results[b] = fn()
         first[b] = time.perf_counter() - start
-    for b in BACKENDS:
+    for b in variants:
         err = float((results[b] - results["torch"]).abs().max())
-        if not err <= AGREE:
+        if not err <= (AGREE_BF16 if samplers[b].matmul == "bfloat16" else AGREE):
             raise SystemExit(f"{b} differs from torch by {err:g} at width {width}, batch {batch}, {method}")
     est = max(first.values())
-    rounds = max(MIN_ROUNDS, min(MAX_ROUNDS, int(ROUND_BUDGET_S / max(est, 1e-6) / len(BACKENDS))))
-    times = {b: [] for b in BACKENDS}
+    rounds = max(MIN_ROUNDS, min(MAX_ROUNDS, int(ROUND_BUDGET_S / max(est, 1e-6) / len(variants))))
+    times = {b: [] for b in variants}
     for _ in range(rounds):
         for b, fn in calls.items():
             start = time.perf_counter()
             fn()
             times[b].append(time.perf_counter() - start)
     rows = []
-    for b in BACKENDS:
+    for b, (backend, matmul) in variants.items():
         median = statistics.median(times[b])
         rows.append({"backend": b, "width": width, "batch": batch, "method": method, "steps": steps,
                      "repeats": repeats, "median_ms": median * 1e3, "best_ms": min(times[b]) * 1e3,
                      "samples_per_s": batch / median, "first_call_ms": first[b] * 1e3,
                      "rounds": rounds, "max_diff_vs_torch": float((results[b] - results["torch"]).abs().max()),
-                     "chosen_by_auto": samplers[b].backend == Sampler(net).choose(batch),
+                     # matmul applies to the split backend only.
+                     "chosen_by_auto": backend == auto.choose(batch) and (
+                         backend != "taichi-split" or samplers[b].matmul == auto.matmul),
                      "fused_tile": _tile(batch) if b == "taichi-fused" else None})
     return rows
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import model_option
+from .options import backend_option, matmul_option, model_option
 
 
 @click.command("eval")
@@ -18,15 +18,15 @@ from .options import model_option
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Integration steps [default: 8].")
 @click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
               help="Integration method [default: rk4]; RK4-8 unless set.")
-@click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
-              default="auto", show_default=True, help="Flow sampler implementation.")
+@backend_option
+@matmul_option
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the targets and latents.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write every figure as JSON.")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Histograms of the raw errors (PNG).")
 @click.option("--save", is_flag=True,
               help="Store the summary in the model file's metrics (the solver sizes its first "
                    "round of seeds from the measured exact rate).")
-def command(model, targets, samples, latent_std, steps, method, backend, seed, json_path, plot, save):
+def command(model, targets, samples, latent_std, steps, method, backend, matmul, seed, json_path, plot, save):
     """Raw errors, refinement, diversity and speed of a model, as a markdown table.
 
     Reports raw (unrefined) position and rotation errors (mean, median, p90,
@@ -44,7 +44,7 @@ def command(model, targets, samples, latent_std, steps, method, backend, seed, j
 
     ik = load_model(model)
     report = evaluate(ik, targets=targets, samples=samples, latent_std=latent_std, steps=steps, method=method,
-                      seed=seed, backend=backend, progress=lambda msg: click.echo(f"eval: {msg}", err=True))
+                      seed=seed, backend=backend, matmul=matmul, progress=lambda msg: click.echo(f"eval: {msg}", err=True))
     pos, rot = report.pop("_pos_mm"), report.pop("_rot_deg")
     for private in ("_raw", "_targets"):
         del report[private]

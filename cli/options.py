@@ -7,6 +7,12 @@ ee_option = click.option("--ee", multiple=True, metavar="LINK",
                               "or the URDF's single leaf link.")
 base_option = click.option("--base", metavar="LINK", default=None,
                            help="Base link poses are expressed in. Default: the root link.")
+backend_option = click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
+                              default="auto", show_default=True, help="Flow sampler implementation.")
+matmul_option = click.option("--matmul", type=click.Choice(["auto", "float32", "bfloat16"]), default="auto",
+                             show_default=True,
+                             help="Dtype of the split sampler's hidden-layer products; auto: bfloat16 on "
+                                  "CPUs with AMX bfloat16 tiles, else float32.")
 
 
 def model_option(f):
@@ -24,8 +30,8 @@ def sampling_options(f):
                      help="Integration steps of the flow [default: per job, see --method]."),
         click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
                      help="Integration method of the flow [default: per job: rk4 with 8 steps for raw output, midpoint with 2 for several refined solutions, euler with 2 for one]."),
-        click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
-                     default="auto", show_default=True, help="Flow sampler implementation."),
+        backend_option,
+        matmul_option,
         click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs)."),
     ]):
         f = option(f)

@@ -103,7 +103,7 @@ def _run(model, spec, o):
     from ..solver import IKSolver
 
     check_output_path(o["output"])
-    solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"])
+    solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"])
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],

@@ -23,7 +23,7 @@ from .options import model_option, sampling_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
 def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, latent_std, steps,
-            method, backend, seed, output):
+            method, backend, matmul, seed, output):
     """Solve IK for every target pose in POSES_CSV.
 
     POSES_CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
@@ -43,7 +43,7 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
     check_output_path(output)
     ik = load_model(model)
     targets, _ = read_poses(poses_csv, ik.ee_links)
-    solver = IKSolver(ik, backend=backend, steps=steps, method=method)
+    solver = IKSolver(ik, backend=backend, steps=steps, method=method, matmul=matmul)
     res = solver.solve(targets, n=n, latent_std=latent_std, refine=not no_refine, seed=seed,
                        tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters)
     k = len(targets)

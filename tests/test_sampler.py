@@ -217,3 +217,39 @@ def test_empty_batch():
     cond, z0 = inputs(net, 0)
     for backend in TAICHI:
         assert Sampler(net, backend).sample(cond, z0).shape == (0, 7)
+
+
+_read_cpu_flag = sampler_module.cpu_has_amx_bf16
+
+
+@pytest.fixture(autouse=True)
+def _float32_products(monkeypatch):
+    """The 1e-4 comparisons above are of float32 products: keep "auto" off bfloat16 here."""
+    monkeypatch.setattr(sampler_module, "cpu_has_amx_bf16", lambda: False)
+
+
+def test_bfloat16_products_stay_close_to_torch():
+    net = make_net(96, depth=4)
+    cond, z0 = inputs(net, 300)
+    ref = reference(net, cond, z0, 4, "rk4")
+    out = Sampler(net, "taichi-split", matmul="bfloat16").sample(cond, z0, 4, "rk4")
+    err = float((out - ref).abs().max())
+    # Roughly 0.5 % per product: far above float32 rounding, far below the O(1) motion of the flow.
+    assert 1e-4 < err < 5e-2
+
+
+def test_matmul_auto_follows_the_cpu_and_bad_names_are_refused(monkeypatch):
+    net = make_net(32, depth=2)
+    assert Sampler(net).matmul == "float32"
+    monkeypatch.setattr(sampler_module, "cpu_has_amx_bf16", lambda: True)
+    assert Sampler(net).matmul == "bfloat16" and Sampler(net, matmul="float32").matmul == "float32"
+    with pytest.raises(ValueError, match="matmul must be one of auto, float32, bfloat16"):
+        Sampler(net, matmul="float16")
+
+
+def test_cpu_flag_reader_matches_proc_cpuinfo():
+    try:
+        flags = next(line.split() for line in open("/proc/cpuinfo") if line.startswith("flags"))
+    except (OSError, StopIteration):
+        flags = []
+    assert _read_cpu_flag() == ("amx_bf16" in flags)

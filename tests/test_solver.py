@@ -103,3 +103,18 @@ def test_tocabi_dual_arm(tocabi_model):
     reached = robot.fk(res.joints.reshape(-1, 19)).reshape(20, 3, 2, 7)
     pos, rot = pose_errors(poses[:, None], reached)
     assert (pos.max(-1)[res.success] <= 0.1).all() and (rot.max(-1)[res.success] <= 0.1).all()
+
+
+def test_bfloat16_products_still_give_exact_solutions(panda_model, targets):
+    half = IKSolver(panda_model, backend="taichi-split", matmul="bfloat16")
+    full = IKSolver(panda_model, backend="taichi-split", matmul="float32")
+    res = half.solve(targets, n=5, seed=0)
+    assert res.targets_solved >= 0.99
+    pos, rot = _independent_errors(half.robot, res.joints, targets)
+    assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
+    # The raw seeds move by bfloat16 rounding only [rad]: typically ~1e-3, well
+    # below the flow's own error (a 40 mm median is ~0.05 rad of joint motion).
+    raw16 = half.solve(targets, n=5, seed=0, refine=False).joints
+    raw32 = full.solve(targets, n=5, seed=0, refine=False).joints
+    moved = np.abs(raw16 - raw32)
+    assert 0 < np.median(moved) < 5e-3 and moved.max() < 0.2

@@ -35,14 +35,15 @@ def _refined(robot, seeds, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
 
 
 def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float = 0.5, steps: int | None = None,
-             method: str | None = None, seed: int = 0, backend: str = "auto", tol_pos_mm: float = 0.1,
+             method: str | None = None, seed: int = 0, backend: str = "auto", matmul: str = "auto",
+             tol_pos_mm: float = 0.1,
              tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None) -> dict:
     """Measure a model on ``targets`` x ``samples`` raw solutions.
 
     Args:
         model: an IKModel.
         targets, samples: the protocol's size.
-        latent_std, steps, method, backend: how raw solutions are sampled.
+        latent_std, steps, method, backend, matmul: how raw solutions are sampled.
         seed: seeds the targets and the latents.
         tol_pos_mm, tol_rot_deg, max_iters: the refinement's success rule and budget.
         progress: optional callable(str) told about each phase.
@@ -53,7 +54,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     """
     say = progress or (lambda _msg: None)
     robot = model.robot
-    solver = IKSolver(model, backend=backend, steps=steps, method=method)
+    solver = IKSolver(model, backend=backend, steps=steps, method=method, matmul=matmul)
     rng = np.random.default_rng(seed)
     poses = robot.fk(robot.sample(targets, rng))
     counts = np.full(targets, samples)
@@ -93,7 +94,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         "parameters": model.n_parameters, "width": model.config.width, "depth": model.config.depth,
         "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std, "steps": integrator[1],
                      "method": integrator[0], "solve_integrator": list(solver.integrator(True, 1)), "seed": seed,
-                     "backend": solver.sampler.choose(len(raw)),
+                     "backend": solver.sampler.choose(len(raw)), "matmul": solver.sampler.matmul,
                      "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters},
         "raw": {"position_mm": error_summary(pos), "rotation_deg": error_summary(rot),
                 "rotation_half_angle_deg": error_summary(rot / 2),

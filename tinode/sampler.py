@@ -17,6 +17,14 @@ Backends:
   elementwise passes over memory). On a GPU: the fused kernel (not measured
   here: one launch instead of hundreds).
 
+The split backend's products between hidden layers run in bfloat16 where
+``matmul`` says so: "auto" picks it on CPUs with AMX bfloat16 tiles, where
+oneDNN's products ran 2.7x faster than float32 (width 512, batch 117k) and a
+100-solution job on 1000 Panda targets went from 5.8 s to 3.8-4.2 s with the
+same exact rate after refinement (docs/sampling.md). The first and last layers,
+the activations and the integrator state stay float32. Elsewhere "auto" is
+float32: without the tiles bfloat16 products are emulated and slower.
+
 The Taichi backends read a snapshot of the weights taken when the sampler is
 made; make a new sampler after changing the network.
 """
@@ -32,6 +40,25 @@ from .kernels.runtime import arch
 from .network import Dynamics
 
 BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
+MATMULS = ("auto", "float32", "bfloat16")
+
+
+def cpu_has_amx_bf16() -> bool:
+    """Whether this CPU has AMX bfloat16 tiles (the amx_bf16 flag of Linux's /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            return any(line.startswith("flags") and "amx_bf16" in line.split() for line in f)
+    except OSError:
+        return False
+
+
+def resolve_matmul(matmul: str) -> str:
+    """'float32' or 'bfloat16' for a :data:`MATMULS` choice ('auto': bfloat16 where AMX has it)."""
+    if matmul not in MATMULS:
+        raise ValueError(f"matmul must be one of {', '.join(MATMULS)}, got {matmul!r}")
+    if matmul == "auto":
+        return "bfloat16" if cpu_has_amx_bf16() else "float32"
+    return matmul
 
 # Samples per Taichi call at most: Taichi indexes arrays with 32-bit integers,
 # and the constants alone hold (4 + 2 k) x P floats for k conditions.
@@ -54,13 +81,16 @@ class Sampler:
     Args:
         net: the dynamics network (its weights are copied for the Taichi backends).
         backend: one of :data:`BACKENDS`.
+        matmul: one of :data:`MATMULS`, the dtype of the split backend's
+            hidden-layer products (see the module docstring).
     """
 
-    def __init__(self, net: Dynamics, backend: str = "auto"):
+    def __init__(self, net: Dynamics, backend: str = "auto", matmul: str = "auto"):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.net = net
         self.backend = backend
+        self.matmul = resolve_matmul(matmul)
         self.config = net.config
         with torch.no_grad():
             layers = list(net.layers)
@@ -77,6 +107,8 @@ class Sampler:
                 w[:l.linear.out_features, :l.linear.in_features] = l.linear.weight.detach().float()
                 self._weights.append(w)
                 d_in = int(d_pad)
+            hidden = range(1, len(layers) - 1) if self.matmul == "bfloat16" else ()
+            self._weights_bf16 = {k: self._weights[k].to(torch.bfloat16) for k in hidden}
             # The per-condition constants of every layer in one product each:
             # (P, cond_dim) stacks of the gate and shift weights, zero where padded.
             cols = self.flat.meta[:, kode.M_COL]
@@ -161,14 +193,23 @@ class Sampler:
         n = len(z0)
         buffers = {}
 
+        def buffer(key, cols, dtype=torch.float32):
+            if key not in buffers:
+                buffers[key] = torch.empty(n, cols, dtype=dtype)
+            return buffers[key]
+
         def matmul(l, h):
             # Layers alternate between two buffers so a product never overwrites its input.
             w = self._weights[l]
-            key = (l % 2, w.shape[0])
-            if key not in buffers:
-                buffers[key] = torch.empty(n, w.shape[0])
-            out = buffers[key]
-            torch.mm(torch.from_numpy(h), w.t(), out=out)
+            out = buffer((l % 2, w.shape[0]), w.shape[0])
+            if l in self._weights_bf16:
+                h16 = buffer(("in", h.shape[1]), h.shape[1], torch.bfloat16)
+                out16 = buffer(("out", w.shape[0]), w.shape[0], torch.bfloat16)
+                h16.copy_(torch.from_numpy(h))
+                torch.mm(h16, self._weights_bf16[l].t(), out=out16)
+                out.copy_(out16)
+            else:
+                torch.mm(torch.from_numpy(h), w.t(), out=out)
             return out.numpy()
 
         kode.integrate_split(self.flat, consts, rows, state.numpy(), steps, method, matmul)

@@ -105,14 +105,17 @@ class IKSolver:
     Args:
         model: an IKModel (``tinode.load_model``).
         backend: sampler backend ('auto', 'torch', 'taichi-fused', 'taichi-split').
+        matmul: dtype of the split backend's hidden products ('auto', 'float32',
+            'bfloat16'; see :mod:`tinode.sampler`).
         steps, method: fixed-step integration of the flow; by default chosen per job
             (see :meth:`integrator`).
     """
 
-    def __init__(self, model, backend: str = "auto", steps: int | None = None, method: str | None = None):
+    def __init__(self, model, backend: str = "auto", steps: int | None = None, method: str | None = None,
+                 matmul: str = "auto"):
         self.model = model
         self.robot = model.robot
-        self.sampler = Sampler(model.network, backend=backend)
+        self.sampler = Sampler(model.network, backend=backend, matmul=matmul)
         self.steps = steps
         self.method = method
 
