@@ -253,3 +253,13 @@ def test_cpu_flag_reader_matches_proc_cpuinfo():
     except (OSError, StopIteration):
         flags = []
     assert _read_cpu_flag() == ("amx_bf16" in flags)
+
+
+def test_auto_with_bfloat16_products_follows_its_own_rule():
+    on_cpu = ensure_init() == "cpu"
+    for width, one, largest_torch in ((40, "taichi-fused", 10_000), (512, "taichi-fused", 100),
+                                      (600, "torch", 100)):
+        sampler = Sampler(make_net(width, depth=1), matmul="bfloat16")
+        for n in (1, 2, 100, 101, 1000, 10_000, 10_001):
+            expected = one if n == 1 else "torch" if n <= largest_torch else "taichi-split"
+            assert sampler.choose(n) == (expected if on_cpu else "taichi-fused")

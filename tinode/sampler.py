@@ -73,6 +73,14 @@ AUTO_CPU = {
     512: ((1, "taichi-fused"), (1_000, "torch")),
     1024: ((1_000, "torch"),),
 }
+# The same with bfloat16 products (AMX): the split kernel wins from batch 1000
+# on at widths 512 (1.4x torch's median) and 1024 (1.6x), ties at 100 for 1024,
+# and loses at 256 (bench/results/sample-bf16-*.json, docs/sampling.md).
+AUTO_CPU_BF16 = {
+    256: ((1, "taichi-fused"), (10_000, "torch")),
+    512: ((1, "taichi-fused"), (100, "torch")),
+    1024: ((100, "torch"),),
+}
 
 
 class Sampler:
@@ -128,9 +136,10 @@ class Sampler:
             return self.backend
         if arch() != "cpu":
             return "taichi-fused"
-        widths = sorted(AUTO_CPU)
+        table = AUTO_CPU_BF16 if self.matmul == "bfloat16" else AUTO_CPU
+        widths = sorted(table)
         width = next((w for w in widths if self.config.width <= w), widths[-1])
-        return next((backend for largest, backend in AUTO_CPU[width] if n <= largest), "taichi-split")
+        return next((backend for largest, backend in table[width] if n <= largest), "taichi-split")
 
     def constants(self, cond: torch.Tensor, method: str) -> torch.Tensor:
         """The kernels' (4 + 2k, P) constants of (k, cond_dim) conditions (kernels/odeint.py)."""
