@@ -23,7 +23,8 @@ oneDNN's products ran 2.7x faster than float32 (width 512, batch 117k) and a
 100-solution job on 1000 Panda targets went from 5.8 s to 3.8-4.2 s with the
 same exact rate after refinement (docs/sampling.md). The first and last layers,
 the activations and the integrator state stay float32. Elsewhere "auto" is
-float32: without the tiles bfloat16 products are emulated and slower.
+float32: without the tiles bfloat16 products are converted or emulated, and
+they were not measured on such a CPU.
 
 The Taichi backends read a snapshot of the weights taken when the sampler is
 made; make a new sampler after changing the network.
