@@ -298,19 +298,20 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
             it = 0
             step_ok = 1
             while True:
+                accepted = 0
                 if step_ok:
                     _fk.sample_fk(trial, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch,
                                   pose, jac, True)
                     c_t, p_t, r_t = _residual(trial, i, pose, targets, res, rot_weight)
                     if it == 0 or c_t < cost:
-                        if it > 0:
-                            lam = ti.max(lam / lam_down, lam_min)
+                        accepted = 1
                         cost, pos_err, rot_err = c_t, p_t, r_t
                         cur, trial = trial, cur
+                if it > 0:
+                    if accepted:
+                        lam = ti.max(lam / lam_down, lam_min)
                     else:
                         lam = ti.min(lam * lam_up, lam_max)
-                else:
-                    lam = ti.min(lam * lam_up, lam_max)
                 if it >= max_iters or (pos_err <= tol_pos and rot_err <= tol_rot):
                     break
                 it += 1

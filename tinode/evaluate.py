@@ -36,8 +36,7 @@ def _refined(robot, seeds, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
 
 def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float = 0.5, steps: int | None = None,
              method: str | None = None, seed: int = 0, backend: str = "auto", matmul: str = "auto",
-             tol_pos_mm: float = 0.1,
-             tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None) -> dict:
+             tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None) -> dict:
     """Measure a model on ``targets`` x ``samples`` raw solutions.
 
     Args:
