@@ -90,7 +90,7 @@ def describe_model(model, how: str) -> dict:
            for r in model.metrics.get("raw", [])}
     return {"source": how, "path": str(path), "robot": model.robot.name,
             "file_mtime": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(stat.st_mtime)),
-            "width": model.config.width, "depth": model.config.depth, "activation": model.config.activation,
+            "width": model.flow.configs[0].width, "depth": model.flow.configs[0].depth, "factors": len(model.factors), "activation": model.flow.configs[0].activation,
             "parameters": model.n_parameters, "training_step": model.training.get("step"),
             "training_elapsed_s": model.training.get("elapsed_s"), "raw_validation": raw}
 

@@ -32,9 +32,15 @@ def command(model, show_all):
     click.echo(f"robot     {r.name}: {r.dof} joints, base {r.base}, end effector(s) {', '.join(r.ee_links)}")
     for name, lo, hi in zip(r.joint_names, r.lower, r.upper):
         click.echo(f"  {name:24s} [{lo:+.4f}, {hi:+.4f}]")
-    c = m.config
-    click.echo(f"network   width {c.width} x depth {c.depth}, {c.activation}, condition {c.cond_dim}, "
-               f"{m.n_parameters:,} parameters")
+    click.echo(f"flow      {len(m.factors)} factor(s), {m.n_parameters:,} parameters"
+               f"{' (format 1: one network, no folding)' if m.version == 1 else ''}")
+    for f, c in zip(m.factors, m.flow.configs):
+        seen = "every target pose" if f.ee is None else f"the rotation of {r.ee_links[f.ee]} seen from its wrist frame"
+        click.echo(f"  {len(f.joints):2d} joints {', '.join(r.joint_names[j] for j in f.joints)}")
+        click.echo(f"           given {seen}; width {c.width} x depth {c.depth}, {c.activation}")
+    folded = [r.joint_names[j] for j in range(r.dof) if m.space.folded[j]]
+    if folded:
+        click.echo(f"folded    {', '.join(folded)} (to one turn for the flow)")
     settings = t.get("settings", {})
     click.echo(f"training  {_settings_line(settings)}")
     click.echo(f"          {t.get('step', 0):,} steps, {t.get('samples', 0):,} samples, "

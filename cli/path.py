@@ -26,6 +26,9 @@ def _path_options(f):
                      show_default=True, help="Every waypoint's rotation tolerance."),
         click.option("--max-iters", type=click.IntRange(min=1), default=30, show_default=True,
                      help="Refinement iterations per waypoint."),
+        click.option("--choose", type=click.Choice(["motion", "error"]), default="motion", show_default=True,
+                     help="Which accepted trajectory is written (first): least total joint motion, or least "
+                          "mean error (mm + deg per waypoint; NODE IK's measure for raw paths)."),
         click.option("--all", "write_all", is_flag=True,
                      help="Write every accepted trajectory (a 'path' column in CSV), best first."),
         click.option("--plot", type=click.Path(dir_okay=False), help="Draw the path to this PNG."),
@@ -44,7 +47,8 @@ def command():
     misses the tolerances or a joint moves more than --max-step between
     consecutive waypoints (closing segment included for circles). While none
     passes, fresh rounds of K are drawn (--rounds). Of the accepted, the one with
-    the least total joint motion (sum of joint-space steps) is written.
+    the least total joint motion (sum of joint-space steps) is written, or with
+    --choose error the one with the least mean error.
     """
 
 
@@ -107,7 +111,7 @@ def _run(model, spec, o):
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
-                    rounds=o["rounds"])
+                    rounds=o["rounds"], choose=o["choose"])
     counts = (f"{res.candidates} candidates: {len(res.accepted)} accepted, {res.rejected_step} rejected "
               f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
               f"{o['tol_rot_deg']} deg ({res.rejected_both} for both); {res.raw_continuous} continuous raw")

@@ -54,6 +54,13 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @_opt("--val-targets", int, "Held-out validation targets.")
 @_opt("--val-seed", int, "Seed of the validation targets (independent of --seed).")
 @_opt("--val-steps", int, "RK4 steps when sampling for validation.")
+@_opt("--wrist", str, "Split of the flow along the chain: auto (a 3-joint wrist factor per end effector where "
+      "the kinematics allow, docs/training.md), 0 (one flow over all joints) or a wrist joint count.", "auto|0|K")
+@click.option("--arms/--no-arms", "arms", default=None,
+              help="With several end effectors: a factor per end effector below the joints they share, "
+                   "conditioned on its target seen from there. [default: arms]")
+@click.option("--fold/--no-fold", "fold", default=None,
+              help="Fold joints wider than a full turn to one turn for the flow. [default: fold]")
 @click.option("--data", type=click.Path(), default=None,
               help="Train on the shards in this directory (see `tinode data`) instead of fresh samples.")
 @click.option("--cache", type=click.Path(file_okay=False), default=None,

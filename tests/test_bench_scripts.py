@@ -66,7 +66,27 @@ def test_train_quick_rows_for_both_objectives(tmp_path):
     for r in speed:
         assert r["steps_per_s"] > 0
         assert r["samples_per_s"] == pytest.approx(r["steps_per_s"] * r["batch"])
-        net = Dynamics(NetworkConfig(dof=7, cond_dim=9, width=r["width"], depth=4))
-        assert r["parameters"] == net.n_parameters()
+        # The factorized Panda flow: joints 1-4 given the pose, 5-7 given the relative rotation.
+        parts = [Dynamics(NetworkConfig(dof=d, cond_dim=c, width=r["width"], depth=4)) for d, c in ((4, 9), (3, 6))]
+        assert r["parameters"] == sum(net.n_parameters() for net in parts)
     accuracy = [r for r in data["rows"] if r["part"] == "accuracy"]
     assert accuracy and all(r["mm_std1"] > 0 and r["deg_std0.5"] >= 0 for r in accuracy)
+
+
+def test_recipe_quick_rows_per_case_and_variant(tmp_path):
+    data = _run("recipe", tmp_path)
+    rows = data["rows"]
+    assert {(r["case"], r["variant"]) for r in rows} == {(c, v) for c in ("panda", "tocabi-arm", "arm7")
+                                                         for v in ("one-flow", "factorized")}
+    assert all(r["steps"] > 0 and r["mm_std0.5"] > 0 and 0 <= r["deg_std0.5"] <= 180 for r in rows)
+
+
+def test_rawpath_quick_rows_per_robot_and_std(tmp_path):
+    data = _run("rawpath", tmp_path)
+    rows = data["rows"]
+    assert [(r["robot"], r["std"]) for r in rows] == [("panda", 0.5), ("panda", 0.1), ("tocabi", 0.5), ("tocabi", 0.1)]
+    for r in rows:
+        assert 0 <= r["continuous"] <= r["candidates"]
+        if r["continuous"]:
+            assert r["worse_pos_mm"] >= r["pos_mm"] > 0 and r["rot_half_deg"] == pytest.approx(r["rot_deg"] / 2)
+            assert r["largest_step"] <= 0.1

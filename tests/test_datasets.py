@@ -12,6 +12,9 @@ from tinode.cli.main import cli
 from tinode.datasets.shards import (FORMAT_VERSION, draw, read_dataset, read_shard, shard_name, write_dataset,
                                     write_shard)
 from tinode.batches import FreshSamples, shard_meta
+from tinode.chainflow import FlowInputs
+from tinode.factors import split
+from tinode.folding import FlowSpace
 from tinode.distributed import World
 
 
@@ -61,8 +64,10 @@ def test_shards_are_reproducible_one_by_one(planar, tmp_path):
 
 def test_training_cache_equals_tinode_data(planar, tmp_path):
     """On-the-fly training draws shard j of its seed and --cache writes exactly that shard."""
-    fresh = FreshSamples(planar, seed=9, chunk=256, world=World("cpu"), cache=tmp_path / "cache")
-    qn, cond = fresh.batch(step=1, size=200, generator=None)  # rows 200..399: shards 0 and 1
+    space = FlowSpace.of(planar)
+    inputs = FlowInputs(planar, space, split(planar))
+    fresh = FreshSamples(planar, inputs, seed=9, chunk=256, world=World("cpu"), cache=tmp_path / "cache")
+    qn, (cond,) = fresh.batch(step=1, size=200, generator=None)  # rows 200..399: shards 0 and 1
     assert qn.shape == (200, 3) and cond.shape == (200, 9)
     _write(planar, tmp_path / "data", samples=512, shard_size=256, seed=9)
     for i in (0, 1):
@@ -71,7 +76,7 @@ def test_training_cache_equals_tinode_data(planar, tmp_path):
         np.testing.assert_array_equal(cached[0], written[0])
         np.testing.assert_array_equal(cached[1], written[1])
     q_all = np.concatenate([read_shard(tmp_path / "data" / shard_name(i))[0] for i in (0, 1)])
-    np.testing.assert_allclose(qn.numpy(), planar.normalize(q_all[200:400].astype(np.float64)), atol=1e-6)
+    np.testing.assert_allclose(qn.numpy(), space.normalize(q_all[200:400].astype(np.float64)), atol=1e-6)
 
 
 def test_truncated_shard_is_refused(planar, tmp_path):

@@ -50,7 +50,7 @@ def test_flow_seeds_beat_uniform_seeds(report):
     assert cnf["exact_within_10_iters"] <= cnf["exact_rate"]
     assert cnf["mean_iterations"] < uniform["mean_iterations"]
     assert 0 < report["diversity_rad"]["raw"] < report["diversity_rad"]["uniform"]
-    assert report["parameters"] == sum(p.numel() for p in load_model("panda").network.parameters())
+    assert report["parameters"] == sum(p.numel() for p in load_model("panda").flow.parameters())
 
 
 def test_cli_table_json_and_save(tmp_path):

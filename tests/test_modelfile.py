@@ -35,8 +35,11 @@ def trained(tmp_path_factory):
 def test_file_loads_weights_only_and_describes_itself(trained):
     path, trainer = trained
     data = torch.load(path, weights_only=True)
-    assert data["format"] == FORMAT and data["version"] == 1
-    assert data["network"] == {"dof": 3, "cond_dim": 9, "width": 16, "depth": 2, "activation": "silu"}
+    assert data["format"] == FORMAT and data["version"] == 2
+    # planar3's parallel axes cannot orient a tool on their own: one factor over all joints.
+    assert data["flow"] == {"factors": [{"joints": ["joint1", "joint2", "joint3"], "ee": None, "condition": "pose"}],
+                            "networks": [{"dof": 3, "cond_dim": 9, "width": 16, "depth": 2, "activation": "silu"}],
+                            "fold": True}
     robot = load_robot("planar3")
     assert data["robot"]["urdf"] == robot.urdf_text and data["robot"]["joint_names"] == list(robot.joint_names)
     assert data["training"]["step"] == 6 and data["training"]["settings"]["width"] == 16
@@ -44,7 +47,8 @@ def test_file_loads_weights_only_and_describes_itself(trained):
     assert data["metrics"]["raw"][0]["std"] == 1.0 and "median" in data["metrics"]["raw"][0]["pos_mm"]
     assert set(data["resume"]) == {"weights", "optimizer", "val_loss"} and len(data["checksum"]) == 64
     # The inference weights are the EMA, not the raw weights.
-    ema, raw = data["weights"]["layers.0.linear.weight"], data["resume"]["weights"]["layers.0.linear.weight"]
+    key = "nets.0.layers.0.linear.weight"
+    ema, raw = data["weights"][key], data["resume"]["weights"][key]
     assert not torch.equal(ema, raw)
 
 
@@ -54,20 +58,46 @@ def test_load_model_rebuilds_robot_and_network(trained):
     assert isinstance(m, IKModel) and m.path == path and m.resumable
     robot = load_robot("planar3")
     assert m.joint_names == robot.joint_names and m.ee_links == robot.ee_links
-    np.testing.assert_array_equal(m.lower, robot.lower)
-    np.testing.assert_array_equal(m.upper, robot.upper)
-    assert m.n_parameters == trainer.net.n_parameters() and not m.network.training
-    assert next(m.network.parameters()).dtype == torch.float32
+    np.testing.assert_array_equal(m.robot.lower, robot.lower)
+    np.testing.assert_array_equal(m.robot.upper, robot.upper)
+    assert m.n_parameters == trainer.net.n_parameters() and not m.flow.training and m.version == 2
+    assert next(m.flow.parameters()).dtype == torch.float32
     poses = robot.fk(robot.sample(5, np.random.default_rng(0)))
-    feats = m.features(poses)
-    assert feats.dtype == torch.float32 and feats.shape == (5, 9)
-    np.testing.assert_allclose(feats.numpy(), pose_features(poses), atol=1e-6)
+    feats = torch.from_numpy(pose_features(poses).astype(np.float32))
     z, t = torch.randn(5, 3), torch.full((5, 1), 0.3)
     with torch.no_grad():
-        assert torch.allclose(m.network(t, z, feats), trainer.ema(t, z, feats), atol=1e-6)
+        assert torch.allclose(m.flow.nets[0](t, z, feats), trainer.ema.nets[0](t, z, feats), atol=1e-6)
     assert m.training["step"] == 6 and m.metrics["step"] == 6
-    with pytest.raises(ValueError, match="shape"):
-        m.features(poses[:, 0])
+
+
+def test_a_version_1_file_still_loads_and_solves(tmp_path):
+    """Files of the first format (one network over all joints, its weights unprefixed) load as one factor."""
+    from reference import pose_matrices, yourdfpy_fk
+
+    from tinode import IKSolver
+    from tinode.modelfile import VERSION
+    from tinode.network import Dynamics, NetworkConfig
+    from tinode.robots import builtin
+
+    robot = load_robot("panda")
+    torch.manual_seed(0)
+    config = NetworkConfig(dof=7, cond_dim=9, width=16, depth=2)
+    net = Dynamics(config)
+    old = {"format": FORMAT, "version": 1, "network": config.to_dict(), "weights": net.state_dict(),
+           "robot": {**robot.describe(), "fingerprint": robot.fingerprint},
+           "training": {"settings": {"width": 16}, "history": [], "step": 0}, "metrics": {}}
+    save_model(tmp_path / "old.tinode", old)
+    m = load_model(tmp_path / "old.tinode")
+    assert m.version == 1 and VERSION == 2 and len(m.factors) == 1 and m.factors[0].dof == 7
+    assert not m.space.folded.any()
+    for a, b in zip(m.flow.nets[0].parameters(), net.parameters()):
+        assert torch.equal(a, b)
+    targets = robot.fk(robot.sample(4, np.random.default_rng(1)))
+    res = IKSolver(m).solve(targets.reshape(4, 7), n=2, seed=0, max_seeds=200)
+    assert res.success.all()
+    ref = yourdfpy_fk(builtin("panda").urdf_path, robot.joint_names, robot.ee_links, robot.base,
+                      res.joints.reshape(-1, 7))
+    np.testing.assert_allclose(ref, pose_matrices(np.repeat(targets, 2, axis=0)), atol=2e-3)
 
 
 def test_export_drops_resume_and_still_loads(trained, tmp_path):
@@ -78,7 +108,7 @@ def test_export_drops_resume_and_still_loads(trained, tmp_path):
     m = load_model(out)
     assert not m.resumable
     ref = load_model(path)
-    for a, b in zip(m.network.parameters(), ref.network.parameters()):
+    for a, b in zip(m.flow.parameters(), ref.flow.parameters()):
         assert torch.equal(a, b)
 
 
@@ -128,7 +158,7 @@ def test_bad_files_are_refused_without_running_them(trained, tmp_path):
     save_model(tmp_path / "limits.tinode", data)
     cases["limits.tinode"] = "limits differ"
     data = read_model_file(path)
-    data["weights"].pop("layers.0.linear.bias")
+    data["weights"].pop("nets.0.layers.0.linear.bias")
     save_model(tmp_path / "weights.tinode", data)
     cases["weights.tinode"] = "network does not load"
     for name, message in cases.items():
@@ -164,7 +194,7 @@ def test_info_prints_robot_settings_history_and_metrics(trained):
     result = CliRunner().invoke(cli, ["info", str(path)])
     assert result.exit_code == 0, result.output
     out = result.stdout
-    for text in ("planar3: 3 joints", "joint1", "width 16 x depth 2", "objective=fm", "6 steps",
+    for text in ("planar3: 3 joints", "joint1", "1 factor(s)", "width 16 x depth 2", "objective=fm", "6 steps",
                  "2 validation(s)", "std 0.5", "median", "resumable yes"):
         assert text in out, text
     n = load_model(path).n_parameters

@@ -140,14 +140,3 @@ def test_floating_joint_is_refused(tmp_path):
       <joint name="free" type="floating"><parent link="a"/><child link="b"/></joint></robot>""")
     with pytest.raises(tinode.TinodeError, match="floating"):
         tinode.load_robot(path, ee="b")
-
-
-def test_normalize_roundtrip_numpy_and_torch(rng):
-    import torch
-    robot = tinode.load_robot("panda")
-    q = robot.sample(10, rng)
-    x = robot.normalize(q)
-    assert x.min() >= -1 and x.max() <= 1
-    np.testing.assert_allclose(robot.denormalize(x), q)
-    xt = robot.normalize(torch.as_tensor(q, dtype=torch.float32))
-    np.testing.assert_allclose(xt.numpy(), x, atol=1e-6)

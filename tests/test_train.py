@@ -18,7 +18,6 @@ from click.testing import CliRunner
 from tinode import TinodeError, load_robot
 from tinode.cli.main import cli
 from tinode.datasets.shards import write_dataset
-from tinode.flow import fm_loss
 from tinode.modelfile import export_model, read_model_file
 from tinode.pose import pose_errors
 from tinode.batches import shard_meta
@@ -53,7 +52,7 @@ def test_flow_matching_learns_planar3(planar, tmp_path):
                       tmp_path / "fm.tinode", World("cpu"))
     qn, cond = trainer.source.batch(0, 4096, None)
     with torch.no_grad():
-        initial = float(fm_loss(trainer.net, qn, cond, torch.Generator().manual_seed(0)))
+        initial = float(trainer.net.fm_loss(qn, cond, torch.Generator().manual_seed(0)))
     trainer.run()
     pos_rand, rot_rand = random_median_errors(planar, trainer.validation)
     last = trainer.history[-1]

@@ -1,8 +1,9 @@
 """Where training batches come from: fresh FK samples drawn on the fly, or stored data shards.
 
-Both give (normalized joints, condition features) float32 tensors on the
-training device; both are fixed by (seed, rank, step), which is what makes a
-resumed run continue the exact stream (see :mod:`tinode.train`).
+Both give (normalized joints, [condition of each factor]) float32 tensors on
+the training device (see :class:`tinode.chainflow.FlowInputs`); both are fixed
+by (seed, rank, step), which is what makes a resumed run continue the exact
+stream (see :mod:`tinode.train`).
 """
 
 from __future__ import annotations
@@ -13,16 +14,14 @@ import numpy as np
 
 from .distributed import World
 from .errors import TinodeError
-from .pose import pose_features
 
 
-def prepare(robot, q: np.ndarray, pose: np.ndarray, device):
-    """Normalized joints (N, dof) and condition features (N, 9 n_ee) as float32 tensors on device."""
+def prepare(inputs, q: np.ndarray, pose: np.ndarray, device):
+    """Normalized joints (N, dof) and each factor's (N, cond_dim) condition as float32 tensors on device."""
     import torch
 
-    qn = robot.normalize(np.asarray(q, dtype=np.float64)).astype(np.float32)
-    cond = pose_features(np.asarray(pose, dtype=np.float64)).astype(np.float32)
-    return torch.from_numpy(qn).to(device), torch.from_numpy(cond).to(device)
+    qn, conds = inputs(np.asarray(q, dtype=np.float64), pose)
+    return torch.from_numpy(qn).to(device), [torch.from_numpy(c).to(device) for c in conds]
 
 
 def shard_meta(robot):
@@ -41,8 +40,8 @@ class FreshSamples:
     shards `tinode data --shard-size CHUNK --seed SEED` would write.
     """
 
-    def __init__(self, robot, seed: int, chunk: int, world: World, cache: Path | None = None):
-        self.robot, self.seed, self.chunk, self.world, self.cache = robot, seed, chunk, world, cache
+    def __init__(self, robot, inputs, seed: int, chunk: int, world: World, cache: Path | None = None):
+        self.robot, self.inputs, self.seed, self.chunk, self.world, self.cache = robot, inputs, seed, chunk, world, cache
         if cache is not None:
             try:
                 cache.mkdir(parents=True, exist_ok=True)
@@ -60,33 +59,34 @@ class FreshSamples:
             if self.cache is not None and not (self.cache / shard_name(index)).exists():
                 write_shard(self.cache / shard_name(index), q, pose, self.meta, self.seed, index)
             self._chunks = {k: v for k, v in self._chunks.items() if k == j - 1}
-            self._chunks[j] = prepare(self.robot, q, pose, self.world.device)
+            self._chunks[j] = prepare(self.inputs, q, pose, self.world.device)
         return self._chunks[j]
 
     def batch(self, step: int, size: int, generator):
-        """(size, dof) normalized joints and (size, cond_dim) features of this rank's step."""
+        """(size, dof) normalized joints and the factors' (size, cond_dim) conditions of this rank's step."""
         import torch
 
         start, parts = step * size, []
         while size > 0:
             j, off = divmod(start, self.chunk)
             take = min(size, self.chunk - off)
-            qn, cond = self._get(j)
-            parts.append((qn[off:off + take], cond[off:off + take]))
+            qn, conds = self._get(j)
+            parts.append((qn[off:off + take], [c[off:off + take] for c in conds]))
             start, size = start + take, size - take
         if len(parts) == 1:
             return parts[0]
-        return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+        return (torch.cat([p[0] for p in parts]),
+                [torch.cat([p[1][i] for p in parts]) for i in range(len(parts[0][1]))])
 
 
 class StoredSamples:
     """Training pairs from a data directory, read once; each step draws a batch with replacement."""
 
-    def __init__(self, robot, directory: Path, world: World):
+    def __init__(self, robot, inputs, directory: Path, world: World):
         from .datasets.shards import read_dataset
 
         q, pose = read_dataset(directory, shard_meta(robot))
-        self.qn, self.cond = prepare(robot, q, pose, world.device)
+        self.qn, self.conds = prepare(inputs, q, pose, world.device)
         self.n = q.shape[0]
 
     def batch(self, step: int, size: int, generator):
@@ -94,4 +94,4 @@ class StoredSamples:
         import torch
 
         idx = torch.randint(0, self.n, (size,), generator=generator, device=self.qn.device)
-        return self.qn[idx], self.cond[idx]
+        return self.qn[idx], [c[idx] for c in self.conds]

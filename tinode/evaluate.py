@@ -90,7 +90,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
 
     return {
         "model": str(model.path), "robot": robot.name, "joints": robot.dof, "ee_links": list(robot.ee_links),
-        "parameters": model.n_parameters, "width": model.config.width, "depth": model.config.depth,
+        "parameters": model.n_parameters, "width": model.flow.configs[0].width, "depth": model.flow.configs[0].depth, "factors": len(model.factors),
         "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std, "steps": integrator[1],
                      "method": integrator[0], "solve_integrator": list(solver.integrator(True, 1)), "seed": seed,
                      "backend": solver.sampler.choose(len(raw)), "matmul": solver.sampler.matmul,

@@ -3,9 +3,10 @@
 The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
 ``torch.load(path, weights_only=True)`` reads it and nothing in it can run:
 
-    {"format": "tinode-model", "version": 1,
-     "network":  NetworkConfig.to_dict(),
-     "weights":  inference state_dict (the EMA weights when training kept one),
+    {"format": "tinode-model", "version": 2,
+     "flow":     {"factors": [{"joints": [names], "ee": link or None}, ...],
+                  "networks": [NetworkConfig.to_dict() per factor], "fold": bool},
+     "weights":  the ChainFlow's inference state_dict (the EMA weights when training kept one),
      "robot":    Robot.describe() plus its "fingerprint",
      "training": {"settings", "history", "step", "elapsed_s", "samples", ...},
      "metrics":  evaluation summary (the last validation),
@@ -13,7 +14,8 @@ The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
      "checksum": sha256 of everything else (tensor bytes included)}
 
 :func:`load_model` turns a file (or a built-in robot's shipped model) into an
-:class:`IKModel`.
+:class:`IKModel`. Version 1 files (one network over all joints, no folding,
+``"network"`` in place of ``"flow"``) still load, as a single-factor flow.
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ import numpy as np
 
 from .errors import TinodeError
 from .fileio import atomic_path
-from .pose import FEATURES_PER_EE, pose_features
 
 FORMAT = "tinode-model"
-VERSION = 1
-_REQUIRED = ("network", "weights", "robot", "training", "metrics")
+VERSION = 2
+READABLE = (1, 2)
+_REQUIRED = {1: ("network", "weights", "robot", "training", "metrics"),
+             2: ("flow", "weights", "robot", "training", "metrics")}
 
 
 def _check_plain(obj, where: str = "model") -> None:
@@ -125,10 +128,10 @@ def read_model_file(path: str | os.PathLike) -> dict:
         raise TinodeError(f"{path}: not a readable tinode model ({first[:160]})") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise TinodeError(f"{path}: not a tinode model file (no format={FORMAT!r} entry)")
-    if data.get("version") != VERSION:
+    if data.get("version") not in READABLE:
         raise TinodeError(f"{path}: tinode model version {data.get('version')!r}; this tinode reads "
-                          f"version {VERSION}")
-    missing = [k for k in _REQUIRED if k not in data]
+                          f"versions {', '.join(map(str, READABLE))}")
+    missing = [k for k in _REQUIRED[data["version"]] if k not in data]
     if missing:
         raise TinodeError(f"{path}: tinode model file lacks {', '.join(missing)}")
     checksum = data.pop("checksum", None)
@@ -146,24 +149,26 @@ def export_model(source: str | os.PathLike, output: str | os.PathLike) -> Path:
 
 @dataclass(frozen=True)
 class IKModel:
-    """A trained model: the robot it is for and the CNF dynamics, ready for inference.
+    """A trained model: the robot it is for and the factorized CNF, ready for inference.
 
     Attributes:
         robot: the Robot rebuilt from the stored URDF text, base and end effectors.
-        network: the Dynamics module in eval mode, float32, on the CPU.
-        config: its NetworkConfig.
+        flow: the ChainFlow (one Dynamics per factor) in eval mode, float32, on the CPU.
+        space: the FlowSpace its networks live in (joints folded where wider than a turn).
         path: the file it was read from.
         training: settings, history, step count and time of the run.
         metrics: the evaluation summary stored with it.
+        version: the file's format version (1: one network, before factors and folding).
         resumable: whether the file still holds the state to continue training.
     """
 
     robot: object
-    network: object
-    config: object
+    flow: object
+    space: object
     path: Path
     training: dict
     metrics: dict
+    version: int = VERSION
     resumable: bool = False
 
     @property
@@ -175,25 +180,12 @@ class IKModel:
         return self.robot.ee_links
 
     @property
-    def lower(self) -> np.ndarray:
-        return self.robot.lower
-
-    @property
-    def upper(self) -> np.ndarray:
-        return self.robot.upper
+    def factors(self) -> tuple:
+        return self.flow.factors
 
     @property
     def n_parameters(self) -> int:
-        return self.network.n_parameters()
-
-    def features(self, poses) -> "torch.Tensor":  # noqa: F821
-        """(k, n_ee, 7) poses (x, y, z, qw, qx, qy, qz) to the (k, 9 n_ee) float32 condition."""
-        import torch
-
-        poses = np.asarray(poses, dtype=np.float64)
-        if poses.ndim != 3 or poses.shape[1:] != (self.robot.n_ee, 7):
-            raise ValueError(f"poses must have shape (k, {self.robot.n_ee}, 7), got {poses.shape}")
-        return torch.from_numpy(pose_features(poses).astype(np.float32))
+        return self.flow.n_parameters()
 
 
 def robot_from_model(data: dict, where: str):
@@ -218,20 +210,43 @@ def robot_from_model(data: dict, where: str):
     return robot
 
 
-def build_network(network: dict, weights: dict, where: str):
-    """(Dynamics, NetworkConfig) from a stored config dict and state_dict (float32, CPU, eval mode)."""
+def flow_description(flow, robot, fold: bool) -> dict:
+    """The model file's "flow" entry of a ChainFlow."""
+    from .factors import describe
+
+    return {"factors": describe(robot, flow.factors), "networks": [c.to_dict() for c in flow.configs],
+            "fold": bool(fold)}
+
+
+def build_flow(data: dict, robot, where: str):
+    """(ChainFlow, FlowSpace) of a model dict, version 1 or 2 (float32, CPU, eval mode)."""
     import torch
 
-    from .network import Dynamics, NetworkConfig
+    from .chainflow import ChainFlow
+    from .factors import Factor, from_description
+    from .folding import FlowSpace
+    from .network import NetworkConfig
 
     try:
-        config = NetworkConfig(**network)
-        net = Dynamics(config)
-        net.load_state_dict(weights)
+        if data["version"] == 1:
+            factors = (Factor(tuple(range(robot.dof))),)
+            networks, fold = [data["network"]], False
+            weights = {f"nets.0.{k}": v for k, v in data["weights"].items()}
+        else:
+            entry = data["flow"]
+            factors = from_description(robot, entry["factors"], where)
+            networks, fold, weights = entry["networks"], bool(entry["fold"]), data["weights"]
+        configs = [NetworkConfig(**n) for n in networks]
+        for f, c in zip(factors, configs):
+            if c.dof != f.dof or c.cond_dim != f.cond_dim(robot.n_ee):
+                raise ValueError(f"network shape (dof {c.dof}, condition {c.cond_dim}) does not fit its factor "
+                                 f"({f.dof} joints, condition {f.cond_dim(robot.n_ee)})")
+        flow = ChainFlow(factors, configs)
+        flow.load_state_dict(weights)
     except (TypeError, ValueError, KeyError, RuntimeError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise TinodeError(f"{where}: the model's network does not load ({first[:160]})") from None
-    return net.to(dtype=torch.float32).eval(), config
+    return flow.to(dtype=torch.float32).eval(), FlowSpace.of(robot, fold)
 
 
 def _model_file(name_or_path: str | os.PathLike) -> Path:
@@ -264,10 +279,7 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
     path = _model_file(name_or_path)
     data = read_model_file(path)
     robot = robot_from_model(data, str(path))
-    net, config = build_network(data["network"], data["weights"], str(path))
-    if config.dof != robot.dof or config.cond_dim != FEATURES_PER_EE * robot.n_ee:
-        raise TinodeError(f"{path}: network shape (dof {config.dof}, condition {config.cond_dim}) does not "
-                          f"fit robot {robot.name!r} ({robot.dof} joints, {robot.n_ee} end effector(s))")
-    return IKModel(robot=robot, network=net, config=config, path=path,
-                   training=dict(data["training"]), metrics=dict(data["metrics"]),
+    flow, space = build_flow(data, robot, str(path))
+    return IKModel(robot=robot, flow=flow, space=space, path=path, training=dict(data["training"]),
+                   metrics=dict(data["metrics"]), version=int(data["version"]),
                    resumable=isinstance(data.get("resume"), dict))

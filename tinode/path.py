@@ -7,7 +7,14 @@ waypoint is then refined from its raw solution. A candidate is rejected when
 any waypoint misses the tolerances, or when any joint moves more than
 ``max_step`` between consecutive waypoints (the closing segment included on
 closed paths). Among the accepted candidates the one with the least total
-joint motion (sum over segments of the Euclidean joint-space step) is chosen.
+joint motion (sum over segments of the Euclidean joint-space step) is chosen,
+or, with ``choose="error"``, the one with the least mean error (what NODE IK
+reports for raw paths).
+
+Joints the flow folds to one turn (:mod:`tinode.folding`) are unwrapped
+along each raw trajectory before refinement and judgement, so a joint that
+crosses its window's edge continues past it, within its limits, instead of
+jumping back by a full turn.
 """
 
 from __future__ import annotations
@@ -19,8 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import TinodeError
+from .folding import unwrap
 from .kernels import refine as _refine
 from .pathspec import PathSpec
+
+CHOICES = ("motion", "error")
 
 
 def segments(traj: np.ndarray, closed: bool) -> np.ndarray:
@@ -87,7 +97,8 @@ class PathResult:
 
 def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
               latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
-              tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4) -> PathResult:
+              tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4,
+              choose: str = "motion") -> PathResult:
     """Joint trajectories through every waypoint of ``spec``.
 
     Args:
@@ -100,7 +111,12 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         tol_pos_mm, tol_rot_deg: what every waypoint must meet.
         max_iters: refinement iterations per waypoint.
         rounds: while no candidate has passed, draw K fresh latents, this many times at most.
+        choose: which accepted trajectory comes first: 'motion' (least total joint
+            motion) or 'error' (least mean over waypoints of position error [mm] plus
+            rotation error [deg]).
     """
+    if choose not in CHOICES:
+        raise TinodeError(f"choose must be one of {', '.join(CHOICES)}, got {choose!r}")
     if candidates < 1 or rounds < 1:
         raise TinodeError(f"candidates and rounds must be at least 1, got {candidates} and {rounds}")
     if not max_step > 0:
@@ -120,7 +136,11 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
                                                  ("traj", "pos", "rot", "exact", "smooth", "raw_smooth"))
     accepted = np.flatnonzero(exact & smooth)
-    accepted = accepted[np.argsort(joint_motion(traj[accepted], spec.closed), kind="stable")]
+    if choose == "motion":
+        score = joint_motion(traj[accepted], spec.closed)
+    else:
+        score = (pos[accepted] + rot[accepted]).mean(axis=1)
+    accepted = accepted[np.argsort(score, kind="stable")]
     timings["total"] = time.perf_counter() - t0
     best = accepted[0] if len(accepted) else None
     return PathResult(
@@ -145,7 +165,8 @@ def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, 
     ts = time.perf_counter()
     raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k)
     timings["sample"] += time.perf_counter() - ts
-    raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2).reshape(-1, dof)
+    raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2)
+    raw = unwrap(raw, robot.lower, robot.upper, solver.model.space.folded).reshape(-1, dof)
     q = raw
     if refine:
         ts = time.perf_counter()

@@ -143,16 +143,6 @@ class Robot:
         """(n, dof) configurations drawn uniformly within the joint limits."""
         return (self.lower + (self.upper - self.lower) * rng.random((n, self.dof))).astype(dtype)
 
-    def normalize(self, q):
-        """Joint values mapped to [-1, 1] by the limits (numpy or torch, same shape)."""
-        mid, half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
-        return (q - _like(mid, q)) / _like(half, q)
-
-    def denormalize(self, x):
-        """Inverse of :meth:`normalize`."""
-        mid, half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
-        return x * _like(half, x) + _like(mid, x)
-
     def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
         """(...,) True where every joint of (..., dof) ``q`` lies within its limits (± tol)."""
         q = np.asarray(q)
@@ -168,14 +158,6 @@ class Robot:
 def _batched(out, single: bool):
     """An ``out`` array for one configuration seen as a batch of one (a view, so writes land in it)."""
     return out[None] if single and isinstance(out, np.ndarray) else out
-
-
-def _like(a: np.ndarray, ref):
-    """``a`` as an array of ref's kind (numpy, or a torch tensor on ref's device and dtype)."""
-    if isinstance(ref, np.ndarray) or np.isscalar(ref):
-        return a
-    import torch
-    return torch.as_tensor(a, dtype=ref.dtype, device=ref.device)
 
 
 def robot_from_urdf(text: str, ee=None, base: str | None = None, name: str = "robot",

@@ -17,12 +17,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from .errors import TinodeError
 from .kernels import refine as _refine
 from .pose import pose_errors
-from .sampler import Sampler
+from .chainflow import ChainSampler
 
 # The integrator each job needs (docs/models.md, "Integrator per job"): raw
 # output is only as good as the integration, so RK4 with 8 steps (the Panda
@@ -115,7 +114,7 @@ class IKSolver:
                  matmul: str = "auto"):
         self.model = model
         self.robot = model.robot
-        self.sampler = Sampler(model.network, backend=backend, matmul=matmul)
+        self.sampler = ChainSampler(model.robot, model.space, model.flow, backend=backend, matmul=matmul)
         self.steps = steps
         self.method = method
 
@@ -140,14 +139,7 @@ class IKSolver:
         Returns:
             (M, dof) float64 joints.
         """
-        cond = self.model.features(targets)
-        if repeats is not None and not np.isscalar(repeats):
-            repeats = torch.as_tensor(np.asarray(repeats, dtype=np.int64))
-        with torch.inference_mode():
-            x = self.sampler.sample(cond, torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32)),
-                                    steps=integrator[1], method=integrator[0], repeats=repeats)
-        q = self.robot.denormalize(x.double().numpy())
-        return np.clip(q, self.robot.lower, self.robot.upper)
+        return self.sampler.sample(targets, z, steps=integrator[1], method=integrator[0], repeats=repeats)
 
     def sample_raw(self, targets: np.ndarray, counts: np.ndarray, latent_std: float,
                    rng: np.random.Generator, integrator: tuple[str, int]) -> np.ndarray:

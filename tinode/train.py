@@ -1,6 +1,7 @@
 """Training the conditional CNF: the loop behind `tinode train`.
 
-One run trains one :class:`~tinode.network.Dynamics` for one robot with one
+One run trains one :class:`~tinode.chainflow.ChainFlow` (a network per factor
+of the chain, see :mod:`tinode.factors`) for one robot with one
 objective (flow matching or maximum likelihood, see :mod:`tinode.flow`) and
 writes ``.tinode`` checkpoints (see :mod:`tinode.modelfile`) at intervals, at
 the end, and on Ctrl-C or SIGTERM.
@@ -38,7 +39,7 @@ from .batches import FreshSamples, StoredSamples
 from .distributed import World
 from .errors import TinodeError
 from .metrics import error_summary
-from .pose import FEATURES_PER_EE, pose_errors, pose_features
+from .pose import pose_errors
 from .progress import Progress, format_duration
 
 OBJECTIVES = ("fm", "ml")
@@ -68,10 +69,14 @@ class TrainSettings:
     val_targets, val_seed, val_steps, val_method, val_stds: the validation: raw IK
         error on FK of val_targets uniform configurations drawn from val_seed,
         sampled with val_method / val_steps at each latent std.
+    wrist: how the flow is split along the chain: 'auto' (the rule of
+        tinode.factors), '0' (one factor over all joints) or a joint count per wrist.
+    arms: with several end effectors, a factor per end effector below the shared joints.
+    fold: fold joints wider than a turn to one turn for the flow (tinode.folding).
     """
 
     objective: str = "fm"
-    width: int = 512
+    width: int = 256
     depth: int = 4
     activation: str = "silu"
     batch: int = 0
@@ -97,6 +102,9 @@ class TrainSettings:
     val_steps: int = 8
     val_method: str = "rk4"
     val_stds: tuple[float, ...] = field(default=(1.0, 0.5))
+    wrist: str = "auto"
+    arms: bool = True
+    fold: bool = True
 
     def __post_init__(self):
         if self.objective in DEFAULT_BATCH and self.batch == 0:
@@ -137,9 +145,16 @@ class TrainSettings:
             raise TinodeError(f"--time: must be positive, got {self.time_s} s")
         if not self.val_stds or min(self.val_stds) <= 0:
             raise TinodeError(f"validation latent stds must be positive, got {list(self.val_stds)}")
+        if not (self.wrist == "auto" or str(self.wrist).isdigit()):
+            raise TinodeError(f"--wrist: 'auto', 0 (one factor) or a joint count, got {self.wrist!r}")
         parse_interval(self.val_every, "--val-every")
         parse_interval(self.checkpoint_every, "--checkpoint-every")
         return self
+
+    @property
+    def wrist_size(self) -> int | None:
+        """The ``wrist`` argument of :func:`tinode.factors.split` (None: automatic)."""
+        return None if self.wrist == "auto" else int(self.wrist)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -227,31 +242,27 @@ class Validation:
     run with the same val settings, so numbers compare across runs.
     """
 
-    def __init__(self, robot, settings: TrainSettings, device):
+    def __init__(self, robot, space, settings: TrainSettings):
         import torch
 
-        self.robot, self.settings = robot, settings
+        self.robot, self.space, self.settings = robot, space, settings
         rng = np.random.default_rng(settings.val_seed)
         self.poses = robot.fk(robot.sample(settings.val_targets, rng))
-        cond = pose_features(self.poses).astype(np.float32)
-        self.cond = torch.from_numpy(cond).to(device)
         gen = torch.Generator().manual_seed(settings.val_seed)
-        self.z = torch.randn(settings.val_targets, robot.dof, generator=gen).to(device)
+        self.z = torch.randn(settings.val_targets, robot.dof, generator=gen).numpy()
 
-    def run(self, net) -> list[dict]:
+    def run(self, flow) -> list[dict]:
         """Per latent std: {'std', 'pos_mm', 'rot_deg'} error stats (worst end effector per sample)."""
-        import torch
+        from .chainflow import ChainSampler
 
-        from .flow import sample
-
+        sampler = ChainSampler(self.robot, self.space, flow, backend="torch")
         out = []
-        with torch.no_grad():
-            for std in self.settings.val_stds:
-                qn = sample(net, self.cond, std * self.z, self.settings.val_steps, self.settings.val_method)
-                q = self.robot.denormalize(qn.clamp(-1, 1).double().cpu().numpy())
-                pos, rot = pose_errors(self.poses, self.robot.fk(q))
-                out.append({"std": std, "pos_mm": error_summary(pos.max(axis=1)),
-                            "rot_deg": error_summary(rot.max(axis=1))})
+        for std in self.settings.val_stds:
+            q = sampler.sample(self.poses, np.float32(std) * self.z, self.settings.val_steps,
+                               self.settings.val_method)
+            pos, rot = pose_errors(self.poses, self.robot.fk(q))
+            out.append({"std": std, "pos_mm": error_summary(pos.max(axis=1)),
+                        "rot_deg": error_summary(rot.max(axis=1))})
         return out
 
 
@@ -357,7 +368,9 @@ class Trainer:
                  resume: dict | None = None, progress: Progress | None = None):
         import torch
 
-        from .network import Dynamics, NetworkConfig
+        from .chainflow import ChainFlow, FlowInputs, configs_for
+        from .factors import split
+        from .folding import FlowSpace
 
         self.robot, self.settings, self.world = robot, settings, world
         self.output = Path(output)
@@ -369,10 +382,11 @@ class Trainer:
         if device.type == "cuda":
             torch.set_float32_matmul_precision("high")
 
-        self.config = NetworkConfig(dof=robot.dof, cond_dim=FEATURES_PER_EE * robot.n_ee, width=settings.width,
-                                    depth=settings.depth, activation=settings.activation)
+        self.space = FlowSpace.of(robot, settings.fold)
+        factors = split(robot, settings.wrist_size, settings.arms)
         torch.manual_seed(settings.seed)
-        self.net = Dynamics(self.config).to(device)
+        self.net = ChainFlow(factors, configs_for(robot, factors, settings.width, settings.depth,
+                                                  settings.activation)).to(device)
         self.params = list(self.net.parameters())
         self.opt = torch.optim.AdamW(self.params, lr=settings.lr, weight_decay=settings.weight_decay)
         self.ema = None
@@ -390,12 +404,13 @@ class Trainer:
         if self.ema is not None:
             world.broadcast(self.ema)
 
+        inputs = FlowInputs(robot, self.space, factors)
         if self.data is not None:
-            self.source = StoredSamples(robot, self.data, world)
+            self.source = StoredSamples(robot, inputs, self.data, world)
         else:
-            self.source = FreshSamples(robot, settings.seed, settings.chunk, world,
+            self.source = FreshSamples(robot, inputs, settings.seed, settings.chunk, world,
                                        None if cache is None else Path(cache))
-        self.validation = Validation(robot, settings, device) if world.main else None
+        self.validation = Validation(robot, self.space, settings) if world.main else None
         self.gen = torch.Generator(device=device)
         self._t0 = time.monotonic()
 
@@ -409,9 +424,9 @@ class Trainer:
             raise TinodeError(f"{where}: the model was trained for robot {stored.get('name')!r} with end "
                               f"effector(s) {', '.join(stored.get('ee_links', []))}, not this "
                               f"{self.robot.name!r} with {', '.join(self.robot.ee_links)}")
-        if data["network"] != self.config.to_dict():
-            raise TinodeError(f"{where}: the model's network {data['network']} differs from "
-                              f"{self.config.to_dict()}")
+        if data.get("flow") != self.flow_description():
+            raise TinodeError(f"{where}: the model's flow {data.get('flow', data.get('network'))} differs from "
+                              f"{self.flow_description()}")
         resume = data.get("resume")
         if not isinstance(resume, dict):
             raise TinodeError(f"{where}: the model file has no resume state (an exported, inference-only "
@@ -459,13 +474,18 @@ class Trainer:
         cosine = 0.5 * (1 + math.cos(math.pi * min(max(fraction, 0.0), 1.0)))
         return s.lr * warm * (s.lr_floor + (1 - s.lr_floor) * cosine)
 
+    def flow_description(self) -> dict:
+        from .modelfile import flow_description
+
+        return flow_description(self.net, self.robot, self.settings.fold)
+
     def model_dict(self, with_resume: bool = True, finished: bool = False) -> dict:
         """The model file's dict at this point (see tinode.modelfile)."""
         import torch
 
         from .modelfile import FORMAT, VERSION
 
-        out = {"format": FORMAT, "version": VERSION, "network": self.config.to_dict(),
+        out = {"format": FORMAT, "version": VERSION, "flow": self.flow_description(),
                "weights": _to_cpu(self.inference_net.state_dict()),
                "robot": {**self.robot.describe(), "fingerprint": self.robot.fingerprint},
                "training": {"settings": self.settings.to_dict(), "history": list(self.history),
@@ -489,13 +509,12 @@ class Trainer:
     # -- training --------------------------------------------------------------------------------------
 
     def loss(self, qn, cond):
-        """The objective's scalar loss on (N, dof) normalized joints and (N, cond_dim) features."""
-        from .flow import fm_loss, ml_loss
-
+        """The objective's scalar loss on (N, dof) normalized joints and per-factor (N, cond_dim) conditions."""
         s = self.settings
         if s.objective == "fm":
-            return fm_loss(self.net, qn, cond, self.gen, s.time_sampling)
-        return ml_loss(self.net, qn, cond, s.ml_steps, s.ml_method, s.trace, self.gen, s.probe)
+            return self.net.fm_loss(qn, cond, self.gen, s.time_sampling)
+        return self.net.ml_loss(qn, cond, steps=s.ml_steps, method=s.ml_method, trace=s.trace,
+                                generator=self.gen, probe=s.probe)
 
     def train_step(self, fraction: float):
         """One optimizer step; returns (detached loss, learning rate used)."""
@@ -563,8 +582,13 @@ class Trainer:
         window, since_val = _Mean(device), self.val_loss
         window_start = (time.monotonic(), self.step)
         p = self.progress
+        from .factors import describe
+
+        split_text = " + ".join(str(len(f["joints"])) for f in describe(self.robot, self.net.factors))
+        folded = int(self.space.folded.sum())
         p.line(f"training {s.objective} for {self.robot.name} ({self.robot.dof} joints, "
-               f"{', '.join(self.robot.ee_links)}): width {s.width} x {s.depth} {s.activation}, "
+               f"{', '.join(self.robot.ee_links)}): factors {split_text}"
+               f"{f', {folded} joint(s) folded to one turn' if folded else ''}; width {s.width} x {s.depth} {s.activation}, "
                f"{self.net.n_parameters():,} parameters, batch {s.batch}"
                f"{f' x {self.world.size} ranks' if self.world.size > 1 else ''}, {device}"
                f"{f', resuming at step {self.step}' if self.step else ''}")

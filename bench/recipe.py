@@ -1,0 +1,92 @@
+"""Equal-time training recipes: what makes the flow learn, per robot (issue: the flow learns every robot).
+
+Each case x variant trains for the same wall time with one torch thread and
+reports the raw error of the final EMA weights on the standard validation set
+(1000 held-out targets, RK4-8, one latent each): median position [mm] and
+full-angle rotation [deg] at latent std 1.0 and 0.5, with the steps it made.
+
+Cases: ``panda``; ``tocabi-arm`` (TOCABI's left arm with the waist,
+L_Wrist2_Link, 11 joints); ``arm7`` (examples/arm7_wide.urdf, four ±2 pi
+joints). Variants (TrainSettings overrides): ``one-flow`` (one network over
+all joints, no folding: the first-round recipe), ``factorized`` (the
+defaults: chain split and folding), ``unfolded`` (split, no folding),
+``w512`` (factorized at width 512), ``logit-normal`` (factorized, fm times
+drawn logit-normal).
+
+    python bench/recipe.py --cases tocabi-arm --variants one-flow factorized --minutes 10
+    python bench/recipe.py --quick          # seconds, for the tests
+
+The load average at the start of each row is recorded: rows made while other
+jobs shared the two cores made fewer steps than a quiet machine would.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.common import parser, report  # noqa: E402
+from bench.train import accuracy  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+CASES = {
+    "panda": ("panda", None),
+    "tocabi-arm": ("tocabi", "L_Wrist2_Link"),
+    "arm7": (str(REPO / "examples" / "arm7_wide.urdf"), None),
+}
+VARIANTS = {
+    "one-flow": {"wrist": "0", "fold": False},
+    "factorized": {},
+    "unfolded": {"fold": False},
+    "w512": {"width": 512},
+    "logit-normal": {"time_sampling": "logit-normal"},
+}
+
+
+def main(argv=None) -> int:
+    ap = parser(__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="wall time per row")
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--variants", nargs="+", default=["one-flow", "factorized"], choices=list(VARIANTS))
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from tinode import load_robot
+    from tinode.train import TrainSettings
+
+    torch.set_num_threads(1)
+    seconds = 2.0 if args.quick else 60 * args.minutes
+    small = {"chunk": 2048, "val_targets": 50, "batch": 256} if args.quick else {}
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in args.cases:
+            source, ee = CASES[case]
+            robot = load_robot(source, ee=ee)
+            for variant in args.variants:
+                settings = {**VARIANTS[variant], **small}
+                if args.quick:
+                    settings["width"] = 16
+                width = settings.pop("width", TrainSettings.width)
+                batch = settings.pop("batch", TrainSettings().batch)
+                load = os.getloadavg()[0]
+                row = accuracy(robot, "fm", width, batch, seconds, Path(tmp) / "recipe.tinode", **settings)
+                row.update(case=case, variant=variant, load_at_start=round(load, 2))
+                print(f"{case} {variant}: {row['steps']} steps, {row['mm_std0.5']:.1f} mm "
+                      f"{row['deg_std0.5']:.1f} deg at std 0.5", file=sys.stderr)
+                rows.append(row)
+    columns = ["case", "variant", "width", "steps", ("train_s", "train s"), ("load_at_start", "load"),
+               ("mm_std1", "mm std 1"), ("deg_std1", "deg std 1"), ("mm_std0.5", "mm std 0.5"),
+               ("deg_std0.5", "deg std 0.5")]
+    report("recipe", args, rows, columns, title=f"Equal-time recipes, {seconds / 60:g} min each, one thread",
+           minutes=seconds / 60)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,258 @@
+"""The chain-factorized flow: the split rule, the frames between factors, folding, sampling, likelihood."""
+
+from __future__ import annotations
+
+import io
+import tempfile
+
+import numpy as np
+import pytest
+import torch
+import yourdfpy
+
+from tinode import TinodeError, load_robot
+from tinode.chainflow import ChainFlow, ChainSampler, FlowInputs, configs_for
+from tinode.factors import conditions, split, stages
+from tinode.flow import log_prob
+from tinode.folding import TURN, FlowSpace, fold, unwrap
+
+from conftest import REPO
+from reference import pose_matrices, yourdfpy_fk
+
+ARM7 = REPO / "examples" / "arm7_wide.urdf"
+
+
+def joint_names(robot, factor):
+    return [robot.joint_names[j] for j in factor.joints]
+
+
+def test_split_panda_is_shoulder_and_elbow_then_wrist():
+    robot = load_robot("panda")
+    up, wrist = split(robot)
+    assert joint_names(robot, up) == [f"panda_joint{i}" for i in range(1, 5)] and up.ee is None
+    assert joint_names(robot, wrist) == [f"panda_joint{i}" for i in range(5, 8)] and wrist.ee == 0
+    assert up.cond_dim(1) == 9 and wrist.cond_dim(1) == 6
+
+
+def test_split_tocabi_waist_then_each_arm_then_each_wrist():
+    robot = load_robot("tocabi")
+    factors = split(robot)
+    waist, arm_l, arm_r, wrist_l, wrist_r = factors
+    assert joint_names(robot, waist) == ["Waist1_Joint", "Waist2_Joint", "Upperbody_Joint"]
+    assert waist.ee is None and waist.cond_dim(2) == 18
+    for arm, wrist, side, e in ((arm_l, wrist_l, "L", 0), (arm_r, wrist_r, "R", 1)):
+        assert joint_names(robot, arm) == [f"{side}_{n}_Joint" for n in ("Shoulder1", "Shoulder2", "Shoulder3",
+                                                                          "Armlink", "Elbow")]
+        assert arm.ee == e and not arm.rotation_only and arm.cond_dim(2) == 9
+        assert joint_names(robot, wrist) == [f"{side}_Forearm_Joint", f"{side}_Wrist1_Joint", f"{side}_Wrist2_Joint"]
+        assert wrist.ee == e and wrist.rotation_only and wrist.cond_dim(2) == 6
+    # The arms hang from the waist's last link; each wrist from its arm's.
+    assert arm_l.frame_node == arm_r.frame_node >= 0
+    assert stages(robot.chain, factors) == [[0], [1, 2], [3, 4]]
+    # Without the arm level: waist and arms together, then the wrists.
+    up, left, right = split(robot, arms=False)
+    assert up.dof == 13 and stages(robot.chain, (up, left, right)) == [[0], [1, 2]]
+
+
+def test_split_keeps_one_flow_where_no_wrist_can_orient_the_tool():
+    planar = load_robot("planar3")
+    (only,) = split(planar)
+    assert only.joints == (0, 1, 2) and only.ee is None
+    (single,) = split(load_robot("panda"), wrist=0)
+    assert single.dof == 7
+    with pytest.raises(TinodeError, match="wrist: end effector 'tool'"):
+        split(planar, wrist=3)  # all three joints: none would stay upstream
+
+
+def test_split_explicit_wrist_size_and_bad_values():
+    robot = load_robot("panda")
+    up, wrist = split(robot, wrist=2)
+    assert up.dof == 5 and joint_names(robot, wrist) == ["panda_joint6", "panda_joint7"]
+    with pytest.raises(TinodeError, match="wrist"):
+        split(robot, wrist=7)
+    with pytest.raises(TinodeError, match="wrist"):
+        split(robot, wrist=-1)
+
+
+@pytest.mark.parametrize("name", ["panda", "tocabi"])
+def test_wrist_frames_match_yourdfpy_link_poses(name, rng):
+    """FK between the factors places each wrist's frame link where yourdfpy puts that link."""
+    robot = load_robot(name)
+    factors = split(robot)
+    inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
+    q = robot.sample(20, rng)
+    frames = inputs.frames(q)
+    urdf = yourdfpy.URDF.load(io.StringIO(robot.urdf_text), load_meshes=False, build_collision_scene_graph=False)
+    child = {j.name: j.child for j in urdf.robot.joints}
+    # A factor's frame link is the child of the last joint above it on its end effector's path.
+    links = []
+    for f in factors[1:]:
+        path = [int(robot.chain.node_int[k, 1]) for k in np.flatnonzero(robot.chain.node_int[:, 4 + f.ee])]
+        first = next(k for k, j in enumerate(path) if j in f.joints)
+        last_up = [j for j in path[:first] if j >= 0][-1]
+        links.append(child[robot.joint_names[last_up]])
+    with tempfile.NamedTemporaryFile("w", suffix=".urdf") as fh:
+        fh.write(robot.urdf_text)
+        fh.flush()
+        ref = yourdfpy_fk(fh.name, robot.joint_names, links, robot.base, q)
+    np.testing.assert_allclose(pose_matrices(frames), ref, atol=1e-9)
+
+
+def test_wrist_condition_is_the_target_rotation_seen_from_the_frame(rng):
+    robot = load_robot("panda")
+    factors = split(robot)
+    q = robot.sample(50, rng)
+    poses = robot.fk(q)
+    inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
+    up, wrist = conditions(factors, poses, inputs.frames(q)).values()
+    assert up.shape == (50, 9) and wrist.shape == (50, 6)
+    # Columns of a rotation: unit length and orthogonal.
+    a, b = wrist[:, :3], wrist[:, 3:]
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1, atol=1e-12)
+    np.testing.assert_allclose((a * b).sum(axis=1), 0, atol=1e-12)
+    # Of true joints it depends on the wrist joints alone: other upstream joints, same wrist, same condition.
+    q2 = q.copy()
+    q2[:, :4] = robot.sample(50, rng)[:, :4]
+    _, again = conditions(factors, robot.fk(q2), inputs.frames(q2)).values()
+    np.testing.assert_allclose(again, wrist, atol=1e-9)
+    assert np.abs(up - conditions(factors, robot.fk(q2), inputs.frames(q2))[0]).max() > 1e-3
+
+
+def test_an_arm_sees_its_target_from_its_shoulder(rng):
+    """TOCABI's arm factors: relative position and rotation, which depend on the arm's own joints only."""
+    robot = load_robot("tocabi")
+    factors = split(robot)
+    inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
+    q = robot.sample(30, rng)
+    conds = conditions(factors, robot.fk(q), inputs.frames(q))
+    assert [conds[k].shape[1] for k in range(5)] == [18, 9, 9, 6, 6]
+    q2 = q.copy()
+    q2[:, list(factors[0].joints)] = robot.sample(30, rng)[:, list(factors[0].joints)]  # another waist
+    again = conditions(factors, robot.fk(q2), inputs.frames(q2))
+    for k in (1, 2, 3, 4):
+        np.testing.assert_allclose(again[k], conds[k], atol=1e-9)
+    assert np.abs(again[0] - conds[0]).max() > 1e-3
+
+
+def test_folding_round_trips_on_an_arm_with_4pi_joints(rng):
+    robot = load_robot(str(ARM7))
+    space = FlowSpace.of(robot)
+    assert space.folded.tolist() == [True, False, True, False, True, False, True]
+    np.testing.assert_allclose(space.upper - space.lower, np.where(space.folded, TURN, robot.upper - robot.lower))
+    assert robot.within_limits(space.lower) and robot.within_limits(space.upper)
+    q = robot.sample(500, rng)
+    folded = fold(q, space.lower, space.folded)
+    # Same pose, within the window and the limits, and only whole turns away.
+    np.testing.assert_allclose(robot.fk(folded)[..., :3], robot.fk(q)[..., :3], atol=1e-9)
+    from tinode.pose import pose_errors
+    assert pose_errors(robot.fk(q), robot.fk(folded))[1].max() < 1e-6
+    assert ((folded >= space.lower - 1e-12) & (folded <= space.upper + 1e-12)).all()
+    turns = (folded - q) / TURN
+    np.testing.assert_allclose(turns, np.round(turns), atol=1e-9)
+    assert np.array_equal(folded[:, ~space.folded], q[:, ~space.folded])
+    # Normalize/denormalize is the fold.
+    np.testing.assert_allclose(space.denormalize(space.normalize(q)), folded, atol=1e-12)
+
+
+def test_flow_space_of_an_arm_without_wide_joints_is_its_limits(rng):
+    robot = load_robot("panda")
+    space = FlowSpace.of(robot)
+    assert not space.folded.any()
+    np.testing.assert_array_equal(space.lower, robot.lower)
+    q = robot.sample(100, rng)
+    x = space.normalize(q)
+    assert x.min() >= -1 and x.max() <= 1
+    np.testing.assert_allclose(space.denormalize(x), q, atol=1e-12)
+    # Raw network output beyond [-1, 1] comes back clamped to the limits.
+    np.testing.assert_array_equal(space.denormalize(np.full((1, 7), 3.0))[0], robot.upper)
+
+
+def test_unwrap_follows_the_previous_waypoint_within_limits():
+    robot = load_robot(str(ARM7))
+    space = FlowSpace.of(robot)
+    # Joint 1 sweeps through its window's edge at +pi; folded, it jumps by a turn.
+    sweep = np.linspace(2.5, 4.0, 30)
+    traj = np.zeros((30, robot.dof))
+    traj[:, 0] = fold(sweep[:, None] * np.eye(robot.dof)[0], space.lower, space.folded)[:, 0]
+    assert np.abs(np.diff(traj[:, 0])).max() > 6
+    out = unwrap(traj, robot.lower, robot.upper, space.folded)
+    np.testing.assert_allclose(out[:, 0], sweep, atol=1e-12)
+    # Never past the limits: near the upper limit the next turn would leave them, so the value stays.
+    edge = np.zeros((2, robot.dof))
+    edge[:, 0] = [6.2, -0.2]
+    assert unwrap(edge, robot.lower, robot.upper, space.folded)[1, 0] == pytest.approx(-0.2 + TURN)
+    edge[:, 0] = [6.2, 0.5]
+    assert unwrap(edge, robot.lower, robot.upper, space.folded)[1, 0] == pytest.approx(0.5)
+
+
+def tiny_flow(robot, width=24, seed=0):
+    torch.manual_seed(seed)
+    factors = split(robot)
+    flow = ChainFlow(factors, configs_for(robot, factors, width, 2, "silu"))
+    with torch.no_grad():  # a non-trivial field: default init is near zero in the last layer's gates
+        for p in flow.parameters():
+            p.mul_(3.0)
+    return flow.eval()
+
+
+@pytest.mark.parametrize("name", ["panda", "tocabi", str(ARM7)])
+def test_torch_and_taichi_sampling_agree(name, rng):
+    robot = load_robot(name)
+    flow = tiny_flow(robot)
+    space = FlowSpace.of(robot)
+    targets = robot.fk(robot.sample(6, rng))
+    z = rng.standard_normal((6 * 5, robot.dof)).astype(np.float32)
+    ref = ChainSampler(robot, space, flow, backend="torch").sample(targets, z, 3, "rk4", repeats=5)
+    for backend in ("taichi-fused", "taichi-split"):
+        out = ChainSampler(robot, space, flow, backend=backend).sample(targets, z, 3, "rk4", repeats=5)
+        np.testing.assert_allclose(out, ref, atol=2e-4)
+    assert robot.within_limits(ref).all()
+    # The wrist really reads the upstream sample: a different upstream latent changes the wrist's joints.
+    wrist = list(flow.factors[1].joints)
+    z2 = z.copy()
+    z2[:, list(flow.factors[0].joints)] += 1.0
+    moved = ChainSampler(robot, space, flow, backend="torch").sample(targets, z2, 3, "rk4", repeats=5)
+    assert np.abs(moved[:, wrist] - ref[:, wrist]).max() > 1e-3
+
+
+def test_log_prob_is_the_sum_of_the_factors(rng):
+    robot = load_robot("tocabi")
+    flow = tiny_flow(robot)
+    space = FlowSpace.of(robot)
+    inputs = FlowInputs(robot, space, flow.factors)
+    q = robot.sample(16, rng)
+    qn, conds = inputs(q, robot.fk(q))
+    qn, conds = torch.from_numpy(qn).double(), [torch.from_numpy(c).double() for c in conds]
+    flow = flow.double()
+    total = flow.log_prob(qn, conds, steps=4, method="rk4", trace="exact")
+    parts = [log_prob(net, qn[:, list(f.joints)], c, steps=4, method="rk4", trace="exact")
+             for net, f, c in zip(flow.nets, flow.factors, conds)]
+    assert len(parts) == 5
+    torch.testing.assert_close(total, sum(parts))
+    # A wrist's condition changes the total by exactly the change of that factor's density.
+    wrist = qn[:, list(flow.factors[1].joints)]
+    other = log_prob(flow.nets[1], wrist, conds[1].flip(0), steps=4, method="rk4", trace="exact")
+    changed = flow.log_prob(qn, [conds[0], conds[1].flip(0), *conds[2:]], steps=4, method="rk4", trace="exact")
+    torch.testing.assert_close(changed - total, other - parts[1])
+    assert float((other - parts[1]).abs().max()) > 1e-6 and bool(torch.isfinite(total).all())
+
+
+def test_short_training_learns_rotation_only_when_factorized(tmp_path):
+    """Panda, equal steps: the factorized flow orients the hand, one flow over all joints does not (yet)."""
+    from tinode.distributed import World
+    from tinode.progress import Progress
+    from tinode.train import Trainer, TrainSettings
+
+    torch.set_num_threads(1)
+    robot = load_robot("panda")
+    rotation = {}
+    for wrist in ("auto", "0"):
+        settings = TrainSettings(width=64, depth=3, batch=1024, steps=600, warmup=50, lr=2e-3, val_every="0",
+                                 checkpoint_every="0", val_targets=300, val_stds=(0.5,), chunk=65536,
+                                 wrist=wrist).validate()
+        trainer = Trainer(robot, settings, tmp_path / f"{wrist}.tinode", World("cpu"))
+        trainer.progress = Progress(enabled=False)
+        trainer.run()
+        rotation[wrist] = trainer.metrics["raw"][0]["rot_deg"]["median"]
+    assert rotation["auto"] < 60.0, rotation  # 45 deg here; random joints give about 130
+    assert rotation["auto"] < 0.5 * rotation["0"], rotation

@@ -1,0 +1,169 @@
+"""The factorized conditional CNF: one network per factor (see :mod:`tinode.factors`), trained and sampled together.
+
+    flow = ChainFlow(factors, configs)          # torch module, one Dynamics per factor
+    inputs = FlowInputs(robot, space, factors)  # joints and poses -> what the networks see
+    sampler = ChainSampler(robot, space, flow)  # latents -> joints, factor by factor
+
+Training is teacher-forced: every factor sees the conditions of the true
+joints (a wrist's frame placed by FK of the true upstream joints), so the
+loss is the sum of independent per-factor losses and the log-likelihood the
+sum of the factors' log-likelihoods. Sampling runs the factors stage by stage
+(:func:`tinode.factors.stages`): the first factor, one batched FK of the next
+stage's frame links, that stage's factors, and so on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import factors as _factors
+from . import flow as _flow
+from .kernels import fk as _fk
+from .network import Dynamics, NetworkConfig
+from .sampler import Sampler
+
+
+class ChainFlow(nn.Module):
+    """One Dynamics network per factor.
+
+    Args:
+        factors: the split (:func:`tinode.factors.split`), upstream first.
+        configs: one NetworkConfig per factor, its dof and cond_dim matching the factor.
+    """
+
+    def __init__(self, factors: tuple, configs: list[NetworkConfig]):
+        super().__init__()
+        if len(factors) != len(configs):
+            raise ValueError(f"{len(factors)} factors but {len(configs)} network configs")
+        self.factors = tuple(factors)
+        self.configs = list(configs)
+        self.nets = nn.ModuleList(Dynamics(c) for c in configs)
+
+    @property
+    def dof(self) -> int:
+        return sum(f.dof for f in self.factors)
+
+    def n_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def _parts(self, qn: torch.Tensor):
+        return [qn[:, list(f.joints)] for f in self.factors]
+
+    def fm_loss(self, qn: torch.Tensor, conds: list, generator=None, time_sampling: str = "uniform"):
+        """Sum of the factors' flow-matching losses: qn (N, dof) normalized joints, conds per factor (N, cond_dim)."""
+        return sum(_flow.fm_loss(net, x, c, generator, time_sampling)
+                   for net, x, c in zip(self.nets, self._parts(qn), conds))
+
+    def log_prob(self, qn: torch.Tensor, conds: list, **kw) -> torch.Tensor:
+        """(N,) log p(q | target) in normalized joint space: the sum of the factors' (see :func:`tinode.flow.log_prob`)."""
+        return sum(_flow.log_prob(net, x, c, **kw) for net, x, c in zip(self.nets, self._parts(qn), conds))
+
+    def ml_loss(self, qn: torch.Tensor, conds: list, **kw):
+        """-mean log p(q | target): the factors' maximum-likelihood losses summed."""
+        return -self.log_prob(qn, conds, **kw).mean()
+
+
+def configs_for(robot, factors: tuple, width: int, depth: int, activation: str) -> list[NetworkConfig]:
+    """A NetworkConfig per factor, all of one width, depth and activation."""
+    return [NetworkConfig(dof=f.dof, cond_dim=f.cond_dim(robot.n_ee), width=width, depth=depth,
+                          activation=activation) for f in factors]
+
+
+class FlowInputs:
+    """Joints and their poses -> the networks' inputs: normalized folded joints and each factor's condition.
+
+    Args:
+        robot: the Robot; space: its FlowSpace; factors: the split.
+    """
+
+    def __init__(self, robot, space, factors: tuple):
+        self.robot, self.space, self.factors = robot, space, tuple(factors)
+        self.frames_chain = _factors.frames_chain(robot.chain, self.factors)
+
+    def frames(self, q: np.ndarray) -> np.ndarray | None:
+        """(N, n_framed, 7) FK poses of the framed factors' links for (N, dof) joints (None: no such factor)."""
+        if self.frames_chain is None:
+            return None
+        return _fk.forward(self.frames_chain, np.ascontiguousarray(q, dtype=np.float64))[0]
+
+    def __call__(self, q: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(N, dof) joints [rad, m] and (N, n_ee, 7) their poses -> float32 (N, dof) and per-factor conditions."""
+        qn = self.space.normalize(q).astype(np.float32)
+        conds = _factors.conditions(self.factors, poses, self.frames(q))
+        return qn, [conds[k].astype(np.float32) for k in range(len(self.factors))]
+
+
+class ChainSampler:
+    """Latents -> joints through every factor, one integrator backend for all (see :class:`tinode.sampler.Sampler`).
+
+    Args:
+        robot, space: the Robot and its FlowSpace.
+        flow: the ChainFlow (its weights are copied for the Taichi backends).
+        backend, matmul: as for :class:`tinode.sampler.Sampler`.
+    """
+
+    def __init__(self, robot, space, flow: ChainFlow, backend: str = "auto", matmul: str = "auto"):
+        self.robot, self.space, self.flow = robot, space, flow
+        self.inputs = FlowInputs(robot, space, flow.factors)
+        self.stages = _factors.stages(robot.chain, flow.factors)
+        # The torch backend runs the live networks wherever they are (validation during
+        # training, on the training device); the others read a CPU snapshot of the weights.
+        self.samplers = None if backend == "torch" else [Sampler(net, backend=backend, matmul=matmul)
+                                                         for net in flow.nets]
+
+    @property
+    def matmul(self) -> str:
+        return "float32" if self.samplers is None else self.samplers[0].matmul
+
+    def choose(self, n: int) -> str:
+        """The backend the upstream factor uses for ``n`` samples."""
+        return "torch" if self.samplers is None else self.samplers[0].choose(n)
+
+    def _integrate(self, i: int, cond: np.ndarray, z: np.ndarray, steps: int, method: str, repeats=None):
+        """Factor i's (M, d) normalized joints (float64) for float32 conditions and latents."""
+        cond, z = torch.from_numpy(np.ascontiguousarray(cond, np.float32)), torch.from_numpy(np.ascontiguousarray(z))
+        with torch.inference_mode():
+            if self.samplers is not None:
+                if repeats is not None and not np.isscalar(repeats):
+                    repeats = torch.as_tensor(np.asarray(repeats, np.int64))
+                return self.samplers[i].sample(cond, z, steps, method, repeats).double().numpy()
+            net = self.flow.nets[i]
+            device = next(net.parameters()).device
+            if repeats is not None:
+                cond = torch.repeat_interleave(cond, torch.as_tensor(np.broadcast_to(repeats, len(cond)).copy()), 0)
+            return _flow.sample(net, cond.to(device), z.to(device), steps, method).double().cpu().numpy()
+
+    def sample(self, targets: np.ndarray, z: np.ndarray, steps: int = 4, method: str = "rk4",
+               repeats=None) -> np.ndarray:
+        """Joints for latents.
+
+        Args:
+            targets: (k, n_ee, 7) target poses; one per latent, or shared as ``repeats`` says.
+            z: (M, dof) float32 latents (already scaled by the latent std), joint order.
+            steps, method: the fixed-step integrator of every factor.
+            repeats: None (k = M), an int n (each target serves n consecutive latents) or a
+                (k,) array of counts.
+        Returns:
+            (M, dof) float64 joints [rad, m] within the flow limits (so within the robot's).
+        """
+        targets = np.asarray(targets, dtype=np.float64)
+        z = np.ascontiguousarray(z, dtype=np.float32)
+        factors = self.flow.factors
+        x = np.zeros(z.shape, dtype=np.float64)
+        per_sample = None
+        for stage in self.stages:
+            if stage == [0] and factors[0].ee is None:
+                # Conditioned on the targets alone: a shared target's conditioning is computed once.
+                cols = list(factors[0].joints)
+                x[:, cols] = self._integrate(0, _factors.pose_features(targets), z[:, cols], steps, method, repeats)
+                continue
+            if per_sample is None:
+                per_sample = targets if repeats is None else np.repeat(targets, np.broadcast_to(repeats, len(targets)), 0)
+            frames = self.inputs.frames(self.space.denormalize(x)) if self.inputs.frames_chain is not None else None
+            conds = _factors.conditions(factors, per_sample, frames, only=stage)
+            for i in stage:
+                cols = list(factors[i].joints)
+                x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps, method)
+        return self.space.denormalize(x)

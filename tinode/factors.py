@@ -1,0 +1,286 @@
+"""Where the flow is split along the kinematic chain, and what each factor is conditioned on.
+
+One flow over all joints must learn how the wrist angles that give a rotation
+depend on the rotation of everything upstream, a product of many rotations;
+at this project's compute it learns none of it (DESIGN.md, "Why rotation does
+not learn"). Factorized along the chain,
+
+    p(q | target) = p(q_upstream | target) * prod_e p(q_wrist_e | R_frame_e(q_upstream)^T R_target_e),
+
+each wrist factor only has to orient its end effector from wherever the
+upstream sample left the wrist's base frame, which it learns as easily as a
+lone 3-joint wrist. The frame comes from FK of the upstream joints, exact and
+cheap; during training it is FK of the true upstream joints (teacher forcing),
+so the factors train independently.
+
+The split rule (:func:`split`, written up in docs/training.md): per end
+effector, its last ``wrist`` active joints (3 by default) form a wrist factor
+when they are revolute, move that end effector only, leave at least one joint
+upstream, and their axes span every rotation direction (rank 3 of the
+Jacobian's angular rows at random configurations; a planar arm's parallel
+axes do not, and keeps one flow). With several end effectors, the joints
+they share (a waist) form the first factor, conditioned on every target
+pose, and each end effector's remaining joints a factor of their own,
+conditioned on its target pose seen from the link where its branch leaves the
+shared joints (the same idea one level up: an arm learns to reach in its own
+shoulder frame). With one end effector everything above the wrist is the
+first factor. A robot with no wrist that qualifies and one end effector keeps
+a single factor. Sampling runs the factors in stages (:func:`stages`), one
+batched FK of the next stage's frame links between stages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import TinodeError
+from .kernels import fk as _fk
+from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
+
+WRIST_JOINTS = 3
+# Features of a wrist factor's condition: the first two columns of the relative rotation.
+WRIST_FEATURES = 6
+# Smallest singular value of the wrist's angular Jacobian, median over random
+# configurations, for its axes to count as spanning rotation (unit axes: 1 when
+# orthogonal, 0 when parallel).
+_RANK_TOL = 0.05
+_RANK_SAMPLES = 64
+
+
+@dataclass(frozen=True)
+class Factor:
+    """One conditional flow of the factorized model.
+
+    Attributes:
+        joints: active-joint indices this factor samples, in robot order.
+        ee: None for a factor conditioned on every end effector's target pose in
+            the base frame; else the end effector whose target, seen from
+            ``frame_node``'s link, conditions it.
+        rotation_only: the condition is the target rotation alone (a wrist), not the whole pose.
+        frame_node: the chain node whose link frame the target is seen from (-1: the base).
+    """
+
+    joints: tuple[int, ...]
+    ee: int | None = None
+    rotation_only: bool = False
+    frame_node: int = -1
+
+    @property
+    def dof(self) -> int:
+        return len(self.joints)
+
+    def cond_dim(self, n_ee: int) -> int:
+        if self.ee is None:
+            return FEATURES_PER_EE * n_ee
+        return WRIST_FEATURES if self.rotation_only else FEATURES_PER_EE
+
+
+def _path_nodes(chain: _fk.Chain, e: int) -> np.ndarray:
+    """Chain nodes on end effector e's path, base first (depth-first order keeps a path ascending)."""
+    return np.flatnonzero(chain.node_int[:, _fk.I_ANC + e])
+
+
+def _wrist(robot, e: int, size: int) -> tuple[tuple[int, ...], int] | str:
+    """(joints, frame node) of end effector e's wrist of ``size`` joints, or why it cannot be one."""
+    chain = robot.chain
+    nodes = _path_nodes(chain, e)
+    qidx = chain.node_int[nodes, _fk.I_QIDX]
+    distinct = list(dict.fromkeys(int(j) for j in qidx if j >= 0))
+    if len(distinct) <= size:
+        return f"its path has {len(distinct)} joints, so none would stay upstream of a {size}-joint wrist"
+    wrist = set(distinct[-size:])
+    first = int(np.flatnonzero([j in wrist for j in qidx])[0])
+    if any(j >= 0 and j not in wrist for j in qidx[first:]):
+        return "an upstream joint (a mimic) moves below the wrist"
+    others = [k for k in range(robot.n_ee) if k != e]
+    for k, j in zip(nodes, qidx):
+        if j in wrist and any(chain.node_int[k, _fk.I_ANC + o] for o in others):
+            return f"wrist joint {robot.joint_names[j]!r} also moves another end effector"
+    for j in wrist:
+        if robot.joint_types[j] != "revolute":
+            return f"wrist joint {robot.joint_names[j]!r} is prismatic"
+    if first == 0:
+        return "the wrist would start at the base"
+    return tuple(sorted(wrist)), int(nodes[first - 1])
+
+
+def _spans_rotation(robot, e: int, joints: tuple[int, ...]) -> bool:
+    rng = np.random.default_rng(0)
+    jac = robot.jacobian(robot.sample(_RANK_SAMPLES, rng))[:, e, 3:, list(joints)]
+    smallest = np.linalg.svd(jac, compute_uv=False)[:, -1]
+    return float(np.median(smallest)) > _RANK_TOL
+
+
+def _frame_before(chain: _fk.Chain, e: int, joints) -> int:
+    """The path node just above the first node of end effector e's path that moves one of ``joints`` (-1: the base)."""
+    nodes = _path_nodes(chain, e)
+    first = int(np.flatnonzero(np.isin(chain.node_int[nodes, _fk.I_QIDX], list(joints)))[0])
+    return -1 if first == 0 else int(nodes[first - 1])
+
+
+def _arm(robot, e: int, taken: set) -> tuple[int, ...]:
+    """End effector e's joints that no other end effector shares and no wrist holds."""
+    chain, others = robot.chain, [k for k in range(robot.n_ee) if k != e]
+    nodes = _path_nodes(chain, e)
+    shared = {int(chain.node_int[k, _fk.I_QIDX]) for k in np.flatnonzero(chain.node_int[:, _fk.I_ANC + np.array(others)].any(axis=1))} if others else set()
+    own = {int(j) for j in chain.node_int[nodes, _fk.I_QIDX] if j >= 0} - shared - taken
+    return tuple(sorted(own))
+
+
+def split(robot, wrist: int | None = None, arms: bool = True) -> tuple[Factor, ...]:
+    """The factors of a flow for ``robot``, in sampling order.
+
+    First the joints shared by several end effectors (a waist) or, with one end
+    effector, everything upstream of the wrist; then, with several end effectors
+    and ``arms``, each end effector's own joints above its wrist, conditioned on
+    its target seen from the link where it leaves the shared joints; then each wrist.
+
+    Args:
+        robot: the Robot.
+        wrist: None applies the rule of the module docstring with 3-joint
+            wrists; 0 keeps one factor over all joints; k > 0 makes every end
+            effector's last k joints a wrist (without the rotation-span test),
+            and is an error where an end effector cannot have one.
+        arms: split a multi-end-effector robot's upstream joints per end effector.
+    Raises:
+        TinodeError: an explicit ``wrist`` that does not fit the robot.
+    """
+    if wrist is not None and wrist < 0:
+        raise TinodeError(f"wrist: must be 0 (one factor), a joint count, or automatic, got {wrist}")
+    if wrist == 0:
+        return (Factor(tuple(range(robot.dof))),)
+    size = WRIST_JOINTS if wrist is None else int(wrist)
+    wrists = []
+    for e, link in enumerate(robot.ee_links):
+        found = _wrist(robot, e, size)
+        if isinstance(found, str):
+            if wrist is not None:
+                raise TinodeError(f"wrist: end effector {link!r} cannot have a {size}-joint wrist factor: {found}")
+            continue
+        joints, frame = found
+        if wrist is None and not _spans_rotation(robot, e, joints):
+            continue
+        wrists.append(Factor(joints, e, True, frame))
+    taken = {j for f in wrists for j in f.joints}
+    arm_factors = []
+    if arms and robot.n_ee > 1:
+        for e in range(robot.n_ee):
+            own = _arm(robot, e, taken)
+            if own:
+                arm_factors.append(Factor(own, e, False, _frame_before(robot.chain, e, own)))
+        taken |= {j for f in arm_factors for j in f.joints}
+    first = tuple(j for j in range(robot.dof) if j not in taken)
+    return ((Factor(first),) if first else ()) + tuple(arm_factors) + tuple(wrists)
+
+
+def stages(chain: _fk.Chain, factors: tuple[Factor, ...]) -> list[list[int]]:
+    """Factor indices grouped into sampling stages: a factor's frame depends only on earlier stages' joints."""
+    stage = []
+    for f in factors:
+        if f.frame_node < 0:
+            stage.append(0)
+            continue
+        path = _path_nodes(chain, f.ee)
+        above = {int(j) for j in chain.node_int[path[path <= f.frame_node], _fk.I_QIDX] if j >= 0}
+        stage.append(1 + max((stage[k] for k, g in enumerate(factors[:len(stage)]) if above & set(g.joints)),
+                             default=-1))
+    return [[k for k, s in enumerate(stage) if s == level] for level in sorted(set(stage))]
+
+
+def describe(robot, factors: tuple[Factor, ...]) -> list[dict]:
+    """JSON-ready factors for the model file: joint names, end effector and condition of each."""
+    return [{"joints": [robot.joint_names[j] for j in f.joints],
+             "ee": None if f.ee is None else robot.ee_links[f.ee],
+             "condition": "rotation" if f.rotation_only else "pose"} for f in factors]
+
+
+def from_description(robot, described: list, where: str) -> tuple[Factor, ...]:
+    """Factors rebuilt from :func:`describe`'s output, checked against the robot."""
+    try:
+        factors = []
+        for d in described:
+            joints = tuple(sorted(robot.joint_names.index(n) for n in d["joints"]))
+            if d["ee"] is None:
+                factors.append(Factor(joints))
+                continue
+            e = robot.ee_links.index(d["ee"])
+            if d["condition"] not in ("pose", "rotation"):
+                raise ValueError(f"unknown condition {d['condition']!r}")
+            factors.append(Factor(joints, e, d["condition"] == "rotation", _frame_before(robot.chain, e, joints)))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise TinodeError(f"{where}: the model's factors do not fit its robot ({exc})") from None
+    covered = sorted(j for f in factors for j in f.joints)
+    if covered != list(range(robot.dof)):
+        raise TinodeError(f"{where}: the model's factors do not cover each joint once")
+    return tuple(factors)
+
+
+def framed(factors) -> list[Factor]:
+    """The factors whose condition is seen from a link's frame, in order (the rows of :func:`frames_chain`)."""
+    return [f for f in factors if f.frame_node >= 0]
+
+
+def frames_chain(chain: _fk.Chain, factors) -> _fk.Chain | None:
+    """A chain whose "end effectors" are the frame links of :func:`framed` factors, for one FK launch (None: none)."""
+    wrists = framed(factors)
+    if not wrists:
+        return None
+    n_nodes = chain.node_int.shape[0]
+    node_int = np.zeros((n_nodes, _fk.I_ANC + 2 * len(wrists)), dtype=np.int32)
+    node_int[:, :_fk.I_ANC] = chain.node_int[:, :_fk.I_ANC]
+    for w, f in enumerate(wrists):
+        on_path = chain.node_int[:, _fk.I_ANC + f.ee].astype(bool) & (np.arange(n_nodes) <= f.frame_node)
+        node_int[:, _fk.I_ANC + w] = on_path
+    _fk.set_jacobian_modes(node_int)
+    identity = np.concatenate([np.eye(3).reshape(9), np.zeros(3)])
+    return _fk.Chain(node_int=node_int, node_float=chain.node_float,
+                     ee_node=np.array([f.frame_node for f in wrists], dtype=np.int32),
+                     ee_tip=np.tile(identity, (len(wrists), 1)), n_slots=chain.n_slots, dof=chain.dof)
+
+
+def relative_features(frames: np.ndarray | None, targets: np.ndarray, rotation_only: bool) -> np.ndarray:
+    """A target seen from a link: R_f^T (p_t - p_f) and the first two columns of R_f^T R_t, (..., 9); or those columns alone, (..., 6).
+
+    Args:
+        frames: (..., 7) poses of the link (None: the base frame).
+        targets: (..., 7) target poses of the end effector.
+    """
+    targets = np.asarray(targets, dtype=np.float64)
+    R_t = quat_to_matrix(targets[..., 3:7])
+    if frames is None:
+        rel, pos = R_t, targets[..., :3]
+    else:
+        R_f_inv = np.swapaxes(quat_to_matrix(frames[..., 3:7]), -1, -2)
+        rel = R_f_inv @ R_t
+        pos = (R_f_inv @ (targets[..., :3] - frames[..., :3])[..., None])[..., 0]
+    columns = [rel[..., :, 0], rel[..., :, 1]]
+    return np.concatenate(columns if rotation_only else [pos] + columns, axis=-1)
+
+
+def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=None) -> dict[int, np.ndarray]:
+    """Factors' condition features (float64), by factor index.
+
+    Args:
+        factors: from :func:`split`.
+        targets: (N, n_ee, 7) target poses.
+        frames: (N, len(framed(factors)), 7) FK poses of the frame links of the
+            :func:`framed` factors (None when there are none).
+        only: the factor indices to compute (default: all).
+    Returns:
+        {index: (N, cond_dim)}: pose features of every target for a factor with
+        no end effector, its own target seen from its frame otherwise.
+    """
+    targets = np.asarray(targets, dtype=np.float64)
+    row = {id(f): r for r, f in enumerate(framed(factors))}
+    out = {}
+    for k, f in enumerate(factors):
+        if only is not None and k not in only:
+            continue
+        if f.ee is None:
+            out[k] = pose_features(targets)
+        else:
+            frame = frames[:, row[id(f)]] if f.frame_node >= 0 else None
+            out[k] = relative_features(frame, targets[:, f.ee], f.rotation_only)
+    return out
