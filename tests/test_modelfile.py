@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import io
+import os
 import pickle
+import subprocess
+import sys
 import zipfile
 
 import numpy as np
@@ -100,6 +103,17 @@ def test_a_version_1_file_still_loads_and_solves(tmp_path):
     np.testing.assert_allclose(ref, pose_matrices(np.repeat(targets, 2, axis=0)), atol=2e-3)
 
 
+def test_loading_a_model_parses_no_urdf(trained):
+    """The compiled chain in the file rebuilds the robot: yourdfpy (and trimesh) are never imported."""
+    path, _ = trained
+    code = ("import sys, numpy as np, tinode; m = tinode.load_model(sys.argv[1]); "
+            "print(m.robot.fk(np.zeros(3)).tolist()); print('yourdfpy' in sys.modules, 'trimesh' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True,
+                         env={**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}).stdout.splitlines()
+    assert out[-1] == "False False"
+    np.testing.assert_allclose(eval(out[-2]), load_robot("planar3").fk(np.zeros(3)).tolist(), atol=1e-12)
+
+
 def test_export_drops_resume_and_still_loads(trained, tmp_path):
     path, _ = trained
     out = export_model(path, tmp_path / "small.tinode")
@@ -154,9 +168,18 @@ def test_bad_files_are_refused_without_running_them(trained, tmp_path):
     save_model(tmp_path / "future.tinode", data)
     cases["future.tinode"] = "version 99"
     data = read_model_file(path)
-    data["robot"]["lower"] = [x - 0.1 for x in data["robot"]["lower"]]
+    data["robot"]["lower"] = data["robot"]["lower"][:-1]
     save_model(tmp_path / "limits.tinode", data)
-    cases["limits.tinode"] = "limits differ"
+    cases["limits.tinode"] = "robot entry is incomplete or inconsistent"
+    data = read_model_file(path)
+    data["robot"]["chain"]["node_int"] = [[0, 5, -2, -1, 1, 1]]  # a joint index past the dof
+    save_model(tmp_path / "chain.tinode", data)
+    cases["chain.tinode"] = "compiled chain does not fit"
+    data = read_model_file(path)
+    del data["robot"]["chain"]  # without the compiled chain, the URDF is parsed and the limits checked against it
+    data["robot"]["lower"] = [x - 0.1 for x in data["robot"]["lower"]]
+    save_model(tmp_path / "urdf-limits.tinode", data)
+    cases["urdf-limits.tinode"] = "limits differ"
     data = read_model_file(path)
     data["weights"].pop("nets.0.layers.0.linear.bias")
     save_model(tmp_path / "weights.tinode", data)

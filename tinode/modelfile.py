@@ -189,10 +189,20 @@ class IKModel:
 
 
 def robot_from_model(data: dict, where: str):
-    """Rebuild and check the Robot stored in a model dict (joint names, limits, fingerprint)."""
-    from .robot import robot_from_urdf
+    """Rebuild and check the Robot stored in a model dict (joint names, limits, fingerprint).
+
+    From the stored compiled chain when the file has one (no URDF parse, so no
+    yourdfpy import: a command starts faster); else from the stored URDF, checked
+    against the stored joint names and limits.
+    """
+    from .robot import robot_from_description, robot_from_urdf
 
     stored = data["robot"]
+    if isinstance(stored, dict) and "chain" in stored:
+        robot = robot_from_description(stored, where)
+        if stored.get("fingerprint") != robot.fingerprint:
+            raise TinodeError(f"{where}: stored robot fingerprint does not match its URDF")
+        return robot
     try:
         robot = robot_from_urdf(stored["urdf"], ee=list(stored["ee_links"]), base=stored["base"],
                                 name=stored["name"], where=f"{where} (stored URDF)")

@@ -149,15 +149,49 @@ class Robot:
         return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
 
     def describe(self) -> dict:
-        """JSON-ready summary: what a model file stores to rebuild this robot."""
+        """JSON-ready summary: what a model file stores to rebuild this robot.
+
+        Besides the URDF it holds the compiled chain, so a model loads without
+        parsing XML (:func:`robot_from_description`: no yourdfpy or trimesh import).
+        """
+        c = self.chain
         return {"name": self.name, "urdf": self.urdf_text, "base": self.base,
                 "ee_links": list(self.ee_links), "joint_names": list(self.joint_names),
-                "lower": self.lower.tolist(), "upper": self.upper.tolist()}
+                "joint_types": list(self.joint_types), "lower": self.lower.tolist(), "upper": self.upper.tolist(),
+                "chain": {"node_int": c.node_int.tolist(), "node_float": c.node_float.tolist(),
+                          "ee_node": c.ee_node.tolist(), "ee_tip": c.ee_tip.tolist(), "n_slots": int(c.n_slots)}}
 
 
 def _batched(out, single: bool):
     """An ``out`` array for one configuration seen as a batch of one (a view, so writes land in it)."""
     return out[None] if single and isinstance(out, np.ndarray) else out
+
+
+def robot_from_description(stored: dict, where: str) -> Robot:
+    """The Robot of :meth:`Robot.describe`'s output, from its compiled chain (no URDF parse).
+
+    Raises:
+        TinodeError: an entry that is missing or whose arrays do not fit together.
+    """
+    try:
+        c = stored["chain"]
+        names, ee_links = tuple(stored["joint_names"]), tuple(stored["ee_links"])
+        dof, n_ee = len(names), len(ee_links)
+        chain = _fk.Chain(node_int=np.asarray(c["node_int"], dtype=np.int32).reshape(-1, _fk.I_ANC + 2 * n_ee),
+                          node_float=np.asarray(c["node_float"], dtype=np.float64).reshape(-1, _fk.NODE_FLOAT_COLS),
+                          ee_node=np.asarray(c["ee_node"], dtype=np.int32).reshape(n_ee),
+                          ee_tip=np.asarray(c["ee_tip"], dtype=np.float64).reshape(n_ee, 12),
+                          n_slots=int(c["n_slots"]), dof=dof)
+        robot = Robot(name=str(stored["name"]), urdf_text=str(stored["urdf"]), base=str(stored["base"]),
+                      ee_links=ee_links, joint_names=names, joint_types=tuple(stored["joint_types"]),
+                      lower=np.asarray(stored["lower"], dtype=np.float64).reshape(dof),
+                      upper=np.asarray(stored["upper"], dtype=np.float64).reshape(dof), chain=chain)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TinodeError(f"{where}: the model's robot entry is incomplete or inconsistent ({exc})") from None
+    qidx = chain.node_int[:, _fk.I_QIDX]
+    if chain.node_int.shape[0] == 0 or qidx.max() >= dof or qidx.min() < -1 or len(robot.joint_types) != dof:
+        raise TinodeError(f"{where}: the model's compiled chain does not fit its {dof} joints")
+    return robot
 
 
 def robot_from_urdf(text: str, ee=None, base: str | None = None, name: str = "robot",
