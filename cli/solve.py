@@ -19,11 +19,16 @@ from .options import model_option, sampling_options
               help="Success threshold on rotation error (full geodesic angle).")
 @click.option("--max-iters", type=click.IntRange(min=1), default=30, show_default=True,
               help="Refinement iterations per seed.")
+@click.option("--near", "near_csv", type=click.Path(dir_okay=False), default=None,
+              help="Joint configurations (named joint columns; one row for all targets or one per target): "
+                   "each seeds its target, and solutions come sorted nearest first.")
+@click.option("--distinct", type=click.FloatRange(min=0, min_open=True), default=None, metavar="D",
+              help="A target's solutions are pairwise at least D apart (joint-space distance, rad/m).")
 @sampling_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
-def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, latent_std, steps,
-            method, backend, matmul, seed, output):
+def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, latent_std,
+            steps, method, backend, matmul, seed, output):
     """Solve IK for every target pose in POSES_CSV.
 
     POSES_CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
@@ -31,6 +36,9 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
     normalized and their sign does not matter. The output has one row per
     solution: target,solution,<joints>,pos_err_mm,rot_err_deg,success. A summary
     goes to stderr. Unreachable targets come back with success 0 and their errors.
+    With --near the solutions of a target come nearest to its reference first;
+    with --distinct D they are pairwise at least D apart where the seed budget
+    finds such a set.
     """
     import numpy as np
 
@@ -38,14 +46,23 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
     from ..modelfile import load_model
     from ..outputs import check_output_path, write_output
     from ..solver import IKSolver
-    from ..tables import read_poses
+    from ..errors import TinodeError
+    from ..tables import read_joints, read_poses
 
     check_output_path(output)
     ik = load_model(model)
     targets, _ = read_poses(poses_csv, ik.ee_links)
+    near = None
+    if near_csv is not None:
+        near, lines = read_joints(near_csv, ik.joint_names)
+        if len(near) not in (1, len(targets)):
+            raise TinodeError(f"--near {near_csv}:{lines[-1] if lines else 1}: {len(near)} configurations for "
+                              f"{len(targets)} targets; give one row for all or one per target")
+        near = near[0] if len(near) == 1 else near
     solver = IKSolver(ik, backend=backend, steps=steps, method=method, matmul=matmul)
     res = solver.solve(targets, n=n, latent_std=latent_std, refine=not no_refine, seed=seed,
-                       tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters)
+                       tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters, near=near,
+                       min_distance=distinct or 0.0)
     k = len(targets)
     columns = {"target": np.repeat(np.arange(k), n), "solution": np.tile(np.arange(n), k)}
     flat = res.joints.reshape(k * n, -1)

@@ -114,3 +114,35 @@ def test_plain_columns_refused_for_two_end_effectors(tmp_path):
 def test_bad_output_extension_fails_before_work(poses_csv, tmp_path):
     code, _, stderr = run_cli("solve", poses_csv, "-o", tmp_path / "out.xlsx")
     assert_one_line_error(code, stderr, "unknown output format")
+
+
+def test_near_and_distinct_options(poses_csv, tmp_path):
+    joints = poses_csv.parent / "q.csv"  # the configurations the poses came from
+    out = tmp_path / "near.csv"
+    code, _, err = run_cli("solve", poses_csv, "-n", "2", "--near", joints, "-o", out)
+    assert code == 0, err
+    header, values = _read_solutions(out)
+    q = values[:, [header.index(j) for j in PANDA_JOINTS]].reshape(30, 2, 7)
+    ref = np.array([[float(c) for c in line.split(",")] for line in joints.read_text().splitlines()[1:]])
+    assert (np.abs(q[:, 0] - ref).max(axis=1) <= 1e-3).mean() >= 0.95
+    code, _, err = run_cli("solve", poses_csv, "-n", "4", "--distinct", "0.5", "-o", tmp_path / "d.csv")
+    assert code == 0, err
+    header, values = _read_solutions(tmp_path / "d.csv")
+    q = values[:, [header.index(j) for j in PANDA_JOINTS]].reshape(30, 4, 7)
+    ok = values[:, header.index("success")].reshape(30, 4) == 1
+    for t in range(30):
+        pair = np.linalg.norm(q[t, ok[t]][:, None] - q[t, ok[t]][None], axis=2) + 10 * np.eye(ok[t].sum())
+        assert pair.min() >= 0.5
+
+
+def test_near_with_wrong_rows_or_columns_is_one_line_error(poses_csv, tmp_path):
+    two = tmp_path / "two.csv"
+    two.write_text(",".join(PANDA_JOINTS) + "\n" + "0,0,0,-1,0,1,0\n0,0,0,-1,0,1,0\n")
+    out = tmp_path / "never.csv"
+    code, _, err = run_cli("solve", poses_csv, "--near", two, "-o", out)
+    assert_one_line_error(code, err, "--near", "2 configurations for 30 targets")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("panda_joint1,elbow\n0,0\n")
+    code, _, err = run_cli("solve", poses_csv, "--near", bad, "-o", out)
+    assert_one_line_error(code, err, "bad.csv:1", "missing column 'panda_joint2'")
+    assert not out.exists()

@@ -118,3 +118,39 @@ def test_bfloat16_products_still_give_exact_solutions(panda_model, targets):
     raw32 = full.solve(targets, n=5, seed=0, refine=False).joints
     moved = np.abs(raw16 - raw32)
     assert 0 < np.median(moved) < 5e-3 and moved.max() < 0.2
+
+
+def test_near_returns_the_reference_when_it_already_reaches(solver):
+    robot = solver.robot
+    q_true = robot.sample(1000, np.random.default_rng(21))
+    res = solver.solve(robot.fk(q_true).reshape(1000, 7), n=1, near=q_true, seed=0)
+    assert (np.abs(res.joints[:, 0] - q_true).max(axis=1) <= 1e-3).mean() >= 0.999
+    five = solver.solve(robot.fk(q_true[:100]).reshape(100, 7), n=5, near=q_true[:100], seed=1)
+    dist = np.linalg.norm(five.joints - q_true[:100, None], axis=2)
+    assert (np.diff(dist, axis=1) >= 0).all() and five.success.mean() >= 0.99
+    # Without the reference, the first solution is almost never the reference itself.
+    plain = solver.solve(robot.fk(q_true[:100]).reshape(100, 7), n=5, seed=1)
+    assert np.linalg.norm(plain.joints - q_true[:100, None], axis=2).min(axis=1).mean() > dist[:, 0].mean()
+
+
+def test_distinct_solutions_are_far_apart_and_exact(solver, targets):
+    robot = solver.robot
+    res = solver.solve(targets, n=10, min_distance=0.5, seed=2)
+    assert res.targets_solved >= 0.9
+    for t in range(len(targets)):
+        q = res.joints[t, res.success[t]]
+        pair = np.linalg.norm(q[:, None] - q[None], axis=2) + 10 * np.eye(len(q))
+        assert pair.min() >= 0.5
+    pos, rot = _independent_errors(robot, res.joints, targets)
+    assert (pos[res.success] <= 0.1 + 1e-6).all() and (rot[res.success] <= 0.1 + 1e-6).all()
+
+
+def test_near_and_distinct_refuse_bad_values(solver, targets):
+    with pytest.raises(TinodeError, match=r"near must have shape \(7,\) or \(50, 7\)"):
+        solver.solve(targets, near=np.zeros((3, 7)))
+    with pytest.raises(TinodeError, match="non-finite"):
+        solver.solve(targets, near=np.full(7, np.nan))
+    with pytest.raises(TinodeError, match="min distance"):
+        solver.solve(targets, min_distance=-1)
+    with pytest.raises(TinodeError, match="need refinement"):
+        solver.solve(targets, near=np.zeros(7), refine=False)

@@ -99,7 +99,7 @@ def pose_features(poses: np.ndarray) -> np.ndarray:
     R = quat_to_matrix(poses[..., 3:7])
     feats = np.concatenate([poses[..., :3], R[..., :, 0], R[..., :, 1]], axis=-1)
     dtype = poses.dtype if np.issubdtype(poses.dtype, np.floating) else np.float64
-    return feats.reshape(*poses.shape[:-2], -1).astype(dtype, copy=False)
+    return feats.reshape(*poses.shape[:-2], FEATURES_PER_EE * poses.shape[-2]).astype(dtype, copy=False)
 
 
 def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:

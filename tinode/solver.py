@@ -150,7 +150,7 @@ class IKSolver:
     def solve(self, targets, n: int = 1, latent_std: float = 1.0, refine: bool = True,
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
               max_iters: int = 30, seeds_per_solution: float | None = None,
-              max_seeds: int | None = None) -> Solutions:
+              max_seeds: int | None = None, near=None, min_distance: float = 0.0) -> Solutions:
         """Solve IK for every target.
 
         Args:
@@ -164,19 +164,32 @@ class IKSolver:
             max_iters: refinement iterations per seed.
             seeds_per_solution: latents per wanted solution in the first round (default: sized
                 from the per-seed exact rate `tinode eval --save` stored in the model, else 67 %).
-            max_seeds: latents per target over all rounds at most (default max(32, 4 n):
+            max_seeds: latents per target over all rounds at most (default max(32, 4 n), or
+                max(32, 8 n) with ``min_distance``:
                 a hard target near the joint limits may need a few dozen seeds for one
                 exact solution, while an unreachable one should not cost hundreds).
+            near: (dof,) or (k, dof) reference configurations [rad, m], e.g. where the robot
+                is now: each joins its target's first seeds (a target it already reaches is
+                solved from it), the nearest exact seeds are kept, and a target's solutions
+                come back sorted by joint-space distance to its reference, nearest first.
+            min_distance: a target's solutions are pairwise at least this far apart
+                (Euclidean joint-space distance [rad, m]); near-duplicates are replaced
+                by further seeds within ``max_seeds``.
         Returns:
             :class:`Solutions`.
         """
         if n < 1:
             raise TinodeError(f"n must be at least 1, got {n}")
+        if not min_distance >= 0:
+            raise TinodeError(f"min distance must not be negative, got {min_distance}")
+        if not refine and (near is not None or min_distance > 0):
+            raise TinodeError("near and min_distance choose among refined solutions; they need refinement")
         if not latent_std > 0:
             raise TinodeError(f"latent std must be positive, got {latent_std}")
         t0 = time.perf_counter()
         targets = as_targets(targets, self.robot.n_ee)
         k, dof = len(targets), self.robot.dof
+        ref = None if near is None else self.references(near, k)
         rng = np.random.default_rng(seed)
         tol_pos, tol_rot = tol_pos_mm / 1000.0, math.radians(tol_rot_deg)
         timings = {"sample": 0.0, "refine": 0.0}
@@ -199,7 +212,8 @@ class IKSolver:
         rate = (1.0 / seeds_per_solution if seeds_per_solution
                 else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
         rate = min(max(rate, MIN_RATE), 1.0)
-        budget = max(32, 4 * n) if max_seeds is None else int(max_seeds)
+        # Distinct solutions discard near-duplicates, so they get twice the seeds.
+        budget = max(32, (8 if min_distance > 0 else 4) * n) if max_seeds is None else int(max_seeds)
         while True:
             deficit = n - found
             budget_left = budget - seeds
@@ -218,6 +232,13 @@ class IKSolver:
             ts = time.perf_counter()
             q0 = self.sample_raw(targets[active], counts[active], latent_std, rng, integrator)
             timings["sample"] += time.perf_counter() - ts
+            if ref is not None and not seeds.any():
+                # The references join the first round, each as its target's first seed.
+                q0 = np.concatenate([ref, q0])
+                idx = np.concatenate([np.arange(k), idx])
+                order = np.argsort(idx, kind="stable")
+                q0, idx = q0[order], idx[order]
+                counts = counts + 1
             ts = time.perf_counter()
             res = _refine.refine(self.robot.chain, q0, targets[idx], self.robot.lower, self.robot.upper,
                                  tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters)
@@ -226,14 +247,20 @@ class IKSolver:
             ok = res.converged & self.robot.within_limits(res.q)
             rate = min(max(float(ok.mean()), MIN_RATE), 1.0)
             # Exact seeds fill free slots in draw order, so the kept set is as
-            # random, hence as diverse, as the latents.
-            t_ok = idx[ok]
-            rank = _rank_within(t_ok)
-            keep = rank < deficit[t_ok]
-            slots = found[t_ok[keep]] + rank[keep]
-            joints[t_ok[keep], slots] = res.q[ok][keep]
-            iters[t_ok[keep], slots] = res.iters[ok][keep]
-            found += np.bincount(t_ok[keep], minlength=k)
+            # random, hence as diverse, as the latents; nearest first with a reference.
+            t_ok, q_ok, it_ok = idx[ok], res.q[ok], res.iters[ok]
+            if ref is not None:
+                order = np.lexsort((np.linalg.norm(q_ok - ref[t_ok], axis=1), t_ok))
+                t_ok, q_ok, it_ok = t_ok[order], q_ok[order], it_ok[order]
+            if min_distance > 0:
+                _keep_distinct(joints, iters, found, t_ok, q_ok, it_ok, n, min_distance)
+            else:
+                rank = _rank_within(t_ok)
+                keep = rank < deficit[t_ok]
+                slots = found[t_ok[keep]] + rank[keep]
+                joints[t_ok[keep], slots] = q_ok[keep]
+                iters[t_ok[keep], slots] = it_ok[keep]
+                found += np.bincount(t_ok[keep], minlength=k)
             score = np.maximum(res.pos_err / tol_pos, res.rot_err / tol_rot)
             failures.append((idx[~ok], score[~ok], res.q[~ok], res.iters[~ok]))
 
@@ -248,8 +275,29 @@ class IKSolver:
             iters[t_f[keep], found[t_f[keep]] + rank[keep]] = it_f[keep]
 
         pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
+        if ref is not None:
+            # Later rounds and fallbacks filled slots after nearer ones: sort each target's n.
+            order = np.argsort(np.linalg.norm(joints - ref[:, None], axis=2), axis=1, kind="stable")
+            joints, iters, pos, rot, ok = (np.take_along_axis(a, order[..., None] if a.ndim == 3 else order, 1)
+                                           for a in (joints, iters, pos, rot, ok))
         timings["total"] = time.perf_counter() - t0
         return Solutions(joints, pos, rot, ok, seeds, iters, timings)
+
+    def references(self, near, k: int) -> np.ndarray:
+        """(k, dof) reference configurations from (dof,) or (k, dof) ``near``, clamped to the limits.
+
+        Raises:
+            TinodeError: another shape, or a non-finite value.
+        """
+        ref = np.asarray(near, dtype=np.float64)
+        if ref.ndim == 1:
+            ref = np.broadcast_to(ref, (k, ref.shape[0]))
+        if ref.shape != (k, self.robot.dof):
+            raise TinodeError(f"near must have shape ({self.robot.dof},) or ({k}, {self.robot.dof}), "
+                              f"got {np.shape(near)}")
+        if not np.isfinite(ref).all():
+            raise TinodeError(f"near: reference {int(np.argwhere(~np.isfinite(ref))[0, 0])} has a non-finite value")
+        return np.clip(ref, self.robot.lower, self.robot.upper)
 
     def errors(self, joints: np.ndarray, targets: np.ndarray, tol_pos_mm: float, tol_rot_deg: float):
         """Errors of joints against targets by FK, worst over end effectors.
@@ -266,6 +314,27 @@ class IKSolver:
         pos, rot = pos.max(axis=-1), rot.max(axis=-1)
         ok = (pos <= tol_pos_mm) & (rot <= tol_rot_deg) & self.robot.within_limits(joints)
         return pos, rot, ok
+
+
+def _keep_distinct(joints, iters, found, t, q, it, n: int, min_distance: float) -> None:
+    """Fill free slots with candidates in the given order, skipping any closer than ``min_distance`` to a kept one.
+
+    Candidates (t target, q joints, it iterations) come grouped by target; each
+    pass takes every target's next candidate at once, so the loop runs as many
+    times as the most candidates any one target has.
+    """
+    rank = _rank_within(t)
+    for r in range(int(rank.max()) + 1 if len(rank) else 0):
+        at = np.flatnonzero(rank == r)
+        ta, qa = t[at], q[at]
+        free = found[ta] < n
+        dist = np.linalg.norm(joints[ta] - qa[:, None], axis=2)              # (m, n)
+        dist[np.arange(n)[None] >= found[ta][:, None]] = np.inf              # empty slots do not count
+        take = free & (dist.min(axis=1) >= min_distance)
+        ta, slot = ta[take], found[ta[take]]
+        joints[ta, slot] = qa[take]
+        iters[ta, slot] = it[at][take]
+        found[ta] += 1
 
 
 def _rank_within(groups: np.ndarray) -> np.ndarray:
