@@ -7,6 +7,22 @@ import click
 from .options import model_option, sampling_options
 
 
+def parse_locks(items) -> dict:
+    """{name: value} of --lock NAME=VALUE options (one-line error on a malformed one)."""
+    from ..errors import TinodeError
+
+    locked = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            locked[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise TinodeError(f"--lock: write NAME=VALUE (radians or metres), got {item!r}")
+    return locked
+
+
 @click.command("solve")
 @click.argument("poses_csv", type=click.Path(dir_okay=False))
 @model_option
@@ -24,11 +40,13 @@ from .options import model_option, sampling_options
                    "each seeds its target, and solutions come sorted nearest first.")
 @click.option("--distinct", type=click.FloatRange(min=0, min_open=True), default=None, metavar="D",
               help="A target's solutions are pairwise at least D apart (joint-space distance, rad/m).")
+@click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
+              help="Hold a joint at this value [rad, m] in every solution (repeatable).")
 @sampling_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
-def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, latent_std,
-            steps, method, backend, matmul, seed, output):
+def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
+            latent_std, steps, method, backend, matmul, seed, output):
     """Solve IK for every target pose in POSES_CSV.
 
     POSES_CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
@@ -59,10 +77,15 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
             raise TinodeError(f"--near {near_csv}:{lines[-1] if lines else 1}: {len(near)} configurations for "
                               f"{len(targets)} targets; give one row for all or one per target")
         near = near[0] if len(near) == 1 else near
+    locked = parse_locks(locks)
     solver = IKSolver(ik, backend=backend, steps=steps, method=method, matmul=matmul)
+    try:
+        solver.locked_limits(locked)
+    except TinodeError as exc:
+        raise TinodeError(f"--lock: {str(exc).removeprefix('locked: ')}") from None
     res = solver.solve(targets, n=n, latent_std=latent_std, refine=not no_refine, seed=seed,
                        tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters, near=near,
-                       min_distance=distinct or 0.0)
+                       min_distance=distinct or 0.0, locked=locked)
     k = len(targets)
     columns = {"target": np.repeat(np.arange(k), n), "solution": np.tile(np.arange(n), k)}
     flat = res.joints.reshape(k * n, -1)

@@ -146,3 +146,16 @@ def test_near_with_wrong_rows_or_columns_is_one_line_error(poses_csv, tmp_path):
     code, _, err = run_cli("solve", poses_csv, "--near", bad, "-o", out)
     assert_one_line_error(code, err, "bad.csv:1", "missing column 'panda_joint2'")
     assert not out.exists()
+
+
+def test_lock_option_and_its_errors(poses_csv, tmp_path):
+    out = tmp_path / "locked.csv"
+    code, _, err = run_cli("solve", poses_csv, "--lock", "panda_joint7=0.25", "-o", out)
+    assert code == 0, err
+    header, values = _read_solutions(out)
+    assert (values[:, header.index("panda_joint7")] == 0.25).all()
+    for bad, needle in (("panda_joint7", "NAME=VALUE"), ("elbow=1", "unknown joint 'elbow'"),
+                        ("panda_joint4=1.0", "outside its limits"), ("panda_joint1=x", "NAME=VALUE")):
+        code, _, err = run_cli("solve", poses_csv, "--lock", bad, "-o", tmp_path / "never.csv")
+        assert_one_line_error(code, err, "--lock", needle)
+    assert not (tmp_path / "never.csv").exists()

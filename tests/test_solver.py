@@ -154,3 +154,22 @@ def test_near_and_distinct_refuse_bad_values(solver, targets):
         solver.solve(targets, min_distance=-1)
     with pytest.raises(TinodeError, match="need refinement"):
         solver.solve(targets, near=np.zeros(7), refine=False)
+
+
+def test_locked_joint_keeps_its_value_exactly(solver):
+    robot = solver.robot
+    q = robot.sample(1000, np.random.default_rng(9))
+    q[:, 0] = 0.3
+    targets = robot.fk(q).reshape(1000, 7)
+    res = solver.solve(targets, n=1, locked={"panda_joint1": 0.3}, seed=0)
+    assert (res.joints[..., 0] == 0.3).all()
+    assert res.exact_rate >= 0.99
+    pos, rot = _independent_errors(robot, res.joints[:100], targets[:100])
+    ok = res.success[:100]
+    assert (pos[ok] <= 0.1 + 1e-6).all() and (rot[ok] <= 0.1 + 1e-6).all()
+    raw = solver.solve(targets[:5], n=2, locked={"panda_joint1": 0.3}, refine=False, seed=0)
+    assert (raw.joints[..., 0] == 0.3).all()
+    with pytest.raises(TinodeError, match="unknown joint 'elbow'"):
+        solver.solve(targets[:2], locked={"elbow": 0.0})
+    with pytest.raises(TinodeError, match="outside its limits"):
+        solver.solve(targets[:2], locked={"panda_joint4": 0.5})

@@ -150,7 +150,8 @@ class IKSolver:
     def solve(self, targets, n: int = 1, latent_std: float = 1.0, refine: bool = True,
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
               max_iters: int = 30, seeds_per_solution: float | None = None,
-              max_seeds: int | None = None, near=None, min_distance: float = 0.0) -> Solutions:
+              max_seeds: int | None = None, near=None, min_distance: float = 0.0,
+              locked: dict | None = None) -> Solutions:
         """Solve IK for every target.
 
         Args:
@@ -164,8 +165,8 @@ class IKSolver:
             max_iters: refinement iterations per seed.
             seeds_per_solution: latents per wanted solution in the first round (default: sized
                 from the per-seed exact rate `tinode eval --save` stored in the model, else 67 %).
-            max_seeds: latents per target over all rounds at most (default max(32, 4 n), or
-                max(32, 8 n) with ``min_distance``:
+            max_seeds: latents per target over all rounds at most (default max(32, 4 n),
+                twice that with ``min_distance``, three times with ``locked``:
                 a hard target near the joint limits may need a few dozen seeds for one
                 exact solution, while an unreachable one should not cost hundreds).
             near: (dof,) or (k, dof) reference configurations [rad, m], e.g. where the robot
@@ -175,6 +176,8 @@ class IKSolver:
             min_distance: a target's solutions are pairwise at least this far apart
                 (Euclidean joint-space distance [rad, m]); near-duplicates are replaced
                 by further seeds within ``max_seeds``.
+            locked: {joint name: value [rad, m]}: those joints keep exactly that value in
+                every seed and solution (refinement holds them as limits lower = upper).
         Returns:
             :class:`Solutions`.
         """
@@ -189,15 +192,20 @@ class IKSolver:
         t0 = time.perf_counter()
         targets = as_targets(targets, self.robot.n_ee)
         k, dof = len(targets), self.robot.dof
-        ref = None if near is None else self.references(near, k)
+        lower, upper = self.locked_limits(locked or {})
+        held = np.flatnonzero(lower == upper)
+        ref = None if near is None else np.clip(self.references(near, k), lower, upper)
         rng = np.random.default_rng(seed)
         tol_pos, tol_rot = tol_pos_mm / 1000.0, math.radians(tol_rot_deg)
         timings = {"sample": 0.0, "refine": 0.0}
-        integrator = self.integrator(refine, n)
+        # A locked joint moves seeds off the flow's distribution, where Euler-2 seeds converge
+        # less often (Panda, joint 1 locked, 500 targets: 98.4 % against midpoint-2's 99.8 %).
+        integrator = self.integrator(refine, max(n, 2) if locked else n)
 
         if not refine:
             ts = time.perf_counter()
             q = self.sample_raw(targets, np.full(k, n), latent_std, rng, integrator)
+            q[:, held] = lower[held]
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
@@ -212,8 +220,11 @@ class IKSolver:
         rate = (1.0 / seeds_per_solution if seeds_per_solution
                 else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
         rate = min(max(rate, MIN_RATE), 1.0)
-        # Distinct solutions discard near-duplicates, so they get twice the seeds.
-        budget = max(32, (8 if min_distance > 0 else 4) * n) if max_seeds is None else int(max_seeds)
+        # Distinct solutions discard near-duplicates, so they get twice the seeds; locked
+        # joints three times, since the flow's seeds do not know the lock (at 32 seeds
+        # 97.8 % of Panda targets with joint 1 locked were solved, at 100 seeds 99.6 %).
+        scale = (2 if min_distance > 0 else 1) * (3 if len(held) else 1)
+        budget = max(32, 4 * n) * scale if max_seeds is None else int(max_seeds)
         while True:
             deficit = n - found
             budget_left = budget - seeds
@@ -231,6 +242,7 @@ class IKSolver:
 
             ts = time.perf_counter()
             q0 = self.sample_raw(targets[active], counts[active], latent_std, rng, integrator)
+            q0[:, held] = lower[held]
             timings["sample"] += time.perf_counter() - ts
             if ref is not None and not seeds.any():
                 # The references join the first round, each as its target's first seed.
@@ -240,7 +252,7 @@ class IKSolver:
                 q0, idx = q0[order], idx[order]
                 counts = counts + 1
             ts = time.perf_counter()
-            res = _refine.refine(self.robot.chain, q0, targets[idx], self.robot.lower, self.robot.upper,
+            res = _refine.refine(self.robot.chain, q0, targets[idx], lower, upper,
                                  tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters)
             timings["refine"] += time.perf_counter() - ts
             seeds += counts
@@ -282,6 +294,23 @@ class IKSolver:
                                            for a in (joints, iters, pos, rot, ok))
         timings["total"] = time.perf_counter() - t0
         return Solutions(joints, pos, rot, ok, seeds, iters, timings)
+
+    def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) limits with each locked joint's range shrunk to its value.
+
+        Raises:
+            TinodeError: an unknown joint name, or a value that is not finite or lies outside the joint's limits.
+        """
+        lower, upper = self.robot.lower.copy(), self.robot.upper.copy()
+        names = self.robot.joint_names
+        for name, value in locked.items():
+            if name not in names:
+                raise TinodeError(f"locked: unknown joint {name!r}; the joints are {', '.join(names)}")
+            j, value = names.index(name), float(value)
+            if not (np.isfinite(value) and lower[j] - 1e-9 <= value <= upper[j] + 1e-9):
+                raise TinodeError(f"locked: {name} = {value} is outside its limits [{lower[j]:g}, {upper[j]:g}]")
+            lower[j] = upper[j] = min(max(value, self.robot.lower[j]), self.robot.upper[j])
+        return lower, upper
 
     def references(self, near, k: int) -> np.ndarray:
         """(k, dof) reference configurations from (dof,) or (k, dof) ``near``, clamped to the limits.
