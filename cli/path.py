@@ -29,6 +29,8 @@ def _path_options(f):
         click.option("--choose", type=click.Choice(["motion", "error"]), default="motion", show_default=True,
                      help="Which accepted trajectory is written (first): least total joint motion, or least "
                           "mean error (mm + deg per waypoint; NODE IK's measure for raw paths)."),
+        click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
+                     help="Hold a joint at this value [rad, m] at every waypoint (repeatable)."),
         click.option("--all", "write_all", is_flag=True,
                      help="Write every accepted trajectory (a 'path' column in CSV), best first."),
         click.option("--plot", type=click.Path(dir_okay=False), help="Draw the path to this PNG."),
@@ -105,13 +107,19 @@ def _run(model, spec, o):
     from ..outputs import check_output_path, write_output
     from ..path import plan_path
     from ..solver import IKSolver
+    from .solve import parse_locks
 
     check_output_path(o["output"])
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"])
+    locked = parse_locks(o["locks"])
+    try:
+        solver.locked_limits(locked)
+    except TinodeError as exc:
+        raise TinodeError(f"--lock: {str(exc).removeprefix('locked: ')}") from None
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
-                    rounds=o["rounds"], choose=o["choose"])
+                    rounds=o["rounds"], choose=o["choose"], locked=locked)
     counts = (f"{res.candidates} candidates: {len(res.accepted)} accepted, {res.rejected_step} rejected "
               f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
               f"{o['tol_rot_deg']} deg ({res.rejected_both} for both); {res.raw_continuous} continuous raw")

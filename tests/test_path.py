@@ -53,6 +53,21 @@ def test_tocabi_dual_circles_of_the_paper(tocabi_model, tmp_path):
     _verify(tocabi_model, EXAMPLES / "tocabi_circles.toml", *_read_trajectory(out))
 
 
+def test_tocabi_circles_with_the_waist_locked(tocabi_model, tmp_path):
+    out = tmp_path / "locked.csv"
+    waist = ("Waist1_Joint", "Waist2_Joint", "Upperbody_Joint")
+    code, _, stderr = run_cli("path", "circle", EXAMPLES / "tocabi_circles.toml", "--model", "tocabi", "-o", out,
+                              "--seed", "0", *[a for j in waist for a in ("--lock", f"{j}=0.1")])
+    assert code == 0, stderr
+    header, values = _read_trajectory(out)
+    _verify(tocabi_model, EXAMPLES / "tocabi_circles.toml", header, values)
+    for j in waist:
+        assert (values[:, header.index(j)] == 0.1).all()
+    code, _, stderr = run_cli("path", "circle", EXAMPLES / "tocabi_circles.toml", "--model", "tocabi",
+                              "--lock", "Waist1_Joint=9", "-o", tmp_path / "never.csv")
+    assert_one_line_error(code, stderr, "--lock", "outside its limits")
+
+
 def test_line_waypoints_and_all(panda_model, tmp_path):
     spec = tmp_path / "line.toml"
     spec.write_text('waypoints = 50\n[[line]]\nstart = [0.45, -0.15, 0.45]\nend = [0.45, 0.15, 0.45]\n'

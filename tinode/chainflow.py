@@ -136,7 +136,7 @@ class ChainSampler:
             return _flow.sample(net, cond.to(device), z.to(device), steps, method).double().cpu().numpy()
 
     def sample(self, targets: np.ndarray, z: np.ndarray, steps: int = 4, method: str = "rk4",
-               repeats=None) -> np.ndarray:
+               repeats=None, held: dict | None = None) -> np.ndarray:
         """Joints for latents.
 
         Args:
@@ -145,19 +145,27 @@ class ChainSampler:
             steps, method: the fixed-step integrator of every factor.
             repeats: None (k = M), an int n (each target serves n consecutive latents) or a
                 (k,) array of counts.
+            held: {joint index: value [rad, m]}: joints set to these values, before the
+                later stages see them, so the factors below a held joint are conditioned
+                on the frames it gives (a locked waist: the arms reach from where it is).
         Returns:
-            (M, dof) float64 joints [rad, m] within the flow limits (so within the robot's).
+            (M, dof) float64 joints [rad, m] within the flow limits (so within the robot's),
+            held joints at their values.
         """
         targets = np.asarray(targets, dtype=np.float64)
         z = np.ascontiguousarray(z, dtype=np.float32)
         factors = self.flow.factors
         x = np.zeros(z.shape, dtype=np.float64)
+        held = held or {}
+        cols_held = list(held)
+        x_held = self.space.normalize(np.array([[held.get(j, 0.0) for j in range(x.shape[1])]]))[0, cols_held]
         per_sample = None
         for stage in self.stages:
             if stage == [0] and factors[0].ee is None:
                 # Conditioned on the targets alone: a shared target's conditioning is computed once.
                 cols = list(factors[0].joints)
                 x[:, cols] = self._integrate(0, _factors.pose_features(targets), z[:, cols], steps, method, repeats)
+                x[:, cols_held] = x_held
                 continue
             if per_sample is None:
                 per_sample = targets if repeats is None else np.repeat(targets, np.broadcast_to(repeats, len(targets)), 0)
@@ -166,4 +174,7 @@ class ChainSampler:
             for i in stage:
                 cols = list(factors[i].joints)
                 x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps, method)
-        return self.space.denormalize(x)
+            x[:, cols_held] = x_held
+        q = self.space.denormalize(x)
+        q[:, cols_held] = [held[j] for j in cols_held]
+        return q

@@ -98,7 +98,7 @@ class PathResult:
 def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
               latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
               tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4,
-              choose: str = "motion") -> PathResult:
+              choose: str = "motion", locked: dict | None = None) -> PathResult:
     """Joint trajectories through every waypoint of ``spec``.
 
     Args:
@@ -114,6 +114,8 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         choose: which accepted trajectory comes first: 'motion' (least total joint
             motion) or 'error' (least mean over waypoints of position error [mm] plus
             rotation error [deg]).
+        locked: {joint name: value}: joints held at that value at every waypoint
+            (see :meth:`tinode.solver.IKSolver.solve`).
     """
     if choose not in CHOICES:
         raise TinodeError(f"choose must be one of {', '.join(CHOICES)}, got {choose!r}")
@@ -126,11 +128,12 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
     if spec.targets.shape[1] != robot.n_ee:
         raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
     rng = np.random.default_rng(seed)
+    limits = solver.locked_limits(locked or {})
     timings = {"sample": 0.0, "refine": 0.0}
     parts = []
     for _ in range(rounds):
         parts.append(_candidates(solver, spec, candidates, max_step, refine, latent_std, rng, tol_pos_mm,
-                                 tol_rot_deg, max_iters, timings))
+                                 tol_rot_deg, max_iters, timings, limits))
         if (parts[-1]["exact"] & parts[-1]["smooth"]).any():
             break
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
@@ -155,7 +158,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
 
 
 def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, tol_rot_deg, max_iters,
-                timings) -> dict:
+                timings, limits) -> dict:
     """One round: K latents through every waypoint, refined and judged. Adds to ``timings``."""
     robot = solver.robot
     n_way, dof = spec.waypoints, robot.dof
@@ -163,14 +166,16 @@ def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, 
     # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
     # once for its K candidates; trajectories are then read candidate-major.
     ts = time.perf_counter()
-    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k)
+    lower, upper = limits
+    hold = {int(j): float(lower[j]) for j in np.flatnonzero(lower == upper)}
+    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k, held=hold)
     timings["sample"] += time.perf_counter() - ts
     raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2)
     raw = unwrap(raw, robot.lower, robot.upper, solver.model.space.folded).reshape(-1, dof)
     q = raw
     if refine:
         ts = time.perf_counter()
-        q = _refine.refine(robot.chain, raw, np.tile(spec.targets, (k, 1, 1)), robot.lower, robot.upper,
+        q = _refine.refine(robot.chain, raw, np.tile(spec.targets, (k, 1, 1)), lower, upper,
                            tol_pos=tol_pos_mm / 1000, tol_rot=math.radians(tol_rot_deg), max_iters=max_iters).q
         timings["refine"] += time.perf_counter() - ts
     traj = q.reshape(k, n_way, dof)

@@ -127,7 +127,8 @@ class IKSolver:
             return RAW_INTEGRATOR
         return SINGLE_INTEGRATOR if n == 1 else DIVERSE_INTEGRATOR
 
-    def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None) -> np.ndarray:
+    def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None,
+             held: dict | None = None) -> np.ndarray:
         """Raw joints: latents pushed through the flow, clamped to the limits.
 
         Args:
@@ -139,13 +140,13 @@ class IKSolver:
         Returns:
             (M, dof) float64 joints.
         """
-        return self.sampler.sample(targets, z, steps=integrator[1], method=integrator[0], repeats=repeats)
+        return self.sampler.sample(targets, z, steps=integrator[1], method=integrator[0], repeats=repeats, held=held)
 
     def sample_raw(self, targets: np.ndarray, counts: np.ndarray, latent_std: float,
-                   rng: np.random.Generator, integrator: tuple[str, int]) -> np.ndarray:
+                   rng: np.random.Generator, integrator: tuple[str, int], held: dict | None = None) -> np.ndarray:
         """Raw joints for ``counts[i]`` fresh latents per target (k, n_ee, 7): (sum(counts), dof), target-major."""
         z = rng.standard_normal((int(np.sum(counts)), self.robot.dof), dtype=np.float32) * np.float32(latent_std)
-        return self.flow(targets, z, integrator, repeats=counts)
+        return self.flow(targets, z, integrator, repeats=counts, held=held)
 
     def solve(self, targets, n: int = 1, latent_std: float = 1.0, refine: bool = True,
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
@@ -193,7 +194,7 @@ class IKSolver:
         targets = as_targets(targets, self.robot.n_ee)
         k, dof = len(targets), self.robot.dof
         lower, upper = self.locked_limits(locked or {})
-        held = np.flatnonzero(lower == upper)
+        hold = {int(j): float(lower[j]) for j in np.flatnonzero(lower == upper)}
         ref = None if near is None else np.clip(self.references(near, k), lower, upper)
         rng = np.random.default_rng(seed)
         tol_pos, tol_rot = tol_pos_mm / 1000.0, math.radians(tol_rot_deg)
@@ -204,8 +205,7 @@ class IKSolver:
 
         if not refine:
             ts = time.perf_counter()
-            q = self.sample_raw(targets, np.full(k, n), latent_std, rng, integrator)
-            q[:, held] = lower[held]
+            q = self.sample_raw(targets, np.full(k, n), latent_std, rng, integrator, hold)
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
@@ -223,7 +223,7 @@ class IKSolver:
         # Distinct solutions discard near-duplicates, so they get twice the seeds; locked
         # joints three times, since the flow's seeds do not know the lock (at 32 seeds
         # 97.8 % of Panda targets with joint 1 locked were solved, at 100 seeds 99.6 %).
-        scale = (2 if min_distance > 0 else 1) * (3 if len(held) else 1)
+        scale = (2 if min_distance > 0 else 1) * (3 if hold else 1)
         budget = max(32, 4 * n) * scale if max_seeds is None else int(max_seeds)
         while True:
             deficit = n - found
@@ -241,8 +241,7 @@ class IKSolver:
             idx = np.repeat(np.arange(k), counts)
 
             ts = time.perf_counter()
-            q0 = self.sample_raw(targets[active], counts[active], latent_std, rng, integrator)
-            q0[:, held] = lower[held]
+            q0 = self.sample_raw(targets[active], counts[active], latent_std, rng, integrator, hold)
             timings["sample"] += time.perf_counter() - ts
             if ref is not None and not seeds.any():
                 # The references join the first round, each as its target's first seed.
