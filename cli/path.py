@@ -29,6 +29,9 @@ def _path_options(f):
         click.option("--choose", type=click.Choice(["motion", "error"]), default="motion", show_default=True,
                      help="Which accepted trajectory is written (first): least total joint motion, or least "
                           "mean error (mm + deg per waypoint; NODE IK's measure for raw paths)."),
+        click.option("--start", "start_csv", type=click.Path(dir_okay=False), default=None,
+                     help="Where the robot is: a one-row joints CSV (named columns); the path's first waypoint "
+                          "must be within --max-step of it."),
         click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
                      help="Hold a joint at this value [rad, m] at every waypoint (repeatable)."),
         click.option("--all", "write_all", is_flag=True,
@@ -112,6 +115,16 @@ def _run(model, spec, o):
     check_output_path(o["output"])
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"])
     locked = parse_locks(o["locks"])
+    start = None
+    if o["start_csv"] is not None:
+        from ..tables import read_joints
+
+        rows, lines = read_joints(o["start_csv"], model.joint_names)
+        if len(rows) != 1:
+            raise TinodeError(f"--start {o['start_csv']}: needs exactly one configuration, got {len(rows)}")
+        start = rows[0]
+        if not model.robot.within_limits(start):
+            raise TinodeError(f"--start {o['start_csv']}:{lines[0]}: the configuration lies outside the joint limits")
     try:
         solver.locked_limits(locked)
     except TinodeError as exc:
@@ -119,12 +132,15 @@ def _run(model, spec, o):
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
-                    rounds=o["rounds"], choose=o["choose"], locked=locked)
+                    rounds=o["rounds"], choose=o["choose"], locked=locked, start=start)
     counts = (f"{res.candidates} candidates: {len(res.accepted)} accepted, {res.rejected_step} rejected "
               f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
               f"{o['tol_rot_deg']} deg ({res.rejected_both} for both); {res.raw_continuous} continuous raw")
     if res.joints is None:
-        raise TinodeError(f"no candidate passed ({counts}); try more --candidates or --rounds, or a larger --max-step"
+        raise TinodeError(f"no candidate passed ({counts}"
+                          + ("; with --start, a step over the limit includes the one from the start" if start is not None
+                             else "")
+                          + "); try more --candidates or --rounds, or a larger --max-step"
                           + (", and larger tolerances with --no-refine" if o["no_refine"] else ""))
 
     n_way, names = spec.waypoints, list(model.joint_names)

@@ -114,3 +114,31 @@ def test_bad_specs_on_the_command_line(tmp_path, text, needles, panda_model):
 def test_shape_count_must_match_the_model(tmp_path, tocabi_model):
     code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--model", "tocabi")
     assert_one_line_error(code, stderr, "1 shape(s)", "2 end effector(s)")
+
+
+def test_a_path_from_a_start_configuration_starts_next_to_it(panda_model, tmp_path):
+    """--start: the first waypoint within --max-step of where the robot is, the nearest of the accepted."""
+    from tinode.solver import IKSolver
+
+    spec = load_spec(EXAMPLES / "panda_circle.toml", panda_model.ee_links)
+    first = IKSolver(panda_model).solve(spec.targets[:1].reshape(1, 7), n=4, seed=5).joints[0]
+    names = list(panda_model.joint_names)
+    passed = 0
+    for i, start in enumerate(first):
+        start_csv = tmp_path / f"start{i}.csv"
+        start_csv.write_text(",".join(names) + "\n" + ",".join(map(repr, map(float, start))) + "\n")
+        out = tmp_path / f"from{i}.csv"
+        code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--start", start_csv, "-o", out,
+                                  "--seed", "0")
+        if code != 0:
+            assert "from the start" in stderr  # says why none passed
+            continue
+        passed += 1
+        header, values = _read_trajectory(out)
+        _verify(panda_model, EXAMPLES / "panda_circle.toml", header, values)
+        assert np.abs(values[0, 1:8] - start).max() <= 0.1
+    assert passed >= 3
+    bad = tmp_path / "bad.csv"
+    bad.write_text(",".join(names) + "\n" + ",".join(["0"] * 7) + "\n" + ",".join(["0"] * 7) + "\n")
+    code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--start", bad)
+    assert_one_line_error(code, stderr, "--start", "exactly one configuration")

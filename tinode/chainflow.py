@@ -135,6 +135,34 @@ class ChainSampler:
                 cond = torch.repeat_interleave(cond, torch.as_tensor(np.broadcast_to(repeats, len(cond)).copy()), 0)
             return _flow.sample(net, cond.to(device), z.to(device), steps, method).double().cpu().numpy()
 
+    def latents(self, q: np.ndarray, targets: np.ndarray, steps: int = 8, method: str = "rk4") -> np.ndarray:
+        """The inverse of :meth:`sample`: latents that the flow carries to ``q`` for ``targets``.
+
+        Each factor integrates back from t = 1 to 0 (the torch integrator),
+        conditioned as in training on the frames ``q`` itself gives. Sampled
+        with the same integrator, these latents land on ``q`` up to the
+        integration error; a path whose candidate shares such a latent starts
+        where the robot is.
+
+        Args:
+            q: (M, dof) joints [rad, m]; targets: (M, n_ee, 7) poses.
+        Returns:
+            (M, dof) float32 latents, on the scale :meth:`sample` takes them.
+        """
+        from .odeint import odeint
+
+        qn, conds = self.inputs(np.asarray(q, dtype=np.float64), targets)
+        z = np.empty_like(qn)
+        with torch.inference_mode():
+            for f, net, c in zip(self.flow.factors, self.flow.nets, conds):
+                cols = list(f.joints)
+                device = next(net.parameters()).device
+                conditioned = net.condition(torch.from_numpy(c).to(device))
+                x1 = torch.from_numpy(np.ascontiguousarray(qn[:, cols])).to(device)
+                z[:, cols] = odeint(lambda t, x: net.dynamics(t, x, conditioned), x1, 1.0, 0.0, steps,
+                                    method).cpu().numpy()
+        return z
+
     def sample(self, targets: np.ndarray, z: np.ndarray, steps: int = 4, method: str = "rk4",
                repeats=None, held: dict | None = None) -> np.ndarray:
         """Joints for latents.

@@ -31,6 +31,8 @@ from .kernels import refine as _refine
 from .pathspec import PathSpec
 
 CHOICES = ("motion", "error")
+# Spread of the candidate latents around the start's latent in the first round (doubled each round).
+START_SPREAD = 0.05
 
 
 def segments(traj: np.ndarray, closed: bool) -> np.ndarray:
@@ -98,7 +100,7 @@ class PathResult:
 def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
               latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
               tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4,
-              choose: str = "motion", locked: dict | None = None) -> PathResult:
+              choose: str = "motion", locked: dict | None = None, start=None) -> PathResult:
     """Joint trajectories through every waypoint of ``spec``.
 
     Args:
@@ -113,9 +115,14 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         rounds: while no candidate has passed, draw K fresh latents, this many times at most.
         choose: which accepted trajectory comes first: 'motion' (least total joint
             motion) or 'error' (least mean over waypoints of position error [mm] plus
-            rotation error [deg]).
+            rotation error [deg]); with ``start``, the one whose first waypoint is nearest it.
         locked: {joint name: value}: joints held at that value at every waypoint
             (see :meth:`tinode.solver.IKSolver.solve`).
+        start: (dof,) where the robot is [rad, m]: a candidate is accepted only if no
+            joint moves more than ``max_step`` from it to the first waypoint. The
+            candidates are then the latent the flow carries to ``start`` at the first
+            waypoint (the flow's inverse) and latents around it, so they start next
+            to it when ``start`` nearly reaches the first waypoint.
     """
     if choose not in CHOICES:
         raise TinodeError(f"choose must be one of {', '.join(CHOICES)}, got {choose!r}")
@@ -129,17 +136,37 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
     rng = np.random.default_rng(seed)
     limits = solver.locked_limits(locked or {})
+    if start is not None:
+        start = np.asarray(start, dtype=np.float64)
+        if start.shape != (robot.dof,) or not np.isfinite(start).all():
+            raise TinodeError(f"start must be {robot.dof} finite joint values, got shape {start.shape}")
+        if not robot.within_limits(start):
+            raise TinodeError("start lies outside the joint limits")
     timings = {"sample": 0.0, "refine": 0.0}
+    if start is not None:
+        method, steps = solver.integrator(refine, n=candidates)
+        z_start = solver.sampler.latents(start[None], spec.targets[:1], steps, method)
     parts = []
-    for _ in range(rounds):
-        parts.append(_candidates(solver, spec, candidates, max_step, refine, latent_std, rng, tol_pos_mm,
-                                 tol_rot_deg, max_iters, timings, limits))
+    for r in range(rounds):
+        z = rng.standard_normal((candidates, robot.dof), dtype=np.float32)
+        if start is None:
+            z *= np.float32(latent_std)
+        else:
+            # Random latents almost never start next to a given configuration; latents around
+            # the start's own do (the flow is smooth), wider each round, the first one exact.
+            z = z_start + np.float32(START_SPREAD * 2 ** r) * z
+            if r == 0:
+                z[0] = z_start[0]
+        parts.append(_candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters,
+                                 timings, limits, start))
         if (parts[-1]["exact"] & parts[-1]["smooth"]).any():
             break
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
                                                  ("traj", "pos", "rot", "exact", "smooth", "raw_smooth"))
     accepted = np.flatnonzero(exact & smooth)
-    if choose == "motion":
+    if start is not None:
+        score = np.linalg.norm(traj[accepted, 0] - start, axis=1)
+    elif choose == "motion":
         score = joint_motion(traj[accepted], spec.closed)
     else:
         score = (pos[accepted] + rot[accepted]).mean(axis=1)
@@ -157,12 +184,11 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         timings=timings)
 
 
-def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, tol_rot_deg, max_iters,
-                timings, limits) -> dict:
-    """One round: K latents through every waypoint, refined and judged. Adds to ``timings``."""
+def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
+                start) -> dict:
+    """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``."""
     robot = solver.robot
-    n_way, dof = spec.waypoints, robot.dof
-    z = rng.standard_normal((k, dof), dtype=np.float32) * np.float32(latent_std)
+    k, (n_way, dof) = len(z), (spec.waypoints, robot.dof)
     # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
     # once for its K candidates; trajectories are then read candidate-major.
     ts = time.perf_counter()
@@ -171,7 +197,10 @@ def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, 
     raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k, held=hold)
     timings["sample"] += time.perf_counter() - ts
     raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2)
-    raw = unwrap(raw, robot.lower, robot.upper, solver.model.space.folded).reshape(-1, dof)
+    if start is not None:  # folded joints take the turn nearest the start at the first waypoint
+        raw = np.concatenate([np.broadcast_to(start, (k, 1, dof)), raw], axis=1)
+    raw = unwrap(raw, robot.lower, robot.upper, solver.model.space.folded)
+    raw = (raw if start is None else raw[:, 1:]).reshape(-1, dof)
     q = raw
     if refine:
         ts = time.perf_counter()
@@ -181,5 +210,7 @@ def _candidates(solver, spec, k, max_step, refine, latent_std, rng, tol_pos_mm, 
     traj = q.reshape(k, n_way, dof)
     pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg)
     exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
+    if start is not None:
+        smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step
     return {"traj": traj, "pos": pos, "rot": rot, "exact": exact, "smooth": smooth,
             "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed)}
