@@ -234,7 +234,7 @@ def test_log_prob_is_the_sum_of_the_factors(rng):
     other = log_prob(flow.nets[1], wrist, conds[1].flip(0), steps=4, method="rk4", trace="exact")
     changed = flow.log_prob(qn, [conds[0], conds[1].flip(0), *conds[2:]], steps=4, method="rk4", trace="exact")
     torch.testing.assert_close(changed - total, other - parts[1])
-    assert float((other - parts[1]).abs().max()) > 1e-6 and bool(torch.isfinite(total).all())
+    assert float((other - parts[1]).detach().abs().max()) > 1e-6 and bool(torch.isfinite(total).all())
 
 
 def test_short_training_learns_rotation_only_when_factorized(tmp_path):

@@ -117,7 +117,9 @@ def test_bfloat16_products_still_give_exact_solutions(panda_model, targets):
     raw16 = half.solve(targets, n=5, seed=0, refine=False).joints
     raw32 = full.solve(targets, n=5, seed=0, refine=False).joints
     moved = np.abs(raw16 - raw32)
-    assert 0 < np.median(moved) < 5e-3 and moved.max() < 0.2
+    # A few may move further: in the factorized flow a wrist reads its frame from the upstream
+    # sample, and near a wrist singularity or a +-pi seam a tiny change there picks another branch.
+    assert 0 < np.median(moved) < 5e-3 and np.quantile(moved, 0.99) < 0.05
 
 
 def test_near_returns_the_reference_when_it_already_reaches(solver):
