@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import tempfile
 
 import numpy as np
@@ -15,8 +14,9 @@ from tinode.chainflow import ChainFlow, ChainSampler, FlowInputs, configs_for
 from tinode.factors import conditions, split, stages
 from tinode.flow import log_prob
 from tinode.folding import TURN, FlowSpace, fold, unwrap
+from tinode.kernels import fk as kfk
 
-from conftest import REPO
+from conftest import REPO, upstream
 from reference import pose_matrices, yourdfpy_fk
 
 ARM7 = REPO / "examples" / "arm7_wide.urdf"
@@ -74,26 +74,28 @@ def test_split_explicit_wrist_size_and_bad_values():
         split(robot, wrist=-1)
 
 
-@pytest.mark.parametrize("name", ["panda", "tocabi"])
-def test_wrist_frames_match_yourdfpy_link_poses(name, rng):
-    """FK between the factors places each wrist's frame link where yourdfpy puts that link."""
-    robot = load_robot(name)
+@pytest.mark.parametrize("name, ee", [("panda", None), ("tocabi", None), ("panda_arm.urdf", "panda_hand"),
+                                      ("dyros_tocabi.urdf", ["L_Wrist2_Link", "R_Wrist2_Link"])])
+def test_wrist_frames_match_yourdfpy_link_poses(name, ee, rng):
+    """FK between the factors places each factor's frame link where yourdfpy puts that link (real URDFs too)."""
+    robot = load_robot(upstream(name) if name.endswith(".urdf") else name, ee=ee)
     factors = split(robot)
     inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
     q = robot.sample(20, rng)
     frames = inputs.frames(q)
-    urdf = yourdfpy.URDF.load(io.StringIO(robot.urdf_text), load_meshes=False, build_collision_scene_graph=False)
-    child = {j.name: j.child for j in urdf.robot.joints}
-    # A factor's frame link is the child of the last joint above it on its end effector's path.
-    links = []
-    for f in factors[1:]:
-        path = [int(robot.chain.node_int[k, 1]) for k in np.flatnonzero(robot.chain.node_int[:, 4 + f.ee])]
-        first = next(k for k, j in enumerate(path) if j in f.joints)
-        last_up = [j for j in path[:first] if j >= 0][-1]
-        links.append(child[robot.joint_names[last_up]])
     with tempfile.NamedTemporaryFile("w", suffix=".urdf") as fh:
         fh.write(robot.urdf_text)
         fh.flush()
+        urdf = yourdfpy.URDF.load(fh.name, load_meshes=False, build_collision_scene_graph=False)
+        child = {j.name: j.child for j in urdf.robot.joints}
+        # A factor's frame link is the child of the last joint above it on its end effector's path.
+        links = []
+        for f in factors[1:]:
+            nodes = np.flatnonzero(robot.chain.node_int[:, kfk.I_ANC + f.ee])
+            path = [int(robot.chain.node_int[k, kfk.I_QIDX]) for k in nodes]
+            first = next(k for k, j in enumerate(path) if j in f.joints)
+            last_up = [j for j in path[:first] if j >= 0][-1]
+            links.append(child[robot.joint_names[last_up]])
         ref = yourdfpy_fk(fh.name, robot.joint_names, links, robot.base, q)
     np.testing.assert_allclose(pose_matrices(frames), ref, atol=1e-9)
 
