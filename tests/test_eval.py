@@ -39,6 +39,22 @@ def test_raw_errors_are_those_of_an_independent_fk(report, panda_model, tmp_path
     assert summary["rotation_deg"]["p90"] == pytest.approx(np.percentile(rot_deg, 90), abs=1e-4)
     assert summary["rotation_half_angle_deg"]["mean"] == pytest.approx(rot_deg.mean() / 2, abs=1e-4)
     assert summary["within_10mm_10deg"] == pytest.approx(((pos_mm <= 10) & (rot_deg <= 10)).mean())
+    # One end effector: its own figures are the worst-arm ones.
+    assert summary["per_ee"]["panda_hand"]["position_mm"]["median"] == pytest.approx(np.median(pos_mm), abs=1e-6)
+
+
+def test_two_arms_are_reported_each_and_the_worse(tocabi_model):
+    from tinode.pose import pose_errors
+
+    robot = tocabi_model.robot
+    r = evaluate(tocabi_model, targets=6, samples=4, seed=1)
+    raw, targets = r["_raw"].reshape(-1, robot.dof), np.repeat(r["_targets"], 4, axis=0)
+    pos, rot = pose_errors(targets, robot.fk(raw))  # (24, 2): per arm
+    per = r["raw"]["per_ee"]
+    for e, link in enumerate(("L_Wrist2_Link", "R_Wrist2_Link")):
+        assert per[link]["position_mm"]["median"] == pytest.approx(np.median(pos[:, e]), abs=1e-9)
+        assert per[link]["rotation_deg"]["mean"] == pytest.approx(rot[:, e].mean(), abs=1e-9)
+    assert r["raw"]["position_mm"]["median"] == pytest.approx(np.median(pos.max(axis=1)), abs=1e-9)
 
 
 def test_flow_seeds_beat_uniform_seeds(report):

@@ -18,6 +18,7 @@ import numpy as np
 from .kernels import refine as _refine
 from .kernels.runtime import arch
 from .metrics import diversity, error_summary
+from .pose import pose_errors
 from .solver import IKSolver
 
 
@@ -65,6 +66,8 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     raw = solver.sample_raw(poses, counts, latent_std, rng, integrator)
     raw_s = time.perf_counter() - t0
     pos, rot, _ = solver.errors(raw.reshape(targets, samples, -1), poses[:, None], tol_pos_mm, tol_rot_deg)
+    # Per end effector too (NODE IK reports the mean over both arms; the summary above is the worse arm).
+    pos_ee, rot_ee = pose_errors(np.repeat(poses, samples, axis=0), robot.fk(raw))
 
     seed_targets = np.repeat(poses, samples, axis=0)
     say("refining the flow's seeds")
@@ -97,6 +100,8 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
                      "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters},
         "raw": {"position_mm": error_summary(pos), "rotation_deg": error_summary(rot),
                 "rotation_half_angle_deg": error_summary(rot / 2),
+                "per_ee": {link: {"position_mm": error_summary(pos_ee[:, e]), "rotation_deg": error_summary(rot_ee[:, e])}
+                           for e, link in enumerate(robot.ee_links)},
                 "within_1mm_1deg": float(((pos <= 1) & (rot <= 1)).mean()),
                 "within_10mm_10deg": float(((pos <= 10) & (rot <= 10)).mean())},
         "refined": {"cnf_seeds": cnf, "uniform_seeds": uniform},
@@ -128,6 +133,9 @@ def markdown(report: dict) -> str:
         ("raw rotation deg, full angle (mean / median / p90 / p98)", stats(r["rotation_deg"])),
         ("raw rotation deg, half angle as NODE IK prints (mean / median / p90 / p98)",
          stats(r["rotation_half_angle_deg"])),
+        *([(f"raw {link} alone: position mm / rotation deg (median)",
+            f"{e['position_mm']['median']:.2f} / {e['rotation_deg']['median']:.2f}")
+           for link, e in r["per_ee"].items()] if len(r["per_ee"]) > 1 else []),
         ("raw within 1 mm and 1 deg", f"{100 * r['within_1mm_1deg']:.2f} %"),
         ("raw within 10 mm and 10 deg", f"{100 * r['within_10mm_10deg']:.2f} %"),
         (f"refined CNF seeds exact ({p['tol_pos_mm']} mm / {p['tol_rot_deg']} deg, {p['max_iters']} it)",
