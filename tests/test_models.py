@@ -13,13 +13,14 @@ from tinode.solver import IKSolver
 MODELS_DOC = REPO / "docs" / "models.md"
 
 
-def recorded_raw_median_mm(name: str) -> float:
-    """The raw median position error docs/models.md records for a built-in model.
+def recorded_raw_median(name: str, what: str, unit: str) -> float:
+    """The raw median error docs/models.md records for a built-in model.
 
-    The page states it in one sentence per model: 'Recorded raw median position error of NAME: X mm'.
+    The page states it in one sentence per model and measure:
+    'Recorded raw median position error of NAME: X mm' and '... rotation error of NAME: X deg'.
     """
-    match = re.search(rf"Recorded raw median position error of {name}: ([0-9.]+) mm", MODELS_DOC.read_text())
-    assert match, f"docs/models.md has no recorded figure for {name}"
+    match = re.search(rf"Recorded raw median {what} error of {name}: ([0-9.]+) {unit}", MODELS_DOC.read_text())
+    assert match, f"docs/models.md has no recorded {what} figure for {name}"
     return float(match.group(1))
 
 
@@ -35,6 +36,7 @@ def test_builtin_model_solves_and_keeps_its_accuracy(fixture, request):
 
     # Raw accuracy on the eval protocol's settings (RK4-8, latent std 0.5), 50 targets x 20.
     raw = solver.solve(targets.reshape(50, -1), n=20, latent_std=0.5, refine=False, seed=1)
-    median = float(np.median(raw.pos_err_mm))
-    assert median < 1.5 * recorded_raw_median_mm(robot.name)
+    assert float(np.median(raw.pos_err_mm)) < 1.5 * recorded_raw_median(robot.name, "position", "mm")
+    # The factorized flow's point: rotation is learned (random joints give about 130 deg).
+    assert float(np.median(raw.rot_err_deg)) < 1.5 * recorded_raw_median(robot.name, "rotation", "deg") + 1.0
     assert model.robot.name == {"panda_model": "panda", "tocabi_model": "tocabi"}[fixture]

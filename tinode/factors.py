@@ -122,11 +122,12 @@ def _frame_before(chain: _fk.Chain, e: int, joints) -> int:
 
 def _arm(robot, e: int, taken: set) -> tuple[int, ...]:
     """End effector e's joints that no other end effector shares and no wrist holds."""
-    chain, others = robot.chain, [k for k in range(robot.n_ee) if k != e]
-    nodes = _path_nodes(chain, e)
-    shared = {int(chain.node_int[k, _fk.I_QIDX]) for k in np.flatnonzero(chain.node_int[:, _fk.I_ANC + np.array(others)].any(axis=1))} if others else set()
-    own = {int(j) for j in chain.node_int[nodes, _fk.I_QIDX] if j >= 0} - shared - taken
-    return tuple(sorted(own))
+    chain = robot.chain
+    others = [_fk.I_ANC + k for k in range(robot.n_ee) if k != e]
+    on_others = np.flatnonzero(chain.node_int[:, others].any(axis=1))
+    shared = {int(j) for j in chain.node_int[on_others, _fk.I_QIDX]}
+    own = {int(j) for j in chain.node_int[_path_nodes(chain, e), _fk.I_QIDX] if j >= 0}
+    return tuple(sorted(own - shared - taken))
 
 
 def split(robot, wrist: int | None = None, arms: bool = True) -> tuple[Factor, ...]:
