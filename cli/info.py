@@ -7,7 +7,7 @@ import click
 
 def _settings_line(settings: dict) -> str:
     keys = ["objective", "width", "depth", "activation", "batch", "lr", "lr_floor", "warmup", "ema", "clip",
-            "seed", "steps", "time_s"]
+            "seed", "steps", "time_s", "wrist", "arms", "fold"]
     if settings.get("objective") == "ml":
         keys += ["ml_steps", "ml_method", "trace", "probe"]
     else:
@@ -35,7 +35,12 @@ def command(model, show_all):
     click.echo(f"flow      {len(m.factors)} factor(s), {m.n_parameters:,} parameters"
                f"{' (format 1: one network, no folding)' if m.version == 1 else ''}")
     for f, c in zip(m.factors, m.flow.configs):
-        seen = "every target pose" if f.ee is None else f"the rotation of {r.ee_links[f.ee]} seen from its wrist frame"
+        if f.ee is None:
+            seen = "every target pose"
+        elif f.rotation_only:
+            seen = f"the target rotation of {r.ee_links[f.ee]} seen from the wrist's base link"
+        else:
+            seen = f"the target pose of {r.ee_links[f.ee]} seen from where its arm leaves the shared joints"
         click.echo(f"  {len(f.joints):2d} joints {', '.join(r.joint_names[j] for j in f.joints)}")
         click.echo(f"           given {seen}; width {c.width} x depth {c.depth}, {c.activation}")
     folded = [r.joint_names[j] for j in range(r.dof) if m.space.folded[j]]
