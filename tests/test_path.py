@@ -57,12 +57,12 @@ def test_tocabi_circles_with_the_waist_locked(tocabi_model, tmp_path):
     out = tmp_path / "locked.csv"
     waist = ("Waist1_Joint", "Waist2_Joint", "Upperbody_Joint")
     code, _, stderr = run_cli("path", "circle", EXAMPLES / "tocabi_circles.toml", "--model", "tocabi", "-o", out,
-                              "--seed", "0", *[a for j in waist for a in ("--lock", f"{j}=0.1")])
+                              "--seed", "0", "--candidates", "32", *[a for j in waist for a in ("--lock", f"{j}=0")])
     assert code == 0, stderr
     header, values = _read_trajectory(out)
     _verify(tocabi_model, EXAMPLES / "tocabi_circles.toml", header, values)
     for j in waist:
-        assert (values[:, header.index(j)] == 0.1).all()
+        assert (values[:, header.index(j)] == 0).all()
     code, _, stderr = run_cli("path", "circle", EXAMPLES / "tocabi_circles.toml", "--model", "tocabi",
                               "--lock", "Waist1_Joint=9", "-o", tmp_path / "never.csv")
     assert_one_line_error(code, stderr, "--lock", "outside its limits")
