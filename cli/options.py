@@ -36,3 +36,23 @@ def sampling_options(f):
     ]):
         f = option(f)
     return f
+
+
+def locked_joints(items, solver) -> dict:
+    """{name: value} of --lock NAME=VALUE options, checked against the solver's robot (one-line errors naming --lock)."""
+    from ..errors import TinodeError
+
+    locked = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            locked[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise TinodeError(f"--lock: write NAME=VALUE (radians or metres), got {item!r}")
+    try:
+        solver.locked_limits(locked)
+    except TinodeError as exc:
+        raise TinodeError(f"--lock: {str(exc).removeprefix('locked: ')}") from None
+    return locked

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import model_option, sampling_options
+from .options import locked_joints, model_option, sampling_options
 
 
 def _path_options(f):
@@ -110,11 +110,10 @@ def _run(model, spec, o):
     from ..outputs import check_output_path, write_output
     from ..path import plan_path
     from ..solver import IKSolver
-    from .solve import parse_locks
 
     check_output_path(o["output"])
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"])
-    locked = parse_locks(o["locks"])
+    locked = locked_joints(o["locks"], solver)
     start = None
     if o["start_csv"] is not None:
         from ..tables import read_joints
@@ -125,10 +124,6 @@ def _run(model, spec, o):
         start = rows[0]
         if not model.robot.within_limits(start):
             raise TinodeError(f"--start {o['start_csv']}:{lines[0]}: the configuration lies outside the joint limits")
-    try:
-        solver.locked_limits(locked)
-    except TinodeError as exc:
-        raise TinodeError(f"--lock: {str(exc).removeprefix('locked: ')}") from None
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],

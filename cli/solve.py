@@ -4,23 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import model_option, sampling_options
-
-
-def parse_locks(items) -> dict:
-    """{name: value} of --lock NAME=VALUE options (one-line error on a malformed one)."""
-    from ..errors import TinodeError
-
-    locked = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        try:
-            locked[name.strip()] = float(value)
-        except ValueError:
-            sep = ""
-        if not sep or not name.strip():
-            raise TinodeError(f"--lock: write NAME=VALUE (radians or metres), got {item!r}")
-    return locked
+from .options import locked_joints, model_option, sampling_options
 
 
 @click.command("solve")
@@ -77,12 +61,8 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
             raise TinodeError(f"--near {near_csv}:{lines[-1] if lines else 1}: {len(near)} configurations for "
                               f"{len(targets)} targets; give one row for all or one per target")
         near = near[0] if len(near) == 1 else near
-    locked = parse_locks(locks)
     solver = IKSolver(ik, backend=backend, steps=steps, method=method, matmul=matmul)
-    try:
-        solver.locked_limits(locked)
-    except TinodeError as exc:
-        raise TinodeError(f"--lock: {str(exc).removeprefix('locked: ')}") from None
+    locked = locked_joints(locks, solver)
     res = solver.solve(targets, n=n, latent_std=latent_std, refine=not no_refine, seed=seed,
                        tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters, near=near,
                        min_distance=distinct or 0.0, locked=locked)

@@ -197,8 +197,7 @@ class ChainSampler:
                 continue
             if per_sample is None:
                 per_sample = targets if repeats is None else np.repeat(targets, np.broadcast_to(repeats, len(targets)), 0)
-            frames = self.inputs.frames(self.space.denormalize(x)) if self.inputs.frames_chain is not None else None
-            conds = _factors.conditions(factors, per_sample, frames, only=stage)
+            conds = _factors.conditions(factors, per_sample, self.inputs.frames(self.space.denormalize(x)), only=stage)
             for i in stage:
                 cols = list(factors[i].joints)
                 x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps, method)

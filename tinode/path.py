@@ -192,8 +192,7 @@ def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_
     # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
     # once for its K candidates; trajectories are then read candidate-major.
     ts = time.perf_counter()
-    lower, upper = limits
-    hold = {int(j): float(lower[j]) for j in np.flatnonzero(lower == upper)}
+    lower, upper, hold = limits
     raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k, held=hold)
     timings["sample"] += time.perf_counter() - ts
     raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2)

@@ -193,15 +193,15 @@ class IKSolver:
         t0 = time.perf_counter()
         targets = as_targets(targets, self.robot.n_ee)
         k, dof = len(targets), self.robot.dof
-        lower, upper = self.locked_limits(locked or {})
-        hold = {int(j): float(lower[j]) for j in np.flatnonzero(lower == upper)}
+        lower, upper, hold = self.locked_limits(locked or {})
         ref = None if near is None else np.clip(self.references(near, k), lower, upper)
         rng = np.random.default_rng(seed)
         tol_pos, tol_rot = tol_pos_mm / 1000.0, math.radians(tol_rot_deg)
         timings = {"sample": 0.0, "refine": 0.0}
         # A locked joint moves seeds off the flow's distribution, where Euler-2 seeds converge
-        # less often (Panda, joint 1 locked, 500 targets: 98.4 % against midpoint-2's 99.8 %).
-        integrator = self.integrator(refine, max(n, 2) if locked else n)
+        # less often (Panda, joint 1 locked at 0.3, 500 targets, solve(n=1, seed=0): 98.4 %
+        # against midpoint-2's 99.8 %; 2026-12-16, 2-core AMD EPYC, first-round model).
+        integrator = self.integrator(refine, max(n, 2) if hold else n)
 
         if not refine:
             ts = time.perf_counter()
@@ -221,8 +221,8 @@ class IKSolver:
                 else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
         rate = min(max(rate, MIN_RATE), 1.0)
         # Distinct solutions discard near-duplicates, so they get twice the seeds; locked
-        # joints three times, since the flow's seeds do not know the lock (at 32 seeds
-        # 97.8 % of Panda targets with joint 1 locked were solved, at 100 seeds 99.6 %).
+        # joints three times, since the flow's seeds do not know the lock (the same setting:
+        # 97.8 % of targets solved at 32 seeds, 99.6 % at 100 with n = 3).
         scale = (2 if min_distance > 0 else 1) * (3 if hold else 1)
         budget = max(32, 4 * n) * scale if max_seeds is None else int(max_seeds)
         while True:
@@ -294,8 +294,9 @@ class IKSolver:
         timings["total"] = time.perf_counter() - t0
         return Solutions(joints, pos, rot, ok, seeds, iters, timings)
 
-    def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray]:
-        """(lower, upper) limits with each locked joint's range shrunk to its value.
+    def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
+        """(lower, upper, held): limits with each locked joint's range shrunk to its value, and
+        {joint index: value} of the joints so held (what :meth:`flow` sets before later factors sample).
 
         Raises:
             TinodeError: an unknown joint name, or a value that is not finite or lies outside the joint's limits.
@@ -309,7 +310,7 @@ class IKSolver:
             if not (np.isfinite(value) and lower[j] - 1e-9 <= value <= upper[j] + 1e-9):
                 raise TinodeError(f"locked: {name} = {value} is outside its limits [{lower[j]:g}, {upper[j]:g}]")
             lower[j] = upper[j] = min(max(value, self.robot.lower[j]), self.robot.upper[j])
-        return lower, upper
+        return lower, upper, {names.index(name): float(lower[names.index(name)]) for name in locked}
 
     def references(self, near, k: int) -> np.ndarray:
         """(k, dof) reference configurations from (dof,) or (k, dof) ``near``, clamped to the limits.
