@@ -247,6 +247,12 @@ def report(name: str, args: argparse.Namespace, rows: list[dict], columns: Seque
     return payload
 
 
+def print_goals(goals: Sequence[dict]) -> None:
+    """One line per goal dict (goal, measured, met): the figure reached and whether it was met."""
+    for goal in goals:
+        print(f"goal: {goal['goal']}: measured {goal['measured']:.4g} -> {'met' if goal['met'] else 'MISSED'}")
+
+
 def load_yourdfpy(urdf_text: str):
     """yourdfpy's model of a URDF document with its scene graph, meshes never opened."""
     import io

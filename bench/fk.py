@@ -229,9 +229,7 @@ def main(argv=None) -> int:
     print("\n## Agreement (max over the batch)\n")
     print(common.markdown_table(checks, [("pair", "pair"), ("n", "configs"),
                                          ("max_pos_mm", "max pos mm"), ("max_rot_deg", "max rot deg")]))
-    for goal in goals:
-        print(f"goal: {goal['goal']}: measured {goal['measured']:.4g} -> "
-              f"{'met' if goal['met'] else 'MISSED'}")
+    common.print_goals(goals)
     if not agreed:
         print(f"error: numpy and tinode disagree by more than {AGREE_MM} mm / {AGREE_DEG} deg",
               file=sys.stderr)

@@ -304,8 +304,7 @@ def main(argv=None) -> int:
     print(f"\nthreads {threads}; load average {load_start:.2f} at the start, {os.getloadavg()[0]:.2f} at the end")
     for s in skipped:
         print(f"skipped {s['row']}: {s['reason']}")
-    for goal in met:
-        print(f"goal: {goal['goal']}: measured {goal['measured']:.4g} -> {'met' if goal['met'] else 'MISSED'}")
+    common.print_goals(met)
     return 0
 
 

@@ -11,7 +11,11 @@ joints). Variants (TrainSettings overrides): ``one-flow`` (one network over
 all joints, no folding: the first-round recipe), ``factorized`` (the
 defaults: chain split and folding), ``unfolded`` (split, no folding),
 ``w512`` (factorized at width 512), ``logit-normal`` (factorized, fm times
-drawn logit-normal).
+drawn logit-normal), ``wrist-pose`` (wrist factors see the relative position
+too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
+(the same with frame noise 0.03 / 0.1 of each joint's half range),
+``wrist-point`` (the factors above the wrists also see each target's wrist
+point, tinode.factors.wrist_offsets).
 
     python bench/recipe.py --cases tocabi-arm --variants one-flow factorized --minutes 10
     python bench/recipe.py --quick          # seconds, for the tests
@@ -45,6 +49,10 @@ VARIANTS = {
     "unfolded": {"fold": False},
     "w512": {"width": 512},
     "logit-normal": {"time_sampling": "logit-normal"},
+    "wrist-pose": {"wrist_condition": "pose"},
+    "wrist-pose-noise": {"wrist_condition": "pose", "frame_noise": 0.03},
+    "wrist-pose-noise10": {"wrist_condition": "pose", "frame_noise": 0.1},
+    "wrist-point": {"wrist_point": True},
 }
 
 

@@ -19,6 +19,12 @@ joints within the URDF's limits). Sections:
   random starts, the only way they give several) on the first 100 targets.
 - ``budget``: exact rate against wall time: tinode with fewer seeds and
   iterations per target (per integrator), TRAC-IK with shorter timeouts.
+- ``sizes``: one exact solution per target for ``SIZES`` targets (1 to 200k;
+  its own seeded targets per size), tinode's defaults in-process with the
+  per-phase split (sample, refine, the rest), median milliseconds per call
+  (more calls for small jobs: ``SIZE_REPEATS``), beside TRAC-IK and Klamp't
+  on the sizes up to ``ALTERNATIVE_SIZES`` (one call per target each).
+  Answers are checked by yourdfpy on up to ``CHECK_SUBSET`` of them.
 
 tinode's times exclude the first call of each setting (Taichi compiles or
 loads its kernels there); that call's time is reported apart as
@@ -69,6 +75,10 @@ TINODE_BUDGETS = [(1.0, 1, 5), (1.0, 1, 10), (1.0, 1, 30), (1.0, 2, 30)]
 QUICK_TINODE_BUDGETS = [(1.0, 1, 10)]
 TRACIK_TIMEOUTS_MS = (0.5, 1.0, 2.0)
 QUICK_TRACIK_TIMEOUTS_MS = (1.0,)
+SIZES, QUICK_SIZES = (1, 10, 100, 1000, 200_000), (1, 10)
+ALTERNATIVE_SIZES = 1000
+# Calls timed per size: small jobs are quick and noisy, the largest one is timed once.
+SIZE_REPEATS = {1: 50, 10: 50, 100: 20, 1000: 5}
 GOAL_N1_SPEEDUP, GOAL_N1_RATE = 10.0, 0.999
 GOAL_N100_S, GOAL_N100_RATE = 2.0, 0.99
 
@@ -304,7 +314,37 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
                                      1, args.seed + 1, checker, saved)
             budget_rows.append(row)
         budget_rows += [r for r in rows if r["solver"] == "trac-ik"]
-    return {"rows": rows, "raw": raw_rows, "diversity": div_rows, "budget": budget_rows, "skipped": skipped}
+    size_rows = sizes(model, checker, adapters, args, rng)
+    return {"rows": rows, "raw": raw_rows, "diversity": div_rows, "budget": budget_rows, "sizes": size_rows,
+            "skipped": skipped}
+
+
+def sizes(model, checker, adapters, args, rng) -> list[dict]:
+    """The ``sizes`` section: tinode's defaults at each job size, the alternatives beside it where affordable."""
+    from tinode.solver import IKSolver
+
+    solver, rows = IKSolver(model), []
+    for size in (QUICK_SIZES if args.quick else SIZES):
+        targets, _ = alt.make_targets(model.robot, size, args.seed + 1000 + size)
+        repeats = 1 if args.quick else SIZE_REPEATS.get(size, 1)
+        t = common.time_call(lambda: solver.solve(targets, n=1, seed=args.seed), repeats)
+        verdict, checked, _ = check_subset(checker, targets, t.result.joints, min(size, args.check_subset), rng,
+                                           None, f"size-{size}")
+        phases = t.result.timings
+        rows.append({"solver": "tinode", "targets": size, "calls": t.repeats, "median_ms": 1e3 * t.median,
+                     "best_ms": 1e3 * t.best, "us_per_target": 1e6 * t.median / size,
+                     "sample_ms": 1e3 * phases["sample"], "refine_ms": 1e3 * phases["refine"],
+                     "other_ms": 1e3 * (phases["total"] - phases["sample"] - phases["refine"]),
+                     "exact_rate": verdict.exact_rate, "checked": checked})
+        for adapter in adapters:
+            if adapter.name not in ("trac-ik", "klampt") or size > ALTERNATIVE_SIZES:
+                continue
+            row, _ = alternative_row(adapter, f"size-{adapter.name}-{size}", "", targets, 1, args.seed + 1,
+                                     checker, None)
+            rows.append({"solver": adapter.name, "targets": size, "calls": 1, "median_ms": 1e3 * row["wall_s"],
+                         "best_ms": None, "us_per_target": 1e6 * row["wall_s"] / size, "exact_rate": row["exact_rate"],
+                         "checked": size})
+    return rows
 
 
 def goals(rows: list[dict], n_many: int) -> list[dict]:
@@ -348,6 +388,9 @@ RAW_COLUMNS = ["backend", "used", "method", "steps", ("latent_std", "latent std"
                ("rot_deg_p90", "p90 deg"), ("exact_rate", "exact")]
 DIVERSITY_COLUMNS = ["solver", "setting", "targets", "attempts", "mask", ("exact_rate", "exact rate"),
                      ("diversity", "mean pairwise distance rad")]
+SIZE_COLUMNS = ["solver", "targets", "calls", ("median_ms", "median ms"), ("best_ms", "best ms"),
+                ("us_per_target", "us / target"), ("sample_ms", "sample ms"), ("refine_ms", "refine ms"),
+                ("other_ms", "other ms"), ("exact_rate", "exact (checked)"), ("checked", "checked on")]
 BUDGET_COLUMNS = ["solver", "setting", ("wall_s", "wall s"), ("exact_rate", "exact (checked)"),
                   ("seeds_per_target", "seeds/target"), ("exact_per_s", "exact/s")]
 
@@ -395,7 +438,7 @@ def main(argv=None) -> int:
                   title=f"IK on {args.targets} {model.robot.name} targets, every answer judged by yourdfpy",
                   model=info, robot=model.robot.name, seed=args.seed, latent_std=args.latent_std,
                   thresholds={"pos_mm": alt.POS_MM, "rot_deg": alt.ROT_DEG, "limit_tol": alt.LIMIT_TOL},
-                  raw=result["raw"], diversity=result["diversity"], budget=result["budget"],
+                  raw=result["raw"], diversity=result["diversity"], budget=result["budget"], sizes=result["sizes"],
                   skipped=result["skipped"], goals=met, threads=threads, load_avg_start=load_start,
                   load_avg_end=os.getloadavg()[0], joints_file=str(joints_path) if joints_path else None)
     print(model_line(info))
@@ -405,11 +448,12 @@ def main(argv=None) -> int:
     print(common.markdown_table(result["diversity"], DIVERSITY_COLUMNS))
     print("\n## Exact rate against time budget (one solution per target)\n")
     print(common.markdown_table(result["budget"], BUDGET_COLUMNS))
+    print("\n## Job sizes, one exact solution per target (tinode's defaults; phases of the last call)\n")
+    print(common.markdown_table(result["sizes"], SIZE_COLUMNS))
     print(f"\nthreads {threads}; load average {load_start:.2f} at the start, {os.getloadavg()[0]:.2f} at the end")
     for s in result["skipped"]:
         print(f"skipped {s['solver']}: {s['reason']}")
-    for goal in met:
-        print(f"goal: {goal['goal']}: measured {goal['measured']:.4g} -> {'met' if goal['met'] else 'MISSED'}")
+    common.print_goals(met)
     return 0
 
 

@@ -7,7 +7,8 @@ import click
 
 def _settings_line(settings: dict) -> str:
     keys = ["objective", "width", "depth", "activation", "batch", "lr", "lr_floor", "warmup", "ema", "clip",
-            "seed", "steps", "time_s", "wrist", "arms", "fold"]
+            "seed", "steps", "time_s", "wrist", "arms", "fold", "wrist_condition", "frame_noise",
+            "wrist_point"]
     if settings.get("objective") == "ml":
         keys += ["ml_steps", "ml_method", "trace", "probe"]
     else:
@@ -36,11 +37,11 @@ def command(model, show_all):
                f"{' (format 1: one network, no folding)' if m.version == 1 else ''}")
     for f, c in zip(m.factors, m.flow.configs):
         if f.ee is None:
-            seen = "every target pose"
-        elif f.rotation_only:
-            seen = f"the target rotation of {r.ee_links[f.ee]} seen from the wrist's base link"
+            seen = "every target pose" + (" and wrist point" if f.wrist_point else "")
         else:
-            seen = f"the target pose of {r.ee_links[f.ee]} seen from where its arm leaves the shared joints"
+            what = {"rotation": "rotation", "pose": "pose", "pose+wrist": "pose and wrist point"}[f.condition]
+            seen = (f"the target {what} of {r.ee_links[f.ee]} seen from the link above "
+                    f"{r.joint_names[f.joints[0]]}")
         click.echo(f"  {len(f.joints):2d} joints {', '.join(r.joint_names[j] for j in f.joints)}")
         click.echo(f"           given {seen}; width {c.width} x depth {c.depth}, {c.activation}")
     folded = [r.joint_names[j] for j in range(r.dof) if m.space.folded[j]]

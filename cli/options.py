@@ -38,6 +38,31 @@ def sampling_options(f):
     return f
 
 
+bounds_option = click.option(
+    "--bounds", "bounds_text", default=None, metavar="BX,BY,BZ,BRX,BRY,BRZ",
+    help="A partial pose (TRAC-IK's bounds): per axis of the target's frame, the position [m] and rotation-vector "
+         "[rad] deviation that counts as none; inf frees the axis (position only: 0,0,0,inf,inf,inf; free about "
+         "the tool's z: 0,0,0,0,0,inf). 6 values for every end effector or 6 per end effector. Reported errors "
+         "are those beyond the bounds.")
+
+
+def parse_bounds(text: str | None, n_ee: int):
+    """(n_ee, 6) bounds of a --bounds option, or None (one-line errors naming --bounds)."""
+    from ..errors import TinodeError
+    from ..solver import as_bounds
+
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise TinodeError(f"--bounds: write comma-separated numbers (inf frees an axis), got {text!r}") from None
+    try:
+        return as_bounds(values, n_ee)
+    except TinodeError as exc:
+        raise TinodeError(f"--bounds: {str(exc).removeprefix('bounds: ')}; got {len(values)} values") from None
+
+
 def locked_joints(items, solver) -> dict:
     """{name: value} of --lock NAME=VALUE options, checked against the solver's robot (one-line errors naming --lock)."""
     from ..errors import TinodeError

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import locked_joints, model_option, sampling_options
+from .options import bounds_option, locked_joints, model_option, parse_bounds, sampling_options
 
 
 def _path_options(f):
@@ -34,6 +34,7 @@ def _path_options(f):
                           "must be within --max-step of it."),
         click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
                      help="Hold a joint at this value [rad, m] at every waypoint (repeatable)."),
+        bounds_option,
         click.option("--all", "write_all", is_flag=True,
                      help="Write every accepted trajectory (a 'path' column in CSV), best first."),
         click.option("--plot", type=click.Path(dir_okay=False), help="Draw the path to this PNG."),
@@ -114,6 +115,7 @@ def _run(model, spec, o):
     check_output_path(o["output"])
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"])
     locked = locked_joints(o["locks"], solver)
+    bounds = parse_bounds(o["bounds_text"], model.robot.n_ee)
     start = None
     if o["start_csv"] is not None:
         from ..tables import read_joints
@@ -127,10 +129,11 @@ def _run(model, spec, o):
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
-                    rounds=o["rounds"], choose=o["choose"], locked=locked, start=start)
+                    rounds=o["rounds"], choose=o["choose"], locked=locked, start=start, bounds=bounds)
     counts = (f"{res.candidates} candidates: {len(res.accepted)} accepted, {res.rejected_step} rejected "
               f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
-              f"{o['tol_rot_deg']} deg ({res.rejected_both} for both); {res.raw_continuous} continuous raw")
+              f"{o['tol_rot_deg']} deg{'' if bounds is None else ' beyond --bounds'} ({res.rejected_both} for both); "
+              f"{res.raw_continuous} continuous raw")
     if res.joints is None:
         raise TinodeError(f"no candidate passed ({counts}"
                           + ("; with --start, a step over the limit includes the one from the start" if start is not None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import locked_joints, model_option, sampling_options
+from .options import bounds_option, locked_joints, model_option, parse_bounds, sampling_options
 
 
 @click.command("solve")
@@ -26,11 +26,12 @@ from .options import locked_joints, model_option, sampling_options
               help="A target's solutions are pairwise at least D apart (joint-space distance, rad/m).")
 @click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
               help="Hold a joint at this value [rad, m] in every solution (repeatable).")
+@bounds_option
 @sampling_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
 def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
-            latent_std, steps, method, backend, matmul, seed, output):
+            bounds_text, latent_std, steps, method, backend, matmul, seed, output):
     """Solve IK for every target pose in POSES_CSV.
 
     POSES_CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
@@ -40,7 +41,7 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
     goes to stderr. Unreachable targets come back with success 0 and their errors.
     With --near the solutions of a target come nearest to its reference first;
     with --distinct D they are pairwise at least D apart where the seed budget
-    finds such a set.
+    finds such a set. With --bounds the errors are those beyond the bounds.
     """
     import numpy as np
 
@@ -54,6 +55,7 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
     check_output_path(output)
     ik = load_model(model)
     targets, _ = read_poses(poses_csv, ik.ee_links)
+    bounds = parse_bounds(bounds_text, len(ik.ee_links))
     near = None
     if near_csv is not None:
         near, lines = read_joints(near_csv, ik.joint_names)
@@ -65,7 +67,7 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
     locked = locked_joints(locks, solver)
     res = solver.solve(targets, n=n, latent_std=latent_std, refine=not no_refine, seed=seed,
                        tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters, near=near,
-                       min_distance=distinct or 0.0, locked=locked)
+                       min_distance=distinct or 0.0, locked=locked, bounds=bounds)
     k = len(targets)
     columns = {"target": np.repeat(np.arange(k), n), "solution": np.tile(np.arange(n), k)}
     flat = res.joints.reshape(k * n, -1)
@@ -79,8 +81,9 @@ def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, 
     write_output(output, columns, arrays, attrs)
 
     t = res.timings
+    beyond = "" if bounds is None else f" beyond --bounds {bounds_text}"
     click.echo(f"{k} targets, {k * n} solutions ({'refined' if not no_refine else 'raw'}), "
-               f"exact {100 * res.exact_rate:.2f} % (tolerance {tol_pos_mm} mm / {tol_rot_deg} deg), "
+               f"exact {100 * res.exact_rate:.2f} % (tolerance {tol_pos_mm} mm / {tol_rot_deg} deg{beyond}), "
                f"targets fully solved {100 * res.targets_solved:.2f} %", err=True)
     click.echo(format_errors("position", "mm", res.pos_err_mm), err=True)
     click.echo(format_errors("rotation", "deg", res.rot_err_deg), err=True)

@@ -61,6 +61,13 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
                    "conditioned on its target seen from there. [default: arms]")
 @click.option("--fold/--no-fold", "fold", default=None,
               help="Fold joints wider than a full turn to one turn for the flow. [default: fold]")
+@_opt("--wrist-condition", str, "What a wrist factor sees of its target from its base link: the rotation, or "
+      "the whole pose (lets it place an offset tool; wants --frame-noise).", "rotation|pose")
+@click.option("--wrist-point/--no-wrist-point", "wrist_point", default=None,
+              help="The factors above the wrists also see where each target puts its end effector's last joint "
+                   "(the wrist centre of a spherical wrist). [default: no-wrist-point]")
+@_opt("--frame-noise", float, "Training: std of the noise on the joints that place each factor's frame, "
+      "a fraction of the joint's half range (0: exact teacher forcing).")
 @click.option("--data", type=click.Path(), default=None,
               help="Train on the shards in this directory (see `tinode data`) instead of fresh samples.")
 @click.option("--cache", type=click.Path(file_okay=False), default=None,

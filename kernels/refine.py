@@ -17,6 +17,16 @@ iterations, so converged samples stop changing. Per iteration:
   cost ``|W r|^2`` falls (``lam /= lam_down``), else rejected
   (``lam *= lam_up``), lam kept within ``[lam_min, lam_max]``.
 
+With ``bounds`` (TRAC-IK's convention, a partial pose), the residual is the
+deviation seen from the target's frame: ``R_t^T (p_t - p)`` and the rotation
+vector ``log(R^T R_t)``, and every component counts only by how far it lies
+beyond its bound (a dead zone; ``inf`` frees the axis). A component inside its
+zone leaves the residual and the Jacobian, so the step spends nothing on it.
+The rotation rows then carry the inverse right Jacobian of SO(3): the base
+frame residual may ignore it (the full rotation vector is its eigenvector),
+but a part of a large rotation vector, such as its x and y with z free, moves
+otherwise than the plain angular Jacobian says.
+
 Work buffers are per *worker*, not per sample: worker ``w`` refines samples
 ``w*chunk .. (w+1)*chunk-1`` one after the other, so on a CPU a few thousand
 workers keep every buffer in cache whatever the batch, while on a GPU up to
@@ -91,6 +101,58 @@ def _residual(s, i, pose: ti.template(), targets: ti.template(), res: ti.templat
         cost += d2 + rot_weight * rot_weight * angle * angle
         pos_err = ti.max(pos_err, ti.sqrt(d2))
         rot_err = ti.max(rot_err, angle)
+    return cost, pos_err, rot_err
+
+
+@ti.func
+def _bound(s, i, targets: ti.template(), res: ti.template(), jac: ti.template(), bounds: ti.template(),
+           rot_weight):
+    """Turn row ``s``'s base-frame residual and Jacobian into the target-frame, dead-zoned ones.
+
+    Returns (cost, pos_err, rot_err) of what lies beyond the bounds: the
+    weighted cost and the worst norms of the position and rotation parts.
+    """
+    zero = res[s, 0] * 0
+    cost = zero
+    pos_err = zero
+    rot_err = zero
+    n = jac.shape[3]
+    for e in range(jac.shape[1]):
+        w, x, y, z = targets[i, e, 3], targets[i, e, 4], targets[i, e, 5], targets[i, e, 6]
+        # R_t^T, the target's axes as rows.
+        Rt_T = ti.Matrix([[1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)],
+                          [2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)],
+                          [2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]])
+        d = Rt_T @ ti.Vector([res[s, 6 * e], res[s, 6 * e + 1], res[s, 6 * e + 2]])
+        phi = Rt_T @ ti.Vector([res[s, 6 * e + 3], res[s, 6 * e + 4], res[s, 6 * e + 5]])
+        theta = phi.norm()
+        # J_r^-1(phi) = I + [phi]/2 + c [phi]^2, c = 1/theta^2 - cot(theta/2)/(2 theta): 1/12 at 0, 1/pi^2 at pi.
+        c = zero + 1.0 / 12.0
+        if theta > 1e-4:
+            c = 1 / (theta * theta) - 1 / (2 * theta * ti.tan(theta / 2))
+        K = ti.Matrix([[zero, -phi[2], phi[1]], [phi[2], zero, -phi[0]], [-phi[1], phi[0], zero]])
+        M_rot = (ti.Matrix.identity(ti.f64, 3) + 0.5 * K + c * (K @ K)) @ Rt_T
+        deviation = ti.Vector([d[0], d[1], d[2], phi[0], phi[1], phi[2]])
+        keep = ti.Vector([zero, zero, zero, zero, zero, zero])
+        d2 = ti.Vector([zero, zero])
+        for r in ti.static(range(6)):
+            u = deviation[r]
+            beyond = ti.abs(u) - bounds[e, r]
+            v = zero
+            if beyond > 0:
+                keep[r] = zero + 1
+                v = ti.select(u > 0, beyond, -beyond)
+            res[s, 6 * e + r] = v
+            d2[r // 3] += v * v
+        for j in range(n):
+            lin = Rt_T @ ti.Vector([jac[s, e, 0, j], jac[s, e, 1, j], jac[s, e, 2, j]])
+            ang = M_rot @ ti.Vector([jac[s, e, 3, j], jac[s, e, 4, j], jac[s, e, 5, j]])
+            for r in ti.static(range(3)):
+                jac[s, e, r, j] = keep[r] * lin[r]
+                jac[s, e, 3 + r, j] = keep[3 + r] * ang[r]
+        cost += d2[0] + rot_weight * rot_weight * d2[1]
+        pos_err = ti.max(pos_err, ti.sqrt(d2[0]))
+        rot_err = ti.max(rot_err, ti.sqrt(d2[1]))
     return cost, pos_err, rot_err
 
 
@@ -278,7 +340,8 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                    conv_out: ti.types.ndarray(ndim=1),
                    max_iters: ti.i32, tol_pos: ti.f64, tol_rot: ti.f64, rot_weight: ti.f64,
                    lam0: ti.f64, lam_down: ti.f64, lam_up: ti.f64, lam_cost: ti.f64,
-                   lam_min: ti.f64, lam_max: ti.f64, dual: ti.template()):
+                   lam_min: ti.f64, lam_max: ti.f64, bounds: ti.types.ndarray(ndim=2),
+                   dual: ti.template(), bounded: ti.template()):
     n_samples = q0.shape[0]
     n = q0.shape[1]
     workers = A.shape[0]
@@ -303,6 +366,8 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                     _fk.sample_fk(trial, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch,
                                   pose, jac, True)
                     c_t, p_t, r_t = _residual(trial, i, pose, targets, res, rot_weight)
+                    if ti.static(bounded):
+                        c_t, p_t, r_t = _bound(trial, i, targets, res, jac, bounds, rot_weight)
                     if it == 0 or c_t < cost:
                         accepted = 1
                         cost, pos_err, rot_err = c_t, p_t, r_t
@@ -329,7 +394,7 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
            tol_rot: float = math.radians(0.1), max_iters: int = 30, rot_weight: float = 0.3,
            lam0: float = 1e-4, lam_down: float = 3.0, lam_up: float = 4.0,
            lam_cost: float = 0.1, lam_min: float = 1e-9, lam_max: float = 1e9,
-           workers: int | None = None) -> RefineResult:
+           workers: int | None = None, bounds=None) -> RefineResult:
     """Refine joint configurations towards target poses.
 
     Args:
@@ -353,8 +418,13 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
         workers: parallel work units, each refining its share of the samples
             one after the other (default ``GPU_WORKERS`` on a GPU, ``CPU_WORKERS``
             on the CPU, never more than N); results do not depend on it.
+        bounds: None, or (6,) or (n_ee, 6) non-negative dead zones of the deviation
+            seen from the target's frame, x, y, z [m] and rotation vector x, y, z
+            [rad]; ``inf`` frees an axis (position only: 0, 0, 0, inf, inf, inf).
+            See the module docstring.
     Returns:
-        RefineResult; errors are worst over end effectors.
+        RefineResult; errors are worst over end effectors, and with bounds the
+        norms of what lies beyond them.
     """
     ensure_init()
     q0 = np.ascontiguousarray(q0, dtype=np.float64)
@@ -377,6 +447,10 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
         raise ValueError(f"lower and upper must have shape ({dof},)")
     if max_iters < 0:
         raise ValueError("max_iters must be >= 0")
+    bounds = np.zeros((n_ee, 6)) if bounds is None else np.array(
+        np.broadcast_to(np.asarray(bounds, dtype=np.float64), (n_ee, 6)))
+    if np.isnan(bounds).any() or (bounds < 0).any():
+        raise ValueError("bounds must be non-negative (inf frees an axis)")
     if workers is None:
         workers = GPU_WORKERS if on_gpu() else CPU_WORKERS
     # Kernel indices are 32-bit: the Jacobian buffer must stay below 2**31 entries.
@@ -403,5 +477,5 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
         q_out, pos_out, rot_out, iters_out, conv_out,
         int(max_iters), float(tol_pos), float(tol_rot), float(rot_weight),
         float(lam0), float(lam_down), float(lam_up), float(lam_cost), float(lam_min),
-        float(lam_max), dual)
+        float(lam_max), bounds, dual, bool(bounds.any()))
     return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out.astype(bool))

@@ -126,6 +126,36 @@ def residual(pos, rot, t_pos, t_rot, rot_weight):
     return r, cost, dp.norm(dim=-1).amax(-1), angle.amax(-1)
 
 
+def bounded_residual(pos, rot, J, t_pos, t_rot, bounds, rot_weight):
+    """Target-frame, dead-zoned residual (N, 6 n_ee) and Jacobian (N, n_ee, 6, dof), cost, worst norms.
+
+    The deviation ``R_t^T (p_t - p)``, ``log(R^T R_t)`` and the Jacobian of its
+    negative, ``R_t^T J_v`` and ``J_r^-1(phi) R_t^T J_w`` (the right Jacobian
+    of SO(3) written with (1 + cos)/sin, not the kernel's cot); components
+    inside their bound leave both.
+    """
+    R_tT = t_rot.transpose(-1, -2)
+    d = (R_tT @ (t_pos - pos)[..., None])[..., 0]
+    quat = _matrix_quat(rot.transpose(-1, -2) @ t_rot)
+    vn = quat[..., 1:].norm(dim=-1)
+    theta = 2 * torch.atan2(vn, quat[..., 0])
+    phi = torch.where(vn > 0, theta / torch.where(vn > 0, vn, 1.0), 0.0)[..., None] * quat[..., 1:]
+    K = torch.zeros(*phi.shape, 3, dtype=phi.dtype)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -phi[..., 2], phi[..., 1], -phi[..., 0]
+    K = K - K.transpose(-1, -2)
+    safe = torch.where(theta > 1e-4, theta, 1.0)
+    c = torch.where(theta > 1e-4, 1 / safe ** 2 - (1 + torch.cos(safe)) / (2 * safe * torch.sin(safe)), 1 / 12)
+    Jr_inv = torch.eye(3, dtype=phi.dtype) + K / 2 + c[..., None, None] * (K @ K)
+    dev = torch.cat([d, phi], -1)
+    b = torch.as_tensor(np.broadcast_to(bounds, dev.shape[-2:]).copy(), dtype=dev.dtype)
+    keep = dev.abs() > b
+    r = torch.where(keep, dev - torch.sign(dev) * b, 0.0)
+    Jb = torch.cat([R_tT @ J[..., :3, :], Jr_inv @ R_tT @ J[..., 3:, :]], -2) * keep[..., None]
+    pe, re = r[..., :3].norm(dim=-1), r[..., 3:].norm(dim=-1)
+    cost = (pe ** 2).sum(-1) + rot_weight ** 2 * (re ** 2).sum(-1)
+    return r.reshape(len(r), -1), Jb, cost, pe.amax(-1), re.amax(-1)
+
+
 def _solve_free(J, r, free, mu, wvec):
     """Damped step (N, n) of the free joints (N, n bool) for residual r (N, m); ok flags (N,)."""
     Jw = wvec[:, None] * J * free[:, None, :]
@@ -145,7 +175,7 @@ def _solve_free(J, r, free, mu, wvec):
 
 def refine(chain: kfk.Chain, q0, targets, lower, upper, tol_pos=1e-4, tol_rot=math.radians(0.1),
            max_iters=30, rot_weight=0.3, lam0=1e-4, lam_down=3.0, lam_up=4.0, lam_cost=0.1,
-           lam_min=1e-9, lam_max=1e9):
+           lam_min=1e-9, lam_max=1e9, bounds=None):
     """Same contract and result as tinode.kernels.refine.refine (numpy in, numpy out)."""
     dt = torch.float64
     lo, hi = torch.as_tensor(lower, dtype=dt), torch.as_tensor(upper, dtype=dt)
@@ -156,6 +186,9 @@ def refine(chain: kfk.Chain, q0, targets, lower, upper, tol_pos=1e-4, tol_rot=ma
 
     def evaluate(q, idx):
         pos, rot, J = fk_jacobian(chain, q)
+        if bounds is not None:
+            r, J, cost, pe, re = bounded_residual(pos, rot, J, t_pos[idx], t_rot[idx], bounds, rot_weight)
+            return J.reshape(len(q), 6 * n_ee, -1), r, cost, pe, re
         r, cost, pe, re = residual(pos, rot, t_pos[idx], t_rot[idx], rot_weight)
         return J.reshape(len(q), 6 * n_ee, -1), r, cost, pe, re
 

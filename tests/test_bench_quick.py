@@ -121,6 +121,13 @@ def test_solve_quick_rates_are_the_independent_rates(solve_run):
     for r in by:
         assert r["exact_per_s"] == pytest.approx(r["exact_rate"] * r["solutions"] / r["wall_s"])
     assert "| solver | setting |" in stdout and "model: " in stdout
+    sizes = [r for r in payload["sizes"] if r["solver"] == "tinode"]
+    assert [r["targets"] for r in sizes] == [1, 10]
+    for r in sizes:
+        assert r["exact_rate"] >= 0.9 and r["checked"] == r["targets"]
+        # One timed call with --quick: its phases add up to no more than its wall time.
+        assert r["sample_ms"] > 0 and r["refine_ms"] > 0 and r["other_ms"] >= 0
+        assert r["sample_ms"] + r["refine_ms"] + r["other_ms"] <= r["median_ms"]
     assert payload["model"]["path"] and payload["machine"]["cpu"] and "bench/solve.py --quick" in payload["command"]
 
 

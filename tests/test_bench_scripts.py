@@ -90,3 +90,27 @@ def test_rawpath_quick_rows_per_robot_and_std(tmp_path):
         if r["continuous"]:
             assert r["worse_pos_mm"] >= r["pos_mm"] > 0 and r["rot_half_deg"] == pytest.approx(r["rot_deg"] / 2)
             assert r["largest_step"] <= 0.1
+
+
+def test_controls_quick_rows_for_every_control_and_the_nearest_comparison(tmp_path):
+    data = _run("controls", tmp_path)
+    rows = data["rows"]
+    assert [r["control"] for r in rows] == ["plain", "near", "locked panda_joint1=0.3", "bounds: position only",
+                                           "bounds: free about z", "plain", "distinct 0.5"]
+    assert all(r["exact_rate"] >= 0.9 and r["time_s"] > 0 for r in rows)
+    assert [r["x_plain"] for r in rows if r["control"] == "plain"] == [1.0, 1.0]
+    nearest = {r["solver"] + " " + r["setting"].split(" ")[0]: r for r in data["nearest"]}
+    tinode = nearest["tinode solve(n=1,"]
+    assert tinode["exact_rate"] >= 0.9 and 0 < tinode["dist_mean"] < 2.0
+    if not data["skipped"]:
+        assert {"trac-ik Distance", "trac-ik Speed"} <= set(nearest)
+    assert {g["goal"].split(":")[0] for g in data["goals"]} >= {"every control's time within 1.5x the plain solve's"}
+
+
+def test_wrist_branches_quick_rows(tmp_path):
+    data = _run("wrist_branches", tmp_path)
+    rows = {r["row"]: r for r in data["rows"]}
+    assert list(rows) == ["raw", "own wrist, rotation exact", "best wrist branch"]
+    assert rows["raw"]["targets"] == 20 and rows["best wrist branch"]["targets"] >= rows["own wrist, rotation exact"]["targets"]
+    assert data["best_within_own"] is True  # the best branch is chosen among starts that include the own wrist
+    assert data["wrist_joints"] == ["panda_joint5", "panda_joint6", "panda_joint7"]

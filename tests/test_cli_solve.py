@@ -159,3 +159,27 @@ def test_lock_option_and_its_errors(poses_csv, tmp_path):
         code, _, err = run_cli("solve", poses_csv, "--lock", bad, "-o", tmp_path / "never.csv")
         assert_one_line_error(code, err, "--lock", needle)
     assert not (tmp_path / "never.csv").exists()
+
+
+def test_bounds_option_and_its_errors(poses_csv, tmp_path):
+    """Position only: every pose's rotation swapped for one far off, still exact within the bounds."""
+    turned = tmp_path / "turned.csv"
+    lines = poses_csv.read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [line.split(",") for line in lines[1:]]
+    for row in rows:
+        for c, v in zip(("qw", "qx", "qy", "qz"), ("0.5", "0.5", "-0.5", "0.5")):
+            row[header.index(c)] = v
+    turned.write_text("\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    out = tmp_path / "bounded.csv"
+    code, _, err = run_cli("solve", turned, "--bounds", "0,0,0,inf,inf,inf", "-o", out, "--seed", "0")
+    assert code == 0, err
+    assert "beyond --bounds 0,0,0,inf,inf,inf" in err
+    got_header, values = _read_solutions(out)
+    assert values[:, got_header.index("success")].mean() >= 0.95
+    assert (values[:, got_header.index("rot_err_deg")] == 0).all()
+    for bad, needle in (("0,0,0,0,0", "got 5 values"), ("0,0,0,0,0,-1", "must not be negative"),
+                        ("0,0,0,a,0,0", "comma-separated numbers")):
+        code, _, err = run_cli("solve", turned, "--bounds", bad, "-o", tmp_path / "never.csv")
+        assert_one_line_error(code, err, "--bounds", needle)
+    assert not (tmp_path / "never.csv").exists()

@@ -11,7 +11,7 @@ import yourdfpy
 
 from tinode import TinodeError, load_robot
 from tinode.chainflow import ChainFlow, ChainSampler, FlowInputs, configs_for
-from tinode.factors import conditions, split, stages
+from tinode.factors import conditions, describe, from_description, split, stages, wrist_offsets, wrist_points
 from tinode.flow import log_prob
 from tinode.folding import TURN, FlowSpace, fold, unwrap
 from tinode.kernels import fk as kfk
@@ -24,6 +24,22 @@ ARM7 = REPO / "examples" / "arm7_wide.urdf"
 
 def joint_names(robot, factor):
     return [robot.joint_names[j] for j in factor.joints]
+
+
+def path_joints(robot, e):
+    """Active-joint index of every chain node on end effector e's path, base first (-1: a fixed joint)."""
+    nodes = np.flatnonzero(robot.chain.node_int[:, kfk.I_ANC + e])
+    return [int(robot.chain.node_int[k, kfk.I_QIDX]) for k in nodes]
+
+
+def child_link_poses(robot, joints, q):
+    """(N, len(joints), 4, 4) yourdfpy poses of the child links of these active joints at (N, dof) q."""
+    with tempfile.NamedTemporaryFile("w", suffix=".urdf") as fh:
+        fh.write(robot.urdf_text)
+        fh.flush()
+        urdf = yourdfpy.URDF.load(fh.name, load_meshes=False, build_collision_scene_graph=False)
+        child = {j.name: j.child for j in urdf.robot.joints}
+        return yourdfpy_fk(fh.name, robot.joint_names, [child[robot.joint_names[j]] for j in joints], robot.base, q)
 
 
 def test_split_panda_is_shoulder_and_elbow_then_wrist():
@@ -83,20 +99,13 @@ def test_wrist_frames_match_yourdfpy_link_poses(name, ee, rng):
     inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
     q = robot.sample(20, rng)
     frames = inputs.frames(q)
-    with tempfile.NamedTemporaryFile("w", suffix=".urdf") as fh:
-        fh.write(robot.urdf_text)
-        fh.flush()
-        urdf = yourdfpy.URDF.load(fh.name, load_meshes=False, build_collision_scene_graph=False)
-        child = {j.name: j.child for j in urdf.robot.joints}
-        # A factor's frame link is the child of the last joint above it on its end effector's path.
-        links = []
-        for f in factors[1:]:
-            nodes = np.flatnonzero(robot.chain.node_int[:, kfk.I_ANC + f.ee])
-            path = [int(robot.chain.node_int[k, kfk.I_QIDX]) for k in nodes]
-            first = next(k for k, j in enumerate(path) if j in f.joints)
-            last_up = [j for j in path[:first] if j >= 0][-1]
-            links.append(child[robot.joint_names[last_up]])
-        ref = yourdfpy_fk(fh.name, robot.joint_names, links, robot.base, q)
+    # A factor's frame link is the child of the last joint above it on its end effector's path.
+    above = []
+    for f in factors[1:]:
+        path = path_joints(robot, f.ee)
+        first = next(k for k, j in enumerate(path) if j in f.joints)
+        above.append([j for j in path[:first] if j >= 0][-1])
+    ref = child_link_poses(robot, above, q)
     np.testing.assert_allclose(pose_matrices(frames), ref, atol=1e-9)
 
 
@@ -118,6 +127,62 @@ def test_wrist_condition_is_the_target_rotation_seen_from_the_frame(rng):
     _, again = conditions(factors, robot.fk(q2), inputs.frames(q2)).values()
     np.testing.assert_allclose(again, wrist, atol=1e-9)
     assert np.abs(up - conditions(factors, robot.fk(q2), inputs.frames(q2))[0]).max() > 1e-3
+
+
+def test_wrist_pose_condition_and_frame_noise(rng):
+    """wrist_condition='pose' gives the wrist its relative position too; frame noise moves only framed conditions."""
+    robot = load_robot("panda")
+    factors = split(robot, wrist_condition="pose")
+    assert [f.cond_dim(1) for f in factors] == [9, 9] and not factors[1].rotation_only
+    described = describe(robot, factors)
+    assert described[1]["condition"] == "pose" and from_description(robot, described, "test") == factors
+    q = robot.sample(200, rng)
+    poses = robot.fk(q)
+    exact = FlowInputs(robot, FlowSpace.of(robot), factors)
+    noisy = FlowInputs(robot, FlowSpace.of(robot), factors, frame_noise=0.05)
+    qn, conds = exact(q, poses)
+    qn2, conds2 = noisy(q, poses, np.random.default_rng(3))
+    np.testing.assert_array_equal(qn2, qn)                    # the joints to learn stay the true ones
+    np.testing.assert_array_equal(conds2[0], conds[0])        # the first factor has no frame
+    moved = np.abs(conds2[1] - conds[1]).max(axis=1)
+    assert moved.min() > 0 and np.median(moved) < 0.2         # every frame moved, by a small amount
+    _, again = noisy(q, poses, np.random.default_rng(3))
+    np.testing.assert_array_equal(again[1], conds2[1])        # fixed by the generator
+    _, without = noisy(q, poses)
+    np.testing.assert_array_equal(without[1], conds[1])       # no generator, no noise (sampling, evaluation)
+    with pytest.raises(TinodeError, match="wrist condition"):
+        split(robot, wrist_condition="position")
+
+
+@pytest.mark.parametrize("name", ["panda", "tocabi", str(ARM7)])
+def test_wrist_point_is_where_the_last_joint_sits_for_every_configuration(name, rng):
+    """The target pose alone places it: yourdfpy's pose of the last joint's child link, at random joints."""
+    robot = load_robot(name)
+    offsets = wrist_offsets(robot)
+    q = robot.sample(30, rng)
+    points = wrist_points(robot.fk(q), offsets)
+    last = [[j for j in path_joints(robot, e) if j >= 0][-1] for e in range(robot.n_ee)]
+    ref = child_link_poses(robot, last, q)
+    np.testing.assert_allclose(points, ref[..., :3, 3], atol=1e-9)
+    if name == "panda":  # joint 7 sits 0.107 m behind the hand, along its z axis
+        np.testing.assert_allclose(offsets, [[0, 0, -0.107]], atol=1e-12)
+
+
+def test_wrist_point_conditions_and_model_description(rng):
+    robot = load_robot("tocabi")
+    factors = split(robot, wrist_point=True)
+    assert [f.condition for f in factors] == ["pose+wrist"] * 3 + ["rotation"] * 2
+    assert [f.cond_dim(2) for f in factors] == [24, 12, 12, 6, 6]
+    assert from_description(robot, describe(robot, factors), "test") == factors
+    inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
+    q = robot.sample(20, rng)
+    poses = robot.fk(q)
+    conds = conditions(factors, poses, inputs.frames(q), offsets=inputs.offsets)
+    plain = conditions(split(robot), poses, inputs.frames(q))
+    np.testing.assert_array_equal(conds[0][:, :18], plain[0])
+    np.testing.assert_allclose(conds[0][:, 18:].reshape(20, 2, 3), wrist_points(poses, inputs.offsets))
+    # An arm sees its wrist point from its shoulder: TOCABI's end effector is the last joint's link itself.
+    np.testing.assert_allclose(conds[1][:, 9:], conds[1][:, :3], atol=1e-12)
 
 
 def test_an_arm_sees_its_target_from_its_shoulder(rng):
@@ -187,9 +252,9 @@ def test_unwrap_follows_the_previous_waypoint_within_limits():
     assert unwrap(edge, robot.lower, robot.upper, space.folded)[1, 0] == pytest.approx(0.5)
 
 
-def tiny_flow(robot, width=24, seed=0):
+def tiny_flow(robot, width=24, seed=0, **split_kw):
     torch.manual_seed(seed)
-    factors = split(robot)
+    factors = split(robot, **split_kw)
     flow = ChainFlow(factors, configs_for(robot, factors, width, 2, "silu"))
     with torch.no_grad():  # a non-trivial field: default init is near zero in the last layer's gates
         for p in flow.parameters():
@@ -197,10 +262,11 @@ def tiny_flow(robot, width=24, seed=0):
     return flow.eval()
 
 
-@pytest.mark.parametrize("name", ["panda", "tocabi", str(ARM7)])
-def test_torch_and_taichi_sampling_agree(name, rng):
+@pytest.mark.parametrize("name, split_kw", [("panda", {}), ("tocabi", {}), (str(ARM7), {}),
+                                            ("panda", {"wrist_condition": "pose"}), ("panda", {"wrist_point": True})])
+def test_torch_and_taichi_sampling_agree(name, split_kw, rng):
     robot = load_robot(name)
-    flow = tiny_flow(robot)
+    flow = tiny_flow(robot, **split_kw)
     space = FlowSpace.of(robot)
     targets = robot.fk(robot.sample(6, rng))
     z = rng.standard_normal((6 * 5, robot.dof)).astype(np.float32)

@@ -8,7 +8,7 @@ import pytest
 from conftest import REPO, assert_one_line_error, run_cli
 from reference import yourdfpy_fk
 from tinode.pathspec import load_spec
-from tinode.pose import matrix_to_quat, pose_errors
+from tinode.pose import matrix_to_quat, pose_errors, quat_to_matrix
 
 EXAMPLES = REPO / "examples"
 
@@ -142,3 +142,23 @@ def test_a_path_from_a_start_configuration_starts_next_to_it(panda_model, tmp_pa
     bad.write_text(",".join(names) + "\n" + ",".join(["0"] * 7) + "\n" + ",".join(["0"] * 7) + "\n")
     code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--start", bad)
     assert_one_line_error(code, stderr, "--start", "exactly one configuration")
+
+
+def test_line_with_free_tool_rotation(panda_model, tmp_path):
+    """--bounds applies at every waypoint: a line with the tool free to turn about its own axis."""
+    spec = tmp_path / "line.toml"
+    spec.write_text('waypoints = 30\n[[line]]\nstart = [0.45, -0.15, 0.45]\nend = [0.45, 0.15, 0.45]\n'
+                    'orientation = [0, 1, 0, 0]\n')
+    out = tmp_path / "free.csv"
+    code, _, stderr = run_cli("path", "line", spec, "--bounds", "0,0,0,0,0,inf", "-o", out, "--seed", "0")
+    assert code == 0, stderr
+    header, values = _read_trajectory(out)
+    joints = values[:, [header.index(j) for j in panda_model.joint_names]]
+    robot = panda_model.robot
+    T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base, joints)[:, 0]
+    targets = load_spec(spec, panda_model.ee_links).targets[:, 0]
+    assert np.linalg.norm(T[:, :3, 3] - targets[:, :3], axis=1).max() <= 1e-4
+    z_t = quat_to_matrix(targets[:, 3:])[..., 2]
+    assert np.degrees(np.arccos(np.clip((T[:, :3, 2] * z_t).sum(-1), -1, 1))).max() <= 0.1
+    code, _, stderr = run_cli("path", "line", spec, "--bounds", "1,2", "-o", tmp_path / "never.csv")
+    assert_one_line_error(code, stderr, "--bounds", "got 2 values")

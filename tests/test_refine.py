@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from reference import yourdfpy_fk
-from refine_reference import problems
+import torch
+from refine_reference import bounded_residual, fk_jacobian, problems
 from refine_reference import refine as reference_refine
 
 from tinode import robots
 from tinode.kernels.refine import refine
-from tinode.pose import matrix_to_quat, pose_errors
+from tinode.pose import axis_angle_quat, bounded_errors, matrix_to_quat, pose_deviation, pose_errors, quat_mul, quat_to_matrix
 from tinode.robot import load_robot
 
 TOL_POS = 1e-4
@@ -87,6 +88,78 @@ def test_matches_reference_with_convergence_test(name, rng):
     want = reference_refine(robot.chain, q0, targets, robot.lower, robot.upper)
     assert len(np.unique(got.iters)) >= 3
     assert_same(got, want)
+
+
+# Per-axis bounds that exercise each case: a dead zone, exact, free.
+MIXED = [0.01, 0.0, np.inf, 0.05, np.inf, 0.0]
+
+
+@pytest.mark.parametrize("name, ee", [
+    ("panda", None),
+    ("panda", ("panda_link4", "panda_hand")),
+    ("tocabi", None),
+])
+def test_bounded_matches_reference_for_fixed_iterations(name, ee, rng):
+    robot = load_robot(name, ee=ee)
+    _, targets, q0 = problems(robot, 200, rng, None)
+    bounds = np.tile(MIXED, (robot.n_ee, 1))
+    bounds[-1, :3] = [0.0, 0.02, 0.0]  # a different box per end effector
+    kw = dict(tol_pos=-1.0, tol_rot=-1.0, max_iters=8, bounds=bounds)
+    got = run(robot, q0, targets, **kw)
+    want = reference_refine(robot.chain, q0, targets, robot.lower, robot.upper, **kw)
+    assert_same(got, want, atol=1e-8)
+    # The reported errors are those beyond the bounds, by an independent FK.
+    T = yourdfpy_fk(robots.builtin(robot.name).urdf_path, robot.joint_names, robot.ee_links, robot.base, got.q)
+    reached = np.concatenate([T[..., :3, 3], matrix_to_quat(T[..., :3, :3])], axis=-1)
+    pos_mm, rot_deg = bounded_errors(targets, reached, bounds)
+    np.testing.assert_allclose(got.pos_err, pos_mm.max(-1) / 1000, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.rot_err, np.radians(rot_deg.max(-1)), rtol=0, atol=1e-8)
+
+
+def test_bounded_jacobian_is_the_derivative_of_the_deviation(panda, rng):
+    """Against central differences of tinode.pose.pose_deviation, large rotations included."""
+    q = panda.sample(50, rng)
+    targets = panda.fk(panda.sample(50, rng))
+    t = torch.as_tensor(targets[:, :, :3]), torch.as_tensor(quat_to_matrix(targets[:, :, 3:]))
+    pos, rot, J = fk_jacobian(panda.chain, torch.as_tensor(q))
+    _, Jb, *_ = bounded_residual(pos, rot, J, *t, np.zeros(6), 0.3)
+    h = 1e-6
+    for j in range(panda.dof):
+        dq = np.zeros(panda.dof)
+        dq[j] = h
+        fd = (pose_deviation(targets, panda.fk(q + dq)) - pose_deviation(targets, panda.fk(q - dq))) / (2 * h)
+        np.testing.assert_allclose(-Jb[:, :, :, j].numpy(), fd, rtol=0, atol=1e-5)
+    angles = np.linalg.norm(pose_deviation(targets, panda.fk(q))[..., 3:], axis=-1)
+    assert angles.max() > 2.5  # rotations near pi were among them
+
+
+def test_bounds_free_the_axes_they_name(panda, rng):
+    """A target turned about its own z axis is met with z free, and only then; position only meets any rotation."""
+    q_true, targets, q0 = problems(panda, 300, rng, 10.0)
+    turned = targets.copy()
+    turned[:, 0, 3:] = quat_mul(targets[:, 0, 3:], axis_angle_quat(np.array([0.0, 0, 1]), rng.uniform(1, 3, 300)))
+    free_z = run(panda, q0, turned, bounds=[0, 0, 0, 0, 0, np.inf], max_iters=60)
+    assert free_z.converged.mean() >= 0.97
+    reached = panda.fk(free_z.q)
+    z_t, z_r = quat_to_matrix(turned[:, 0, 3:])[..., 2], quat_to_matrix(reached[:, 0, 3:])[..., 2]
+    tilt = np.degrees(np.arccos(np.clip((z_t * z_r).sum(-1), -1, 1)))
+    c = free_z.converged
+    assert tilt[c].max() <= 0.1 and pose_errors(turned, reached)[0][c].max() <= 0.1
+    # The same targets with every axis held: the rotation about z cannot be ignored.
+    held = run(panda, q0, turned, max_iters=60)
+    assert np.median(held.iters) > np.median(free_z.iters)
+    random_rot = turned.copy()
+    random_rot[:, 0, 3:] = axis_angle_quat(rng.standard_normal((300, 3)), rng.uniform(0, np.pi, 300))
+    position = run(panda, q0, random_rot, bounds=[0, 0, 0, np.inf, np.inf, np.inf], max_iters=60)
+    assert position.converged.mean() >= 0.99 and np.all(position.rot_err == 0)
+    assert pose_errors(random_rot, panda.fk(position.q))[0][position.converged].max() <= 0.1
+
+
+def test_bad_bounds_are_refused(panda):
+    q0, targets = panda.sample(2, np.random.default_rng(0)), panda.fk(panda.sample(2, np.random.default_rng(1)))
+    for bad in ([0.0] * 5, [-1.0, 0, 0, 0, 0, 0], [np.nan] * 6):
+        with pytest.raises(ValueError):
+            run(panda, q0, targets, bounds=bad)
 
 
 def assert_within_limits_and_honest(robot, res, targets):

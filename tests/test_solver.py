@@ -175,3 +175,85 @@ def test_locked_joint_keeps_its_value_exactly(solver):
         solver.solve(targets[:2], locked={"elbow": 0.0})
     with pytest.raises(TinodeError, match="outside its limits"):
         solver.solve(targets[:2], locked={"panda_joint4": 0.5})
+
+
+def _turned_about_z(poses, angles):
+    """(k, 7) poses turned about their own z axes by (k,) angles [rad]."""
+    out = poses.copy()
+    out[:, 3:] = tinode.pose.quat_mul(poses[:, 3:], tinode.pose.axis_angle_quat(np.array([0.0, 0, 1]), angles))
+    return out
+
+
+def test_position_only_bounds_reach_positions_with_any_rotation(solver):
+    robot = solver.robot
+    rng = np.random.default_rng(31)
+    targets = robot.fk(robot.sample(1000, rng)).reshape(1000, 7)
+    targets[:, 3:] = tinode.pose.axis_angle_quat(rng.standard_normal((1000, 3)), rng.uniform(0, np.pi, 1000))
+    res = solver.solve(targets, n=1, seed=0, bounds=[0, 0, 0, np.inf, np.inf, np.inf])
+    pos, rot = _independent_errors(robot, res.joints, targets)
+    assert ((pos[:, 0] <= 0.1) & res.success[:, 0]).mean() >= 0.99
+    assert (res.rot_err_deg == 0).all()                       # rotation is free: no error beyond it
+    assert np.median(rot) > 30                                 # and the random rotations were not met
+    # Unbounded, most of those targets (position reachable, rotation not) fail.
+    assert solver.solve(targets[:200], n=1, seed=0).exact_rate < 0.9
+
+
+def test_free_rotation_about_the_tool_axis(solver):
+    robot = solver.robot
+    rng = np.random.default_rng(32)
+    poses = robot.fk(robot.sample(300, rng)).reshape(300, 7)
+    targets = _turned_about_z(poses, rng.uniform(-np.pi, np.pi, 300))
+    res = solver.solve(targets, n=2, seed=0, bounds=[0, 0, 0, 0, 0, np.inf])
+    assert res.exact_rate >= 0.99
+    k, n, dof = res.joints.shape
+    T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base,
+                    res.joints.reshape(k * n, dof))[:, 0]
+    z_target = tinode.pose.quat_to_matrix(np.repeat(targets[:, 3:], n, 0))[:, :, 2]
+    tilt = np.degrees(np.arccos(np.clip((T[:, :3, 2] * z_target).sum(-1), -1, 1)))
+    pos = 1000 * np.linalg.norm(T[:, :3, 3] - np.repeat(targets[:, :3], n, 0), axis=-1)
+    ok = res.success.ravel()
+    assert tilt[ok].max() <= 0.1 and pos[ok].max() <= 0.1
+
+
+def test_bounds_per_end_effector_on_tocabi(tocabi_model):
+    robot = tocabi_model.robot
+    rng = np.random.default_rng(33)
+    poses = robot.fk(robot.sample(100, rng))
+    poses[:, 0, 3:] = tinode.pose.axis_angle_quat(rng.standard_normal((100, 3)), rng.uniform(0, np.pi, 100))
+    bounds = [[0, 0, 0, np.inf, np.inf, np.inf], [0, 0, 0, 0, 0, 0]]  # left: position only; right: whole pose
+    res = IKSolver(tocabi_model).solve(poses.reshape(100, 14), n=1, seed=0, bounds=bounds)
+    assert res.exact_rate >= 0.97
+    reached = robot.fk(res.joints[:, 0])
+    pos, rot = pose_errors(poses, reached)
+    ok = res.success[:, 0]
+    assert pos[ok].max() <= 0.1 and rot[ok, 1].max() <= 0.1
+    assert np.median(rot[:, 0]) > 30
+
+
+def test_bad_bounds_are_refused(solver, targets):
+    with pytest.raises(TinodeError, match="bounds: need 6 values"):
+        solver.solve(targets, bounds=[0, 0, 0, 0, 0])
+    with pytest.raises(TinodeError, match="must not be negative"):
+        solver.solve(targets, bounds=[0, 0, 0, 0, 0, -1])
+
+
+def test_near_moves_the_nearest_solution_along_the_null_space(solver, monkeypatch):
+    """References off every solution: the null-space rounds bring the first solution nearer, still exact."""
+    import tinode.solver as solver_module
+
+    robot = solver.robot
+    rng = np.random.default_rng(41)
+    q_true = robot.sample(300, rng)
+    ref = np.clip(q_true + 0.3 * rng.standard_normal(q_true.shape), robot.lower, robot.upper)
+    targets = robot.fk(q_true).reshape(300, 7)
+    polished = solver.solve(targets, n=1, near=ref, seed=0)
+    monkeypatch.setattr(solver_module, "NEAR_ROUNDS", 0)
+    plain = solver.solve(targets, n=1, near=ref, seed=0)
+    d_polished = np.linalg.norm(polished.joints[:, 0] - ref, axis=1)
+    d_plain = np.linalg.norm(plain.joints[:, 0] - ref, axis=1)
+    assert (d_polished <= d_plain + 1e-12).all() and d_polished.mean() < d_plain.mean() - 1e-3
+    assert polished.exact_rate >= 0.99
+    pos, rot = _independent_errors(robot, polished.joints, targets)
+    ok = polished.success
+    assert (pos[ok] <= 0.1 + 1e-6).all() and (rot[ok] <= 0.1 + 1e-6).all()
+    np.testing.assert_allclose(polished.pos_err_mm, pos, atol=1e-6)

@@ -241,6 +241,8 @@ def bad_inputs(tmp_path_factory, planar):
     (["--resume", "{d}/planar.tinode", "--width", "64"], "--width: 64 differs from the resumed run's 8"),
     (["-o", "{d}/no/such/dir/m.tinode"], "does not exist"),
     (["--device", "tpu"], "--device: unknown device 'tpu'"),
+    (["--wrist-condition", "position"], "--wrist-condition: unknown value 'position'; choose one of rotation, pose"),
+    (["--frame-noise", "-0.1"], "--frame-noise: must not be negative"),
 ])
 def test_bad_train_input_gives_one_line_errors(bad_inputs, tmp_path, extra, message):
     args = ["train", "planar3", "--steps", "2", "--width", "8", "--depth", "1", "--batch", "16",

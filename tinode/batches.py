@@ -15,12 +15,18 @@ import numpy as np
 from .distributed import World
 from .errors import TinodeError
 
+# Keeps the frame noise's random stream apart from the shards' (seeded by (seed, index)).
+_NOISE_STREAM = 7
 
-def prepare(inputs, q: np.ndarray, pose: np.ndarray, device):
-    """Normalized joints (N, dof) and each factor's (N, cond_dim) condition as float32 tensors on device."""
+
+def prepare(inputs, q: np.ndarray, pose: np.ndarray, device, rng: np.random.Generator):
+    """Normalized joints (N, dof) and each factor's (N, cond_dim) condition as float32 tensors on device.
+
+    ``rng`` draws the frame noise of :class:`tinode.chainflow.FlowInputs`.
+    """
     import torch
 
-    qn, conds = inputs(np.asarray(q, dtype=np.float64), pose)
+    qn, conds = inputs(np.asarray(q, dtype=np.float64), pose, rng)
     return torch.from_numpy(qn).to(device), [torch.from_numpy(c).to(device) for c in conds]
 
 
@@ -59,7 +65,8 @@ class FreshSamples:
             if self.cache is not None and not (self.cache / shard_name(index)).exists():
                 write_shard(self.cache / shard_name(index), q, pose, self.meta, self.seed, index)
             self._chunks = {k: v for k, v in self._chunks.items() if k == j - 1}
-            self._chunks[j] = prepare(self.inputs, q, pose, self.world.device)
+            rng = np.random.default_rng((self.seed, index, _NOISE_STREAM))
+            self._chunks[j] = prepare(self.inputs, q, pose, self.world.device, rng)
         return self._chunks[j]
 
     def batch(self, step: int, size: int, generator):
@@ -82,11 +89,12 @@ class FreshSamples:
 class StoredSamples:
     """Training pairs from a data directory, read once; each step draws a batch with replacement."""
 
-    def __init__(self, robot, inputs, directory: Path, world: World):
+    def __init__(self, robot, inputs, directory: Path, world: World, seed: int):
         from .datasets.shards import read_dataset
 
         q, pose = read_dataset(directory, shard_meta(robot))
-        self.qn, self.conds = prepare(inputs, q, pose, world.device)
+        # Stored samples keep one draw of frame noise each: the set is read once.
+        self.qn, self.conds = prepare(inputs, q, pose, world.device, np.random.default_rng((seed, _NOISE_STREAM)))
         self.n = q.shape[0]
 
     def batch(self, step: int, size: int, generator):

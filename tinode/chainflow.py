@@ -76,11 +76,20 @@ class FlowInputs:
 
     Args:
         robot: the Robot; space: its FlowSpace; factors: the split.
+        frame_noise: std, in normalized joint units (a fraction of each joint's
+            half range), of the noise added to the joints that place the framed
+            factors' links in training. Teacher forcing shows a factor only
+            frames its own target is exactly reachable from; at sampling the
+            upstream sample is off by the flow's error, so a factor that sees
+            the relative position would be asked about poses it never saw.
+            Noisy frames teach it to do its best from where upstream left it.
     """
 
-    def __init__(self, robot, space, factors: tuple):
+    def __init__(self, robot, space, factors: tuple, frame_noise: float = 0.0):
         self.robot, self.space, self.factors = robot, space, tuple(factors)
+        self.frame_noise = float(frame_noise)
         self.frames_chain = _factors.frames_chain(robot.chain, self.factors)
+        self.offsets = _factors.wrist_offsets(robot) if any(f.wrist_point for f in self.factors) else None
 
     def frames(self, q: np.ndarray) -> np.ndarray | None:
         """(N, n_framed, 7) FK poses of the framed factors' links for (N, dof) joints (None: no such factor)."""
@@ -88,11 +97,18 @@ class FlowInputs:
             return None
         return _fk.forward(self.frames_chain, np.ascontiguousarray(q, dtype=np.float64))[0]
 
-    def __call__(self, q: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-        """(N, dof) joints [rad, m] and (N, n_ee, 7) their poses -> float32 (N, dof) and per-factor conditions."""
-        qn = self.space.normalize(q).astype(np.float32)
-        conds = _factors.conditions(self.factors, poses, self.frames(q))
-        return qn, [conds[k].astype(np.float32) for k in range(len(self.factors))]
+    def __call__(self, q: np.ndarray, poses: np.ndarray, rng: np.random.Generator | None = None
+                 ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(N, dof) joints [rad, m] and (N, n_ee, 7) their poses -> float32 (N, dof) and per-factor conditions.
+
+        ``rng`` draws the frame noise (none without it, or with ``frame_noise`` 0).
+        """
+        qn = self.space.normalize(q)
+        placed = q
+        if rng is not None and self.frame_noise > 0 and self.frames_chain is not None:
+            placed = self.space.denormalize(qn + self.frame_noise * rng.standard_normal(qn.shape))
+        conds = _factors.conditions(self.factors, poses, self.frames(placed), offsets=self.offsets)
+        return qn.astype(np.float32), [conds[k].astype(np.float32) for k in range(len(self.factors))]
 
 
 class ChainSampler:
@@ -192,12 +208,14 @@ class ChainSampler:
             if stage == [0] and factors[0].ee is None:
                 # Conditioned on the targets alone: a shared target's conditioning is computed once.
                 cols = list(factors[0].joints)
-                x[:, cols] = self._integrate(0, _factors.pose_features(targets), z[:, cols], steps, method, repeats)
+                cond = _factors.base_features(factors[0], targets, self.inputs.offsets)
+                x[:, cols] = self._integrate(0, cond, z[:, cols], steps, method, repeats)
                 x[:, cols_held] = x_held
                 continue
             if per_sample is None:
                 per_sample = targets if repeats is None else np.repeat(targets, np.broadcast_to(repeats, len(targets)), 0)
-            conds = _factors.conditions(factors, per_sample, self.inputs.frames(self.space.denormalize(x)), only=stage)
+            conds = _factors.conditions(factors, per_sample, self.inputs.frames(self.space.denormalize(x)), only=stage,
+                                        offsets=self.inputs.offsets)
             for i in stage:
                 cols = list(factors[i].joints)
                 x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps, method)

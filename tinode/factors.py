@@ -40,6 +40,7 @@ from .kernels import fk as _fk
 from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
 
 WRIST_JOINTS = 3
+WRIST_CONDITIONS = ("rotation", "pose")
 # Features of a wrist factor's condition: the first two columns of the relative rotation.
 WRIST_FEATURES = 6
 # Smallest singular value of the wrist's angular Jacobian, median over random
@@ -60,21 +61,30 @@ class Factor:
             ``frame_node``'s link, conditions it.
         rotation_only: the condition is the target rotation alone (a wrist), not the whole pose.
         frame_node: the chain node whose link frame the target is seen from (-1: the base).
+        wrist_point: a pose condition also holds each target's wrist point
+            (:func:`wrist_offsets`), seen from the same frame.
     """
 
     joints: tuple[int, ...]
     ee: int | None = None
     rotation_only: bool = False
     frame_node: int = -1
+    wrist_point: bool = False
 
     @property
     def dof(self) -> int:
         return len(self.joints)
 
     def cond_dim(self, n_ee: int) -> int:
+        per_ee = FEATURES_PER_EE + 3 * self.wrist_point
         if self.ee is None:
-            return FEATURES_PER_EE * n_ee
-        return WRIST_FEATURES if self.rotation_only else FEATURES_PER_EE
+            return per_ee * n_ee
+        return WRIST_FEATURES if self.rotation_only else per_ee
+
+    @property
+    def condition(self) -> str:
+        """What the model file calls this factor's condition: 'rotation', 'pose' or 'pose+wrist'."""
+        return "rotation" if self.rotation_only else "pose+wrist" if self.wrist_point else "pose"
 
 
 def _path_nodes(chain: _fk.Chain, e: int) -> np.ndarray:
@@ -130,7 +140,8 @@ def _arm(robot, e: int, taken: set) -> tuple[int, ...]:
     return tuple(sorted(own - shared - taken))
 
 
-def split(robot, wrist: int | None = None, arms: bool = True) -> tuple[Factor, ...]:
+def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: str = "rotation",
+          wrist_point: bool = False) -> tuple[Factor, ...]:
     """The factors of a flow for ``robot``, in sampling order.
 
     First the joints shared by several end effectors (a waist) or, with one end
@@ -145,11 +156,19 @@ def split(robot, wrist: int | None = None, arms: bool = True) -> tuple[Factor, .
             effector's last k joints a wrist (without the rotation-span test),
             and is an error where an end effector cannot have one.
         arms: split a multi-end-effector robot's upstream joints per end effector.
+        wrist_condition: what a wrist factor sees of its target from its frame:
+            'rotation', or 'pose' (the relative position too, which lets it pick
+            the wrist branch that also places an offset tool; see
+            :class:`tinode.chainflow.FlowInputs` for the frame noise it needs).
+        wrist_point: the factors above the wrists (and a pose-conditioned wrist)
+            also see each target's wrist point (:func:`wrist_offsets`).
     Raises:
         TinodeError: an explicit ``wrist`` that does not fit the robot.
     """
     if wrist is not None and wrist < 0:
         raise TinodeError(f"wrist: must be 0 (one factor), a joint count, or automatic, got {wrist}")
+    if wrist_condition not in WRIST_CONDITIONS:
+        raise TinodeError(f"wrist condition: {wrist_condition!r} is not one of {', '.join(WRIST_CONDITIONS)}")
     if wrist == 0:
         return (Factor(tuple(range(robot.dof))),)
     size = WRIST_JOINTS if wrist is None else int(wrist)
@@ -163,17 +182,18 @@ def split(robot, wrist: int | None = None, arms: bool = True) -> tuple[Factor, .
         joints, frame = found
         if wrist is None and not _spans_rotation(robot, e, joints):
             continue
-        wrists.append(Factor(joints, e, True, frame))
+        rotation = wrist_condition == "rotation"
+        wrists.append(Factor(joints, e, rotation, frame, wrist_point and not rotation))
     taken = {j for f in wrists for j in f.joints}
     arm_factors = []
     if arms and robot.n_ee > 1:
         for e in range(robot.n_ee):
             own = _arm(robot, e, taken)
             if own:
-                arm_factors.append(Factor(own, e, False, _frame_before(robot.chain, e, own)))
+                arm_factors.append(Factor(own, e, False, _frame_before(robot.chain, e, own), wrist_point))
         taken |= {j for f in arm_factors for j in f.joints}
     first = tuple(j for j in range(robot.dof) if j not in taken)
-    return ((Factor(first),) if first else ()) + tuple(arm_factors) + tuple(wrists)
+    return ((Factor(first, wrist_point=wrist_point),) if first else ()) + tuple(arm_factors) + tuple(wrists)
 
 
 def stages(chain: _fk.Chain, factors: tuple[Factor, ...]) -> list[list[int]]:
@@ -194,7 +214,7 @@ def describe(robot, factors: tuple[Factor, ...]) -> list[dict]:
     """JSON-ready factors for the model file: joint names, end effector and condition of each."""
     return [{"joints": [robot.joint_names[j] for j in f.joints],
              "ee": None if f.ee is None else robot.ee_links[f.ee],
-             "condition": "rotation" if f.rotation_only else "pose"} for f in factors]
+             "condition": f.condition} for f in factors]
 
 
 def from_description(robot, described: list, where: str) -> tuple[Factor, ...]:
@@ -203,13 +223,15 @@ def from_description(robot, described: list, where: str) -> tuple[Factor, ...]:
         factors = []
         for d in described:
             joints = tuple(sorted(robot.joint_names.index(n) for n in d["joints"]))
+            condition = d.get("condition", "pose")
+            if condition not in ("pose", "rotation", "pose+wrist"):
+                raise ValueError(f"unknown condition {condition!r}")
+            point = condition == "pose+wrist"
             if d["ee"] is None:
-                factors.append(Factor(joints))
+                factors.append(Factor(joints, wrist_point=point))
                 continue
             e = robot.ee_links.index(d["ee"])
-            if d["condition"] not in ("pose", "rotation"):
-                raise ValueError(f"unknown condition {d['condition']!r}")
-            factors.append(Factor(joints, e, d["condition"] == "rotation", _frame_before(robot.chain, e, joints)))
+            factors.append(Factor(joints, e, condition == "rotation", _frame_before(robot.chain, e, joints), point))
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise TinodeError(f"{where}: the model's factors do not fit its robot ({exc})") from None
     covered = sorted(j for f in factors for j in f.joints)
@@ -241,6 +263,51 @@ def frames_chain(chain: _fk.Chain, factors) -> _fk.Chain | None:
                      ee_tip=np.tile(identity, (len(wrists), 1)), n_slots=chain.n_slots, dof=chain.dof)
 
 
+def wrist_offsets(robot) -> np.ndarray:
+    """(n_ee, 3) where each end effector's last joint sits, in the end effector's frame [m].
+
+    The last joint turns its child link about an axis through that link's
+    origin, and the end effector rides on the child link, so the point is
+    fixed in the end effector's frame: a target pose places it exactly, before
+    any joint is known. For a spherical wrist it is the wrist centre, the
+    classical split of position from orientation; for an offset wrist (the
+    Panda's) it is as close to one as the kinematics give. Upstream factors
+    that see it need not work it out from the rotation themselves.
+    """
+    chain = robot.chain
+    probes = []
+    for e in range(robot.n_ee):
+        nodes = _path_nodes(chain, e)
+        moving = nodes[chain.node_int[nodes, _fk.I_QIDX] >= 0]
+        probes.append(Factor((), e, frame_node=int(moving[-1]) if len(moving) else -1))
+    q = robot.sample(1, np.random.default_rng(0))
+    points = np.zeros((robot.n_ee, 7))
+    points[:, 3] = 1.0
+    framed_probes = framed(probes)
+    if framed_probes:
+        placed = _fk.forward(frames_chain(chain, probes), q)[0][0]
+        for row, f in enumerate(framed_probes):
+            points[f.ee] = placed[row]
+    ee = robot.fk(q)[0]
+    R = quat_to_matrix(ee[:, 3:7])
+    return np.einsum("eji,ej->ei", R, points[:, :3] - ee[:, :3])
+
+
+def wrist_points(targets: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(..., n_ee, 3) wrist points of (..., n_ee, 7) target poses: p_t + R_t c for :func:`wrist_offsets` c."""
+    targets = np.asarray(targets, dtype=np.float64)
+    return targets[..., :3] + np.einsum("...ij,...j->...i", quat_to_matrix(targets[..., 3:7]), offsets)
+
+
+def base_features(factor: Factor, targets: np.ndarray, offsets: np.ndarray | None) -> np.ndarray:
+    """(k, cond_dim) condition of a factor seen from the base: every target's pose features, then their wrist points."""
+    features = pose_features(targets)
+    if not factor.wrist_point:
+        return features
+    points = wrist_points(targets, offsets).reshape(len(targets), -1).astype(features.dtype)
+    return np.concatenate([features, points], axis=-1)
+
+
 def relative_features(frames: np.ndarray | None, targets: np.ndarray, rotation_only: bool) -> np.ndarray:
     """A target seen from a link: R_f^T (p_t - p_f) and the first two columns of R_f^T R_t, (..., 9); or those columns alone, (..., 6).
 
@@ -260,7 +327,8 @@ def relative_features(frames: np.ndarray | None, targets: np.ndarray, rotation_o
     return np.concatenate(columns if rotation_only else [pos] + columns, axis=-1)
 
 
-def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=None) -> dict[int, np.ndarray]:
+def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=None,
+               offsets: np.ndarray | None = None) -> dict[int, np.ndarray]:
     """Factors' condition features (float64), by factor index.
 
     Args:
@@ -269,6 +337,7 @@ def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=Non
         frames: (N, len(framed(factors)), 7) FK poses of the frame links of the
             :func:`framed` factors (None when there are none).
         only: the factor indices to compute (default: all).
+        offsets: :func:`wrist_offsets` of the robot, for factors with ``wrist_point``.
     Returns:
         {index: (N, cond_dim)}: pose features of every target for a factor with
         no end effector, its own target seen from its frame otherwise.
@@ -280,8 +349,14 @@ def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=Non
         if only is not None and k not in only:
             continue
         if f.ee is None:
-            out[k] = pose_features(targets)
+            out[k] = base_features(f, targets, offsets)
         else:
             frame = frames[:, row[id(f)]] if f.frame_node >= 0 else None
             out[k] = relative_features(frame, targets[:, f.ee], f.rotation_only)
+            if f.wrist_point:
+                point = wrist_points(targets[:, f.ee], offsets[f.ee])
+                if frame is not None:
+                    R_f_inv = np.swapaxes(quat_to_matrix(frame[:, 3:7]), -1, -2)
+                    point = (R_f_inv @ (point - frame[:, :3])[..., None])[..., 0]
+                out[k] = np.concatenate([out[k], point], axis=-1)
     return out

@@ -29,6 +29,7 @@ from .errors import TinodeError
 from .folding import unwrap
 from .kernels import refine as _refine
 from .pathspec import PathSpec
+from .solver import as_bounds
 
 CHOICES = ("motion", "error")
 # Spread of the candidate latents around the start's latent in the first round (doubled each round).
@@ -100,7 +101,7 @@ class PathResult:
 def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
               latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
               tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4,
-              choose: str = "motion", locked: dict | None = None, start=None) -> PathResult:
+              choose: str = "motion", locked: dict | None = None, start=None, bounds=None) -> PathResult:
     """Joint trajectories through every waypoint of ``spec``.
 
     Args:
@@ -123,6 +124,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             candidates are then the latent the flow carries to ``start`` at the first
             waypoint (the flow's inverse) and latents around it, so they start next
             to it when ``start`` nearly reaches the first waypoint.
+        bounds: a partial pose at every waypoint (see :meth:`tinode.solver.IKSolver.solve`).
     """
     if choose not in CHOICES:
         raise TinodeError(f"choose must be one of {', '.join(CHOICES)}, got {choose!r}")
@@ -136,6 +138,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
     rng = np.random.default_rng(seed)
     limits = solver.locked_limits(locked or {})
+    bounds = as_bounds(bounds, robot.n_ee)
     if start is not None:
         start = np.asarray(start, dtype=np.float64)
         if start.shape != (robot.dof,) or not np.isfinite(start).all():
@@ -158,7 +161,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             if r == 0:
                 z[0] = z_start[0]
         parts.append(_candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters,
-                                 timings, limits, start))
+                                 timings, limits, start, bounds))
         if (parts[-1]["exact"] & parts[-1]["smooth"]).any():
             break
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
@@ -185,7 +188,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
 
 
 def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
-                start) -> dict:
+                start, bounds) -> dict:
     """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``."""
     robot = solver.robot
     k, (n_way, dof) = len(z), (spec.waypoints, robot.dof)
@@ -204,10 +207,11 @@ def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_
     if refine:
         ts = time.perf_counter()
         q = _refine.refine(robot.chain, raw, np.tile(spec.targets, (k, 1, 1)), lower, upper,
-                           tol_pos=tol_pos_mm / 1000, tol_rot=math.radians(tol_rot_deg), max_iters=max_iters).q
+                           tol_pos=tol_pos_mm / 1000, tol_rot=math.radians(tol_rot_deg), max_iters=max_iters,
+                           bounds=bounds).q
         timings["refine"] += time.perf_counter() - ts
     traj = q.reshape(k, n_way, dof)
-    pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg)
+    pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg, bounds)
     exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
     if start is not None:
         smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step

@@ -88,6 +88,37 @@ def pose_errors(target: np.ndarray, reached: np.ndarray) -> tuple[np.ndarray, np
     return pos_mm, rot_deg
 
 
+def pose_deviation(target: np.ndarray, reached: np.ndarray) -> np.ndarray:
+    """(..., 6) deviation of reached from target (..., 7) poses, seen from the target's frame.
+
+    ``R_t^T (p_t - p)`` [m], then the rotation vector of ``R^T R_t`` [rad]
+    (the rotation still to go, about the target's axes); what TRAC-IK's bounds apply to.
+    """
+    target = np.asarray(target, dtype=np.float64)
+    reached = np.asarray(reached, dtype=np.float64)
+    R_t = quat_to_matrix(normalize_quat(target[..., 3:7]))
+    d = (np.swapaxes(R_t, -1, -2) @ (target[..., :3] - reached[..., :3])[..., None])[..., 0]
+    e = quat_mul(quat_conj(normalize_quat(reached[..., 3:7])), normalize_quat(target[..., 3:7]))
+    e = np.where(e[..., :1] < 0, -e, e)
+    vn = np.linalg.norm(e[..., 1:], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(vn, e[..., :1])
+    rotvec = e[..., 1:] * np.divide(angle, vn, out=np.zeros_like(vn), where=vn > 0)
+    return np.concatenate([d, rotvec], axis=-1)
+
+
+def bounded_errors(target: np.ndarray, reached: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position [mm] and rotation [deg] errors beyond per-axis bounds, of (..., 7) poses.
+
+    Each component of :func:`pose_deviation` counts by how far it lies beyond
+    its bound in ``bounds`` (..., 6) [m, rad], broadcast against the poses'
+    leading dimensions; the errors are the norms of the position and rotation
+    parts of what is left. Zero bounds give :func:`pose_errors`.
+    """
+    dev = pose_deviation(target, reached)
+    beyond = np.maximum(np.abs(dev) - np.asarray(bounds, dtype=np.float64), 0.0)
+    return 1000.0 * np.linalg.norm(beyond[..., :3], axis=-1), np.degrees(np.linalg.norm(beyond[..., 3:], axis=-1))
+
+
 def pose_features(poses: np.ndarray) -> np.ndarray:
     """The network's condition: (..., n_ee, 7) poses to (..., 9 * n_ee) features.
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import TinodeError
 from .kernels import refine as _refine
-from .pose import pose_errors
+from .pose import bounded_errors, pose_errors
 from .chainflow import ChainSampler
 
 # The integrator each job needs (docs/models.md, "Integrator per job"): raw
@@ -36,6 +36,8 @@ SINGLE_INTEGRATOR = ("euler", 2)
 # for CNF seeds), and the floor that keeps round sizes finite on hard targets.
 DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
+# Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
+NEAR_ROUNDS = 2
 
 
 @dataclass
@@ -44,8 +46,9 @@ class Solutions:
 
     Attributes:
         joints: (k, n, dof) joint values [rad, m], within the limits.
-        pos_err_mm: (k, n) position error, worst over end effectors [mm].
-        rot_err_deg: (k, n) rotation error (full geodesic angle), worst over end effectors [deg].
+        pos_err_mm: (k, n) position error, worst over end effectors [mm]; with bounds, what lies beyond them.
+        rot_err_deg: (k, n) rotation error (full geodesic angle), worst over end effectors [deg];
+            with bounds, the norm of the rotation vector beyond them.
         success: (k, n) True where both errors meet the tolerances (and joints are within limits).
         seeds: (k,) latent samples drawn per target, all rounds together.
         iterations: (k, n) refinement iterations of each returned solution (0 when raw).
@@ -96,6 +99,25 @@ def as_targets(targets, n_ee: int) -> np.ndarray:
     arr = arr.copy()
     arr[..., 3:] /= norms
     return arr
+
+
+def as_bounds(bounds, n_ee: int) -> np.ndarray | None:
+    """(n_ee, 6) per-axis bounds [m, rad] from (6,), (n_ee, 6) or (6 * n_ee,); None stays None.
+
+    Raises:
+        TinodeError: another shape, a negative or NaN bound (``inf`` frees an axis).
+    """
+    if bounds is None:
+        return None
+    arr = np.asarray(bounds, dtype=np.float64)
+    if arr.shape == (6 * n_ee,):
+        arr = arr.reshape(n_ee, 6)
+    if arr.shape not in ((6,), (n_ee, 6)):
+        raise TinodeError(f"bounds: need 6 values (x, y, z [m], rx, ry, rz [rad]) for every end effector or "
+                          f"6 per end effector ({6 * n_ee}), got shape {np.shape(bounds)}")
+    if np.isnan(arr).any() or (arr < 0).any():
+        raise TinodeError("bounds: must not be negative or NaN (inf frees an axis)")
+    return np.array(np.broadcast_to(arr, (n_ee, 6)))
 
 
 class IKSolver:
@@ -152,7 +174,7 @@ class IKSolver:
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
               max_iters: int = 30, seeds_per_solution: float | None = None,
               max_seeds: int | None = None, near=None, min_distance: float = 0.0,
-              locked: dict | None = None) -> Solutions:
+              locked: dict | None = None, bounds=None) -> Solutions:
         """Solve IK for every target.
 
         Args:
@@ -172,13 +194,20 @@ class IKSolver:
                 exact solution, while an unreachable one should not cost hundreds).
             near: (dof,) or (k, dof) reference configurations [rad, m], e.g. where the robot
                 is now: each joins its target's first seeds (a target it already reaches is
-                solved from it), the nearest exact seeds are kept, and a target's solutions
-                come back sorted by joint-space distance to its reference, nearest first.
+                solved from it), the nearest exact seeds are kept, a target's solutions
+                come back sorted by joint-space distance to its reference, nearest first,
+                and the nearest is moved towards the reference along the null space.
             min_distance: a target's solutions are pairwise at least this far apart
                 (Euclidean joint-space distance [rad, m]); near-duplicates are replaced
                 by further seeds within ``max_seeds``.
             locked: {joint name: value [rad, m]}: those joints keep exactly that value in
                 every seed and solution (refinement holds them as limits lower = upper).
+            bounds: a partial pose, TRAC-IK's convention: (6,) for every end effector or
+                (n_ee, 6), the deviation seen from the target's frame that counts as none per
+                axis, x, y, z [m] and rotation vector x, y, z [rad]; ``inf`` frees an axis.
+                Position only: (0, 0, 0, inf, inf, inf); free about the tool's z:
+                (0, 0, 0, 0, 0, inf). Refinement minimizes what lies beyond the bounds,
+                success is judged on it, and the returned errors are it.
         Returns:
             :class:`Solutions`.
         """
@@ -192,6 +221,7 @@ class IKSolver:
             raise TinodeError(f"latent std must be positive, got {latent_std}")
         t0 = time.perf_counter()
         targets = as_targets(targets, self.robot.n_ee)
+        bounds = as_bounds(bounds, self.robot.n_ee)
         k, dof = len(targets), self.robot.dof
         lower, upper, hold = self.locked_limits(locked or {})
         ref = None if near is None else np.clip(self.references(near, k), lower, upper)
@@ -208,15 +238,17 @@ class IKSolver:
             q = self.sample_raw(targets, np.full(k, n), latent_std, rng, integrator, hold)
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
-            pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
+            pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
             timings["total"] = time.perf_counter() - t0
             return Solutions(joints, pos, rot, ok, np.full(k, n), np.zeros((k, n), np.int32), timings)
 
         found = np.zeros(k, dtype=np.int64)            # exact solutions kept per target
-        joints = np.zeros((k, n, dof))
-        iters = np.zeros((k, n), dtype=np.int32)
+        # Per slot: joints, refinement iterations, errors [mm, deg] and success, as refinement
+        # measured them (its FK is the one an extra check would run again).
+        slots = (np.zeros((k, n, dof)), np.zeros((k, n), dtype=np.int32), np.zeros((k, n)), np.zeros((k, n)),
+                 np.zeros((k, n), dtype=bool))
         seeds = np.zeros(k, dtype=np.int64)
-        failures = []                                   # (target, score, q, iters) per round
+        failures = []                                   # (target, score, slot values) per round
         rate = (1.0 / seeds_per_solution if seeds_per_solution
                 else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
         rate = min(max(rate, MIN_RATE), 1.0)
@@ -252,47 +284,73 @@ class IKSolver:
                 counts = counts + 1
             ts = time.perf_counter()
             res = _refine.refine(self.robot.chain, q0, targets[idx], lower, upper,
-                                 tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters)
+                                 tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters, bounds=bounds)
             timings["refine"] += time.perf_counter() - ts
             seeds += counts
             ok = res.converged & self.robot.within_limits(res.q)
             rate = min(max(float(ok.mean()), MIN_RATE), 1.0)
+            values = (res.q, res.iters, 1000.0 * res.pos_err, np.degrees(res.rot_err), ok)
             # Exact seeds fill free slots in draw order, so the kept set is as
             # random, hence as diverse, as the latents; nearest first with a reference.
-            t_ok, q_ok, it_ok = idx[ok], res.q[ok], res.iters[ok]
+            t_ok, v_ok = idx[ok], [v[ok] for v in values]
             if ref is not None:
-                order = np.lexsort((np.linalg.norm(q_ok - ref[t_ok], axis=1), t_ok))
-                t_ok, q_ok, it_ok = t_ok[order], q_ok[order], it_ok[order]
+                order = np.lexsort((np.linalg.norm(v_ok[0] - ref[t_ok], axis=1), t_ok))
+                t_ok, v_ok = t_ok[order], [v[order] for v in v_ok]
             if min_distance > 0:
-                _keep_distinct(joints, iters, found, t_ok, q_ok, it_ok, n, min_distance)
+                _keep_distinct(slots, found, t_ok, v_ok, n, min_distance)
             else:
-                rank = _rank_within(t_ok)
-                keep = rank < deficit[t_ok]
-                slots = found[t_ok[keep]] + rank[keep]
-                joints[t_ok[keep], slots] = q_ok[keep]
-                iters[t_ok[keep], slots] = it_ok[keep]
-                found += np.bincount(t_ok[keep], minlength=k)
+                found += _fill(slots, found, t_ok, v_ok, deficit)
             score = np.maximum(res.pos_err / tol_pos, res.rot_err / tol_rot)
-            failures.append((idx[~ok], score[~ok], res.q[~ok], res.iters[~ok]))
+            failures.append((idx[~ok], score[~ok], [v[~ok] for v in values]))
 
         # Targets that used up their budget get their least wrong seeds in the free slots.
         if (found < n).any() and failures:
-            t_f, score, q_f, it_f = (np.concatenate(a) for a in zip(*failures))
+            t_f, score = np.concatenate([f[0] for f in failures]), np.concatenate([f[1] for f in failures])
+            v_f = [np.concatenate([f[2][i] for f in failures]) for i in range(len(slots))]
             order = np.lexsort((score, t_f))
-            t_f, q_f, it_f = t_f[order], q_f[order], it_f[order]
-            rank = _rank_within(t_f)
-            keep = rank < (n - found)[t_f]
-            joints[t_f[keep], found[t_f[keep]] + rank[keep]] = q_f[keep]
-            iters[t_f[keep], found[t_f[keep]] + rank[keep]] = it_f[keep]
+            _fill(slots, found, t_f[order], [v[order] for v in v_f], n - found)
 
-        pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg)
+        joints, iters, pos, rot, ok = slots
         if ref is not None:
             # Later rounds and fallbacks filled slots after nearer ones: sort each target's n.
             order = np.argsort(np.linalg.norm(joints - ref[:, None], axis=2), axis=1, kind="stable")
             joints, iters, pos, rot, ok = (np.take_along_axis(a, order[..., None] if a.ndim == 3 else order, 1)
-                                           for a in (joints, iters, pos, rot, ok))
+                                           for a in slots)
+            ts = time.perf_counter()
+            self._toward(ref, targets, (joints, iters, pos, rot, ok), lower, upper, bounds,
+                         dict(tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters))
+            timings["refine"] += time.perf_counter() - ts
         timings["total"] = time.perf_counter() - t0
         return Solutions(joints, pos, rot, ok, seeds, iters, timings)
+
+    def _toward(self, ref, targets, slots, lower, upper, bounds, tolerances) -> None:
+        """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
+
+        A refined seed lands near, not at, the point of its self-motion
+        manifold nearest the reference. Each round steps along the Jacobian's
+        null space towards the reference (first order: the pose stays),
+        refines the result back to exact, and keeps it where it is exact and
+        nearer (Panda, 1000 targets, references 0.3 rad per joint off a
+        solution: mean distance 0.686 -> 0.678 rad in two rounds, about 10 ms).
+        """
+        joints, iters, pos, rot, ok = slots
+        rows = np.flatnonzero(ok[:, 0])
+        if len(rows) == 0:
+            return
+        q, goal, dof = joints[rows, 0], ref[rows], self.robot.dof
+        free = (upper > lower).astype(np.float64)
+        for _ in range(NEAR_ROUNDS):
+            J = self.robot.jacobian(q).reshape(len(q), -1, dof) * free
+            step = (goal - q) * free
+            null = step - (np.linalg.pinv(J) @ (J @ step[..., None]))[..., 0]
+            res = _refine.refine(self.robot.chain, np.clip(q + null, lower, upper), targets[rows], lower, upper,
+                                 bounds=bounds, **tolerances)
+            better = (res.converged & self.robot.within_limits(res.q)
+                      & (np.linalg.norm(res.q - goal, axis=1) < np.linalg.norm(q - goal, axis=1)))
+            q = np.where(better[:, None], res.q, q)
+            at = rows[better]
+            joints[at, 0], iters[at, 0] = res.q[better], res.iters[better]
+            pos[at, 0], rot[at, 0] = 1000.0 * res.pos_err[better], np.degrees(res.rot_err[better])
 
     def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
         """(lower, upper, held): limits with each locked joint's range shrunk to its value, and
@@ -328,41 +386,58 @@ class IKSolver:
             raise TinodeError(f"near: reference {int(np.argwhere(~np.isfinite(ref))[0, 0])} has a non-finite value")
         return np.clip(ref, self.robot.lower, self.robot.upper)
 
-    def errors(self, joints: np.ndarray, targets: np.ndarray, tol_pos_mm: float, tol_rot_deg: float):
+    def errors(self, joints: np.ndarray, targets: np.ndarray, tol_pos_mm: float, tol_rot_deg: float,
+               bounds: np.ndarray | None = None):
         """Errors of joints against targets by FK, worst over end effectors.
 
         Args:
             joints: (..., dof) configurations.
             targets: (..., n_ee, 7) poses whose leading dimensions broadcast against joints'.
+            bounds: None, or (n_ee, 6) per-axis bounds (:func:`as_bounds`): the errors beyond them.
         Returns:
             pos_err_mm, rot_err_deg, success, each shaped like joints' leading dimensions.
         """
         lead = joints.shape[:-1]
         reached = self.robot.fk(joints.reshape(-1, self.robot.dof)).reshape(*lead, self.robot.n_ee, 7)
-        pos, rot = pose_errors(targets, reached)
+        pos, rot = pose_errors(targets, reached) if bounds is None else bounded_errors(targets, reached, bounds)
         pos, rot = pos.max(axis=-1), rot.max(axis=-1)
         ok = (pos <= tol_pos_mm) & (rot <= tol_rot_deg) & self.robot.within_limits(joints)
         return pos, rot, ok
 
 
-def _keep_distinct(joints, iters, found, t, q, it, n: int, min_distance: float) -> None:
+def _fill(slots, found, t, values, room) -> np.ndarray:
+    """Write candidates (grouped by target ``t``) into each target's free slots after ``found``, at most ``room[t]``.
+
+    ``slots`` and ``values`` are parallel sequences: (k, n, ...) arrays and their
+    candidates' (m, ...) values. Returns how many each of the k targets took.
+    """
+    rank = _rank_within(t)
+    keep = rank < room[t]
+    t, slot = t[keep], found[t[keep]] + rank[keep]
+    for array, value in zip(slots, values):
+        array[t, slot] = value[keep]
+    return np.bincount(t, minlength=len(found))
+
+
+def _keep_distinct(slots, found, t, values, n: int, min_distance: float) -> None:
     """Fill free slots with candidates in the given order, skipping any closer than ``min_distance`` to a kept one.
 
-    Candidates (t target, q joints, it iterations) come grouped by target; each
-    pass takes every target's next candidate at once, so the loop runs as many
+    As :func:`_fill`, with joints first in ``slots`` and ``values``; each pass
+    takes every target's next candidate at once, so the loop runs as many
     times as the most candidates any one target has.
     """
+    joints = slots[0]
     rank = _rank_within(t)
     for r in range(int(rank.max()) + 1 if len(rank) else 0):
         at = np.flatnonzero(rank == r)
-        ta, qa = t[at], q[at]
+        ta, qa = t[at], values[0][at]
         free = found[ta] < n
         dist = np.linalg.norm(joints[ta] - qa[:, None], axis=2)              # (m, n)
         dist[np.arange(n)[None] >= found[ta][:, None]] = np.inf              # empty slots do not count
         take = free & (dist.min(axis=1) >= min_distance)
         ta, slot = ta[take], found[ta[take]]
-        joints[ta, slot] = qa[take]
-        iters[ta, slot] = it[at][take]
+        for array, value in zip(slots, values):
+            array[ta, slot] = value[at][take]
         found[ta] += 1
 
 

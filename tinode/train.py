@@ -73,6 +73,11 @@ class TrainSettings:
         tinode.factors), '0' (one factor over all joints) or a joint count per wrist.
     arms: with several end effectors, a factor per end effector below the shared joints.
     fold: fold joints wider than a turn to one turn for the flow (tinode.folding).
+    wrist_condition: what a wrist factor sees of its target: 'rotation' or 'pose'.
+    frame_noise: std of the noise on the joints that place framed factors in
+        training, in normalized joint units (tinode.chainflow.FlowInputs).
+    wrist_point: the factors above the wrists also see each target's wrist
+        point (tinode.factors.wrist_offsets).
     """
 
     objective: str = "fm"
@@ -105,6 +110,9 @@ class TrainSettings:
     wrist: str = "auto"
     arms: bool = True
     fold: bool = True
+    wrist_condition: str = "rotation"
+    frame_noise: float = 0.0
+    wrist_point: bool = False
 
     def __post_init__(self):
         if self.objective in DEFAULT_BATCH and self.batch == 0:
@@ -117,7 +125,9 @@ class TrainSettings:
         from .network import ACTIVATIONS
         from .odeint import METHODS
 
-        choices = {"objective": OBJECTIVES, "activation": tuple(ACTIVATIONS), "time_sampling": TIME_SAMPLINGS,
+        from .factors import WRIST_CONDITIONS
+
+        choices = {"objective": OBJECTIVES, "wrist_condition": WRIST_CONDITIONS, "activation": tuple(ACTIVATIONS), "time_sampling": TIME_SAMPLINGS,
                    "ml_method": tuple(METHODS), "trace": TRACES, "probe": PROBES,
                    "val_method": tuple(METHODS)}
         for name, allowed in choices.items():
@@ -130,7 +140,7 @@ class TrainSettings:
         for name in ("lr",):
             if not self.lr > 0:
                 raise TinodeError(f"{option_name(name)}: must be positive, got {self.lr}")
-        for name in ("warmup", "weight_decay", "clip", "seed"):
+        for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise"):
             if getattr(self, name) < 0:
                 raise TinodeError(f"{option_name(name)}: must not be negative, got {getattr(self, name)}")
         if not 0 <= self.ema < 1:
@@ -383,7 +393,7 @@ class Trainer:
             torch.set_float32_matmul_precision("high")
 
         self.space = FlowSpace.of(robot, settings.fold)
-        factors = split(robot, settings.wrist_size, settings.arms)
+        factors = split(robot, settings.wrist_size, settings.arms, settings.wrist_condition, settings.wrist_point)
         torch.manual_seed(settings.seed)
         self.net = ChainFlow(factors, configs_for(robot, factors, settings.width, settings.depth,
                                                   settings.activation)).to(device)
@@ -404,9 +414,9 @@ class Trainer:
         if self.ema is not None:
             world.broadcast(self.ema)
 
-        inputs = FlowInputs(robot, self.space, factors)
+        inputs = FlowInputs(robot, self.space, factors, settings.frame_noise)
         if self.data is not None:
-            self.source = StoredSamples(robot, inputs, self.data, world)
+            self.source = StoredSamples(robot, inputs, self.data, world, settings.seed)
         else:
             self.source = FreshSamples(robot, inputs, settings.seed, settings.chunk, world,
                                        None if cache is None else Path(cache))
