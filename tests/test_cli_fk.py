@@ -62,6 +62,8 @@ def test_outside_limits_warns_and_computes(tmp_path):
     (",".join(PANDA_JOINTS) + "\n", ["no data rows"]),
     (",".join(PANDA_JOINTS[:6]) + "\n0,0,0,-1,0,1\n", ["missing column 'panda_joint7'"]),
     (",".join(PANDA_JOINTS + ["elbow"]) + "\n0,0,0,-1,0,1,0,0\n", ["unknown column 'elbow'"]),
+    (",".join(PANDA_JOINTS[:6] + ["panda_jointX"]) + "\n0,0,0,-1,0,1,0\n",
+     ["missing column 'panda_joint7'", "unknown column 'panda_jointX' instead"]),
     (",".join(PANDA_JOINTS) + "\n0,0,0,-1,0,1,0\n0,0,abc,-1,0,1,0\n", ["q.csv:3", "panda_joint3", "'abc'"]),
     (",".join(PANDA_JOINTS) + "\n0,0,nan,-1,0,1,0\n", ["q.csv:2", "not finite"]),
     (",".join(PANDA_JOINTS) + "\n0,0,0,-1,0,1\n", ["q.csv:2", "6 fields"]),

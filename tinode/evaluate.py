@@ -8,27 +8,24 @@ reported beside it, labelled.
 
 from __future__ import annotations
 
-import math
 import platform
 import time
 from datetime import datetime, timezone
 
 import numpy as np
 
-from .kernels import refine as _refine
 from .kernels.runtime import arch
 from .metrics import diversity, error_summary
 from .pose import pose_errors
 from .solver import IKSolver
 
 
-def _refined(robot, seeds, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
+def _refined(solver, seeds, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
     """Refine every seed toward its target; exact rates overall and within 10 iterations."""
     t0 = time.perf_counter()
-    res = _refine.refine(robot.chain, seeds, targets, robot.lower, robot.upper, tol_pos=tol_pos_mm / 1000,
-                         tol_rot=math.radians(tol_rot_deg), max_iters=max_iters)
+    res = solver.refine(seeds, targets, tol_pos_mm, tol_rot_deg, max_iters)
     elapsed = time.perf_counter() - t0
-    ok = res.converged & robot.within_limits(res.q)
+    ok = res.ok
     return {"exact_rate": float(ok.mean()), "exact_within_10_iters": float((ok & (res.iters <= 10)).mean()),
             "mean_iterations": float(res.iters.mean()),
             "median_iterations_exact": float(np.median(res.iters[ok])) if ok.any() else float("nan"),
@@ -71,9 +68,9 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
 
     seed_targets = np.repeat(poses, samples, axis=0)
     say("refining the flow's seeds")
-    cnf = _refined(robot, raw, seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
+    cnf = _refined(solver, raw, seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
     say("refining uniform random seeds (reference)")
-    uniform = _refined(robot, robot.sample(len(raw), rng), seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
+    uniform = _refined(solver, robot.sample(len(raw), rng), seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
 
     say("diversity")
     refined_q = cnf.pop("_q").reshape(targets, samples, -1)

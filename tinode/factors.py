@@ -2,8 +2,8 @@
 
 One flow over all joints must learn how the wrist angles that give a rotation
 depend on the rotation of everything upstream, a product of many rotations;
-at this project's compute it learns none of it (DESIGN.md, "Why rotation does
-not learn"). Factorized along the chain,
+at this project's compute it learns none of it (docs/training.md, "The
+diagnosis"). Factorized along the chain,
 
     p(q | target) = p(q_upstream | target) * prod_e p(q_wrist_e | R_frame_e(q_upstream)^T R_target_e),
 

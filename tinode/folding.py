@@ -3,8 +3,8 @@
 A revolute joint whose range exceeds 2 pi reaches every pose it can reach at
 least twice: q and q ± 2 pi give the same FK. The flow learns such a joint in a
 window of exactly one turn centred in its range, so each solution appears once
-(a 7-joint arm with four ±2 pi joints went from 520 mm / 110 deg to
-123 mm / 6.8 deg raw, DESIGN.md). The window lies inside the limits, so a
+(a 7-joint arm with four ±2 pi joints, factorized, 10 minutes of training: 109 deg
+raw unfolded, 10 deg folded; docs/training.md, "The diagnosis"). The window lies inside the limits, so a
 folded value is always a valid configuration; which turn a solution finally
 takes (q or q ± 2 pi) is chosen afterwards: refinement stays near its seed,
 and :func:`unwrap` makes a trajectory continuous.

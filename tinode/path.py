@@ -19,7 +19,6 @@ jumping back by a full turn.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -27,7 +26,6 @@ import numpy as np
 
 from .errors import TinodeError
 from .folding import unwrap
-from .kernels import refine as _refine
 from .pathspec import PathSpec
 from .solver import as_bounds
 
@@ -203,15 +201,16 @@ def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_
         raw = np.concatenate([np.broadcast_to(start, (k, 1, dof)), raw], axis=1)
     raw = unwrap(raw, robot.lower, robot.upper, solver.model.space.folded)
     raw = (raw if start is None else raw[:, 1:]).reshape(-1, dof)
-    q = raw
     if refine:
         ts = time.perf_counter()
-        q = _refine.refine(robot.chain, raw, np.tile(spec.targets, (k, 1, 1)), lower, upper,
-                           tol_pos=tol_pos_mm / 1000, tol_rot=math.radians(tol_rot_deg), max_iters=max_iters,
-                           bounds=bounds).q
+        res = solver.refine(raw, np.tile(spec.targets, (k, 1, 1)), tol_pos_mm, tol_rot_deg, max_iters,
+                            (lower, upper), bounds)
         timings["refine"] += time.perf_counter() - ts
-    traj = q.reshape(k, n_way, dof)
-    pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg, bounds)
+        traj = res.q.reshape(k, n_way, dof)
+        pos, rot, ok = (a.reshape(k, n_way) for a in (res.pos_err_mm, res.rot_err_deg, res.ok))
+    else:
+        traj = raw.reshape(k, n_way, dof)
+        pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg, bounds)
     exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
     if start is not None:
         smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step

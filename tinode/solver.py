@@ -32,8 +32,10 @@ from .chainflow import ChainSampler
 RAW_INTEGRATOR = ("rk4", 8)
 DIVERSE_INTEGRATOR = ("midpoint", 2)
 SINGLE_INTEGRATOR = ("euler", 2)
-# Per-seed exact rate assumed before a model's own is known (DESIGN.md: ~80 %
-# for CNF seeds), and the floor that keeps round sizes finite on hard targets.
+# Per-seed exact rate assumed before a model's own is known (`tinode eval --save`
+# stores it; the shipped models measure 92 % and 99 %): two thirds, so an unmeasured
+# model's first round errs towards more seeds. And the floor that keeps round sizes
+# finite on hard targets.
 DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
@@ -72,6 +74,25 @@ class Solutions:
     def targets_solved(self) -> float:
         """Share of targets with every one of their n solutions exact."""
         return float(self.success.all(axis=1).mean()) if self.success.size else 0.0
+
+
+@dataclass
+class Refined:
+    """What :meth:`IKSolver.refine` returns, one row per seed.
+
+    Attributes:
+        q: (N, dof) refined joints [rad, m], within the limits.
+        pos_err_mm: (N,) position error, worst over end effectors [mm] (beyond the bounds, with some).
+        rot_err_deg: (N,) rotation error, full geodesic angle, worst over end effectors [deg] (ditto).
+        iters: (N,) refinement iterations.
+        ok: (N,) the success rule: both errors within the tolerances, every joint within its limits.
+    """
+
+    q: np.ndarray
+    pos_err_mm: np.ndarray
+    rot_err_deg: np.ndarray
+    iters: np.ndarray
+    ok: np.ndarray
 
 
 def as_targets(targets, n_ee: int) -> np.ndarray:
@@ -226,7 +247,6 @@ class IKSolver:
         lower, upper, hold = self.locked_limits(locked or {})
         ref = None if near is None else np.clip(self.references(near, k), lower, upper)
         rng = np.random.default_rng(seed)
-        tol_pos, tol_rot = tol_pos_mm / 1000.0, math.radians(tol_rot_deg)
         timings = {"sample": 0.0, "refine": 0.0}
         # A locked joint moves seeds off the flow's distribution, where Euler-2 seeds converge
         # less often (Panda, joint 1 locked at 0.3, 500 targets, solve(n=1, seed=0): 98.4 %
@@ -283,13 +303,12 @@ class IKSolver:
                 q0, idx = q0[order], idx[order]
                 counts = counts + 1
             ts = time.perf_counter()
-            res = _refine.refine(self.robot.chain, q0, targets[idx], lower, upper,
-                                 tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters, bounds=bounds)
+            res = self.refine(q0, targets[idx], tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds)
             timings["refine"] += time.perf_counter() - ts
             seeds += counts
-            ok = res.converged & self.robot.within_limits(res.q)
+            ok = res.ok
             rate = min(max(float(ok.mean()), MIN_RATE), 1.0)
-            values = (res.q, res.iters, 1000.0 * res.pos_err, np.degrees(res.rot_err), ok)
+            values = (res.q, res.iters, res.pos_err_mm, res.rot_err_deg, ok)
             # Exact seeds fill free slots in draw order, so the kept set is as
             # random, hence as diverse, as the latents; nearest first with a reference.
             t_ok, v_ok = idx[ok], [v[ok] for v in values]
@@ -300,7 +319,7 @@ class IKSolver:
                 _keep_distinct(slots, found, t_ok, v_ok, n, min_distance)
             else:
                 found += _fill(slots, found, t_ok, v_ok, deficit)
-            score = np.maximum(res.pos_err / tol_pos, res.rot_err / tol_rot)
+            score = np.maximum(res.pos_err_mm / tol_pos_mm, res.rot_err_deg / tol_rot_deg)
             failures.append((idx[~ok], score[~ok], [v[~ok] for v in values]))
 
         # Targets that used up their budget get their least wrong seeds in the free slots.
@@ -317,13 +336,29 @@ class IKSolver:
             joints, iters, pos, rot, ok = (np.take_along_axis(a, order[..., None] if a.ndim == 3 else order, 1)
                                            for a in slots)
             ts = time.perf_counter()
-            self._toward(ref, targets, (joints, iters, pos, rot, ok), lower, upper, bounds,
-                         dict(tol_pos=tol_pos, tol_rot=tol_rot, max_iters=max_iters))
+            self._toward(ref, targets, (joints, iters, pos, rot, ok), (lower, upper), bounds,
+                         (tol_pos_mm, tol_rot_deg, max_iters))
             timings["refine"] += time.perf_counter() - ts
         timings["total"] = time.perf_counter() - t0
         return Solutions(joints, pos, rot, ok, seeds, iters, timings)
 
-    def _toward(self, ref, targets, slots, lower, upper, bounds, tolerances) -> None:
+    def refine(self, q0: np.ndarray, targets: np.ndarray, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
+               max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None) -> Refined:
+        """Seeds refined towards their targets, judged by the one success rule (:class:`Refined`).
+
+        Args:
+            q0: (N, dof) seeds [rad, m]; targets: (N, n_ee, 7) poses.
+            tol_pos_mm, tol_rot_deg: the tolerances; max_iters: iterations per seed.
+            limits: (lower, upper) (dof,) arrays, e.g. from :meth:`locked_limits` (default: the robot's).
+            bounds: None or (n_ee, 6) per-axis bounds (:func:`as_bounds`).
+        """
+        lower, upper = limits if limits is not None else (self.robot.lower, self.robot.upper)
+        res = _refine.refine(self.robot.chain, q0, targets, lower, upper, tol_pos=tol_pos_mm / 1000.0,
+                             tol_rot=math.radians(tol_rot_deg), max_iters=max_iters, bounds=bounds)
+        return Refined(res.q, 1000.0 * res.pos_err, np.degrees(res.rot_err), res.iters,
+                       res.converged & self.robot.within_limits(res.q))
+
+    def _toward(self, ref, targets, slots, limits, bounds, tolerances) -> None:
         """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
 
         A refined seed lands near, not at, the point of its self-motion
@@ -338,19 +373,18 @@ class IKSolver:
         if len(rows) == 0:
             return
         q, goal, dof = joints[rows, 0], ref[rows], self.robot.dof
+        lower, upper = limits
         free = (upper > lower).astype(np.float64)
         for _ in range(NEAR_ROUNDS):
             J = self.robot.jacobian(q).reshape(len(q), -1, dof) * free
             step = (goal - q) * free
             null = step - (np.linalg.pinv(J) @ (J @ step[..., None]))[..., 0]
-            res = _refine.refine(self.robot.chain, np.clip(q + null, lower, upper), targets[rows], lower, upper,
-                                 bounds=bounds, **tolerances)
-            better = (res.converged & self.robot.within_limits(res.q)
-                      & (np.linalg.norm(res.q - goal, axis=1) < np.linalg.norm(q - goal, axis=1)))
+            res = self.refine(np.clip(q + null, lower, upper), targets[rows], *tolerances, limits, bounds)
+            better = res.ok & (np.linalg.norm(res.q - goal, axis=1) < np.linalg.norm(q - goal, axis=1))
             q = np.where(better[:, None], res.q, q)
             at = rows[better]
             joints[at, 0], iters[at, 0] = res.q[better], res.iters[better]
-            pos[at, 0], rot[at, 0] = 1000.0 * res.pos_err[better], np.degrees(res.rot_err[better])
+            pos[at, 0], rot[at, 0] = res.pos_err_mm[better], res.rot_err_deg[better]
 
     def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
         """(lower, upper, held): limits with each locked joint's range shrunk to its value, and

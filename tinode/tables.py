@@ -85,9 +85,11 @@ def read_table(path: str | Path) -> Table:
 
 def _check_columns(table: Table, wanted: list[str], what: str) -> None:
     missing = [n for n in wanted if n not in table.header]
-    if missing:
-        raise TinodeError(f"{table.path}:1: missing column {missing[0]!r} ({what}: {', '.join(wanted)})")
     extra = [h for h in table.header if h not in wanted and h not in BOOKKEEPING]
+    if missing:
+        # An unknown column beside a missing one is most likely the same name misspelt.
+        typo = f"; the file has unknown column {extra[0]!r} instead" if extra else ""
+        raise TinodeError(f"{table.path}:1: missing column {missing[0]!r}{typo} ({what}: {', '.join(wanted)})")
     if extra:
         raise TinodeError(f"{table.path}:1: unknown column {extra[0]!r} ({what}: {', '.join(wanted)})")
 
