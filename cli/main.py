@@ -1,7 +1,8 @@
 """The ``tinode`` command group.
 
 Each command lives in its own module and is registered here. Errors a user
-can fix (``TinodeError``, bad options) print one line and exit non-zero;
+can fix (``TinodeError``, bad options) print one line and exit non-zero, a
+``SettingError`` under the name of the option that set it;
 Ctrl-C exits 130 after the command has saved what it must.
 """
 
@@ -11,13 +12,17 @@ import sys
 
 import click
 
-from ..errors import TinodeError
+from ..errors import SettingError, TinodeError
+from .options import option_for
 
 
 class _Group(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except SettingError as exc:  # the library names its setting; the user gave an option
+            click.echo(f"error: {option_for(exc.setting)}: {exc.message}", err=True)
+            ctx.exit(1)
         except TinodeError as exc:
             click.echo(f"error: {exc}", err=True)
             ctx.exit(1)

@@ -2,6 +2,14 @@
 
 import click
 
+# Settings whose option is not simply "--" + the name with dashes.
+_OPTIONS = {"time_s": "--time"}
+
+
+def option_for(setting: str) -> str:
+    """The option that sets a library setting ('width' -> '--width', 'time_s' -> '--time')."""
+    return _OPTIONS.get(setting, "--" + setting.replace("_", "-"))
+
 ee_option = click.option("--ee", multiple=True, metavar="LINK",
                          help="End-effector link (repeat for several). Default: the robot's own, "
                               "or the URDF's single leaf link.")

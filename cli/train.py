@@ -97,7 +97,7 @@ def command(robot, ee, base, output, time_text, data, cache, resume, device, thr
 
     given = {k: v for k, v in options.items() if v is not None}
     if time_text is not None:
-        given["time_s"] = parse_duration(time_text, "--time")
+        given["time_s"] = parse_duration(time_text)
     out = Path(output)
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         raise TinodeError(f"-o {output}: directory {out.parent} does not exist")
@@ -107,6 +107,8 @@ def command(robot, ee, base, output, time_text, data, cache, resume, device, thr
         if threads < 1:
             raise TinodeError(f"--threads: must be at least 1, got {threads}")
         torch.set_num_threads(threads)
+    if resume is None and given.get("steps") is None and "time_s" not in given:
+        raise TinodeError("no training budget: give --steps N and/or --time DURATION (e.g. 20m)")
     stored = read_model_file(resume) if resume is not None else None
     settings = settings_for_run(given, stored)
     bot = load_robot(robot, ee=ee or None, base=base)

@@ -29,7 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import TinodeError
+from ..errors import SettingError, TinodeError
 from ..fileio import atomic_path
 from ..kernels import fk as _fk
 
@@ -184,10 +184,11 @@ def write_dataset(directory: str | Path, sample: Sampler, chain: _fk.Chain, meta
     Returns:
         the paths written, in index order.
     """
-    if samples < 1 or shard_size < 1:
-        raise TinodeError(f"--samples and --shard-size must be at least 1 (got {samples}, {shard_size})")
+    for setting, value in (("samples", samples), ("shard_size", shard_size)):
+        if value < 1:
+            raise SettingError(setting, f"must be at least 1, got {value}")
     if dtype not in DTYPES:
-        raise TinodeError(f"--dtype must be one of {', '.join(DTYPES)}, got {dtype!r}")
+        raise SettingError("dtype", f"must be one of {', '.join(DTYPES)}, got {dtype!r}")
     directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)

@@ -96,3 +96,12 @@ def test_robots_lists_builtins():
     assert set(rows) == {"panda", "tocabi", "planar3"}
     assert "19 joints" in rows["tocabi"] and "L_Wrist2_Link, R_Wrist2_Link" in rows["tocabi"]
     assert "panda_hand" in rows["panda"]
+
+
+def test_a_urdf_with_several_leaves_asks_for_ee(tmp_path):
+    from conftest import upstream
+
+    src = tmp_path / "q.csv"
+    src.write_text(",".join(PANDA_JOINTS) + "\n0,0,0,-1,0,1,0\n")
+    code, _, stderr = run_cli("fk", upstream("panda_arm.urdf"), src)
+    assert_one_line_error(code, stderr, "--ee: ", "leaf links", "panda_hand")

@@ -106,10 +106,13 @@ def test_default_ee_is_the_single_leaf():
 
 
 def test_several_leaves_is_an_error_listing_them():
-    with pytest.raises(tinode.TinodeError) as info:
+    from tinode.errors import SettingError
+
+    with pytest.raises(SettingError) as info:
         tinode.load_robot(upstream("panda_arm.urdf"))
     message = str(info.value)
-    assert "panda_hand" in message and "--ee" in message and "\n" not in message
+    # In library words the argument to give, ee; the CLI says --ee (tests/test_cli_fk.py).
+    assert info.value.setting == "ee" and "panda_hand" in message and "\n" not in message
 
 
 @pytest.mark.parametrize("kwargs,needle", [

@@ -22,6 +22,7 @@ from tinode.modelfile import export_model, read_model_file
 from tinode.pose import pose_errors
 from tinode.batches import shard_meta
 from tinode.distributed import World
+from tinode.errors import SettingError
 from tinode.train import Trainer, TrainSettings, parse_duration, parse_interval, resumed_settings
 
 torch.set_num_threads(1)
@@ -153,7 +154,7 @@ def test_resume_with_a_larger_budget_extends_the_run(planar, tmp_path):
     assert trainer.step == 30 and trainer.samples == 30 * 128
     assert [h["step"] for h in trainer.history] == [10, 20, 30]
     assert trainer.history[-1]["lr"] == pytest.approx(1e-3 * 0.02)
-    with pytest.raises(TinodeError, match="--width: 64 differs from the resumed run's 32"):
+    with pytest.raises(SettingError, match="width: 64 differs from the resumed run's 32"):
         resumed_settings(saved["training"]["settings"], {"width": 64})
 
 
@@ -257,6 +258,20 @@ def test_bad_train_input_gives_one_line_errors(bad_inputs, tmp_path, extra, mess
     assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1, result.stderr
     assert message in result.stderr
     assert not (tmp_path / "out.tinode").exists()
+
+
+def test_library_errors_name_the_setting_and_the_cli_the_option():
+    """A Python caller reads the field's name; `tinode train` maps it to its option (tests above)."""
+    for kwargs, setting, text in ((dict(width=0, steps=1), "width", "width: must be at least 1, got 0"),
+                                  (dict(time_s=-1.0), "time_s", "time_s: must be positive, got -1.0 s"),
+                                  (dict(steps=1, val_every="5x"), "val_every", "val_every: cannot read duration")):
+        with pytest.raises(SettingError) as info:
+            TrainSettings(**kwargs).validate()
+        assert info.value.setting == setting and str(info.value).startswith(text) and "--" not in str(info.value)
+    with pytest.raises(SettingError, match="^device: unknown device 'tpu'"):
+        World("tpu")
+    with pytest.raises(TinodeError, match="no training budget: set steps and/or time_s"):
+        TrainSettings().validate()
 
 
 def test_no_budget_is_an_error(tmp_path):

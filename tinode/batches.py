@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .distributed import World
-from .errors import TinodeError
+from .errors import SettingError
 
 # Keeps the frame noise's random stream apart from the shards' (seeded by (seed, index)).
 _NOISE_STREAM = 7
@@ -52,7 +52,7 @@ class FreshSamples:
             try:
                 cache.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise TinodeError(f"--cache {cache}: cannot create the directory: {exc}") from None
+                raise SettingError("cache", f"{cache}: cannot create the directory: {exc}") from None
         self.meta = shard_meta(robot)
         self._chunks: dict[int, tuple] = {}
 

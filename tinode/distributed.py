@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 
-from .errors import TinodeError
+from .errors import SettingError
 
 
 def resolve_device(name: str, local_rank: int = 0):
@@ -27,9 +27,9 @@ def resolve_device(name: str, local_rank: int = 0):
         return torch.device("cpu")
     if name == "cuda":
         if not torch.cuda.is_available():
-            raise TinodeError("--device cuda: torch sees no CUDA GPU (use --device cpu or auto)")
+            raise SettingError("device", "cuda: torch sees no CUDA GPU (use cpu or auto)")
         return torch.device("cuda", local_rank % torch.cuda.device_count())
-    raise TinodeError(f"--device: unknown device {name!r}; choose auto, cpu or cuda")
+    raise SettingError("device", f"unknown device {name!r}; choose auto, cpu or cuda")
 
 
 class World:

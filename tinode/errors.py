@@ -7,3 +7,15 @@ class TinodeError(Exception):
     The CLI prints ``error: <message>`` and exits non-zero; library callers
     can catch it to tell bad input from bugs.
     """
+
+
+class SettingError(TinodeError):
+    """A bad value of one named setting, in the library's words: ``setting`` is the
+    field or argument name (``width``, ``time_s``), ``message`` what is wrong with it.
+
+    ``str()`` reads "setting: message"; the CLI names its own option instead.
+    """
+
+    def __init__(self, setting: str, message: str):
+        super().__init__(f"{setting}: {message}")
+        self.setting, self.message = setting, message

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import TinodeError
+from .errors import SettingError
 from .fileio import atomic_path
 
 
@@ -12,7 +12,7 @@ def _pyplot():
     try:
         import matplotlib
     except ModuleNotFoundError:
-        raise TinodeError("--plot needs matplotlib: pip install 'tinode[plot]'") from None
+        raise SettingError("plot", "needs matplotlib: pip install 'tinode[plot]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt

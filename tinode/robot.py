@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import robots as _robots
-from .errors import TinodeError
+from .errors import SettingError, TinodeError
 from .kernels import fk as _fk
 
 _MOVABLE = ("revolute", "continuous", "prismatic")
@@ -244,8 +244,8 @@ def robot_from_urdf(text: str, ee=None, base: str | None = None, name: str = "ro
         leaves = [link for link in links if link not in parents and path_up(link) is not None
                   and link != base]
         if len(leaves) != 1:
-            raise TinodeError(f"{where}: {len(leaves)} leaf links below {base!r}, choose the end "
-                              f"effector(s) with --ee: {_names(leaves)}")
+            raise SettingError("ee", f"{where}: {len(leaves)} leaf links below {base!r}; choose the end "
+                                     f"effector(s): {_names(leaves)}")
         ee_links = (leaves[0],)
     else:
         ee_links = (ee,) if isinstance(ee, str) else tuple(ee)

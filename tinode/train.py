@@ -37,7 +37,7 @@ import numpy as np
 
 from .batches import FreshSamples, StoredSamples
 from .distributed import World
-from .errors import TinodeError
+from .errors import SettingError, TinodeError
 from .metrics import error_summary
 from .pose import pose_errors
 from .progress import Progress, format_duration
@@ -132,33 +132,32 @@ class TrainSettings:
                    "val_method": tuple(METHODS)}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
-                raise TinodeError(f"{option_name(name)}: unknown value {getattr(self, name)!r}; choose one of "
-                                  f"{', '.join(allowed)}")
+                raise SettingError(name, f"unknown value {getattr(self, name)!r}; choose one of {', '.join(allowed)}")
         for name in ("width", "depth", "batch", "ml_steps", "chunk", "val_targets", "val_steps"):
             if int(getattr(self, name)) < 1:
-                raise TinodeError(f"{option_name(name)}: must be at least 1, got {getattr(self, name)}")
+                raise SettingError(name, f"must be at least 1, got {getattr(self, name)}")
         for name in ("lr",):
             if not self.lr > 0:
-                raise TinodeError(f"{option_name(name)}: must be positive, got {self.lr}")
+                raise SettingError(name, f"must be positive, got {self.lr}")
         for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise"):
             if getattr(self, name) < 0:
-                raise TinodeError(f"{option_name(name)}: must not be negative, got {getattr(self, name)}")
+                raise SettingError(name, f"must not be negative, got {getattr(self, name)}")
         if not 0 <= self.ema < 1:
-            raise TinodeError(f"--ema: decay must be in [0, 1) (0 turns the average off), got {self.ema}")
+            raise SettingError("ema", f"decay must be in [0, 1) (0 turns the average off), got {self.ema}")
         if not 0 <= self.lr_floor <= 1:
-            raise TinodeError(f"--lr-floor: must be in [0, 1] (a fraction of --lr), got {self.lr_floor}")
+            raise SettingError("lr_floor", f"must be in [0, 1] (a fraction of lr), got {self.lr_floor}")
         if self.steps is None and self.time_s is None:
-            raise TinodeError("no training budget: give --steps N and/or --time DURATION (e.g. 20m)")
+            raise TinodeError("no training budget: set steps and/or time_s")
         if self.steps is not None and self.steps < 1:
-            raise TinodeError(f"--steps: must be at least 1, got {self.steps}")
+            raise SettingError("steps", f"must be at least 1, got {self.steps}")
         if self.time_s is not None and not self.time_s > 0:
-            raise TinodeError(f"--time: must be positive, got {self.time_s} s")
+            raise SettingError("time_s", f"must be positive, got {self.time_s} s")
         if not self.val_stds or min(self.val_stds) <= 0:
-            raise TinodeError(f"validation latent stds must be positive, got {list(self.val_stds)}")
+            raise SettingError("val_stds", f"validation latent stds must be positive, got {list(self.val_stds)}")
         if not (self.wrist == "auto" or str(self.wrist).isdigit()):
-            raise TinodeError(f"--wrist: 'auto', 0 (one factor) or a joint count, got {self.wrist!r}")
-        parse_interval(self.val_every, "--val-every")
-        parse_interval(self.checkpoint_every, "--checkpoint-every")
+            raise SettingError("wrist", f"'auto', 0 (one factor) or a joint count, got {self.wrist!r}")
+        parse_interval(self.val_every, "val_every")
+        parse_interval(self.checkpoint_every, "checkpoint_every")
         return self
 
     @property
@@ -177,16 +176,11 @@ class TrainSettings:
         return cls(**{k: v for k, v in d.items() if k in known})
 
 
-def option_name(setting: str) -> str:
-    """The CLI option that sets a TrainSettings field ('time_s' -> '--time')."""
-    return "--time" if setting == "time_s" else "--" + setting.replace("_", "-")
-
-
 _DURATION = re.compile(r"(\d+(?:\.\d*)?|\.\d+)\s*(h|m|s)", re.IGNORECASE)
 
 
-def parse_duration(text: str, option: str = "--time") -> float:
-    """Seconds in '1h30m', '20m', '90s', '1.5h' or a plain number of seconds."""
+def parse_duration(text: str, setting: str = "time_s") -> float:
+    """Seconds in '1h30m', '20m', '90s', '1.5h' or a plain number of seconds (SettingError naming ``setting``)."""
     text = str(text).strip()
     try:
         return float(text)
@@ -199,16 +193,16 @@ def parse_duration(text: str, option: str = "--time") -> float:
         total += float(m.group(1)) * {"h": 3600, "m": 60, "s": 1}[m.group(2).lower()]
         pos = m.end()
     if pos != len(text) or not text:
-        raise TinodeError(f"{option}: cannot read duration {text!r}; write e.g. 90s, 20m or 1h30m")
+        raise SettingError(setting, f"cannot read duration {text!r}; write e.g. 90s, 20m or 1h30m")
     return total
 
 
-def parse_interval(text: str, option: str) -> tuple[str, float]:
+def parse_interval(text: str, setting: str) -> tuple[str, float]:
     """('steps', n) for a plain integer, ('seconds', s) for a duration; n or s = 0 means never."""
     text = str(text).strip()
     if re.fullmatch(r"\d+", text):
         return "steps", float(int(text))
-    return "seconds", parse_duration(text, option)
+    return "seconds", parse_duration(text, setting)
 
 
 def resumed_settings(stored: dict, given: dict) -> TrainSettings:
@@ -224,9 +218,8 @@ def resumed_settings(stored: dict, given: dict) -> TrainSettings:
         if key in RESUMABLE:
             changes[key] = value
         elif value != getattr(settings, key):
-            raise TinodeError(f"{option_name(key)}: {value!r} differs from the resumed run's "
-                              f"{getattr(settings, key)!r}; a resumed run keeps its settings "
-                              "(start a new run to change them)")
+            raise SettingError(key, f"{value!r} differs from the resumed run's {getattr(settings, key)!r}; a "
+                                    "resumed run keeps its settings (start a new run to change them)")
     return dataclasses.replace(settings, **changes)
 
 
@@ -236,7 +229,7 @@ def settings_for_run(given: dict, resume: dict | None = None) -> TrainSettings:
         return TrainSettings(**given).validate()
     stored = resume.get("training", {}).get("settings") if isinstance(resume.get("training"), dict) else None
     if not isinstance(stored, dict):
-        raise TinodeError("--resume: the model file holds no training settings")
+        raise SettingError("resume", "the model file holds no training settings")
     return resumed_settings(stored, given).validate()
 
 
@@ -310,8 +303,8 @@ class _Mean:
 class _Every:
     """An interval in steps (due at multiples of it, so resumed runs keep the grid) or seconds; 0: never."""
 
-    def __init__(self, spec: str, option: str, step: int):
-        self.kind, self.value = parse_interval(spec, option)
+    def __init__(self, spec: str, setting: str, step: int):
+        self.kind, self.value = parse_interval(spec, setting)
         self.last_step, self.last_time = step, time.monotonic()
 
     def due(self, step: int) -> bool:
@@ -428,19 +421,18 @@ class Trainer:
 
     def _restore(self, data: dict) -> None:
         """Load weights, optimizer, EMA, counters and history from a model dict."""
-        where = "--resume"
         stored = data["robot"]
         if stored.get("fingerprint") != self.robot.fingerprint:
-            raise TinodeError(f"{where}: the model was trained for robot {stored.get('name')!r} with end "
-                              f"effector(s) {', '.join(stored.get('ee_links', []))}, not this "
-                              f"{self.robot.name!r} with {', '.join(self.robot.ee_links)}")
+            raise SettingError("resume", f"the model was trained for robot {stored.get('name')!r} with end "
+                                         f"effector(s) {', '.join(stored.get('ee_links', []))}, not this "
+                                         f"{self.robot.name!r} with {', '.join(self.robot.ee_links)}")
         if data.get("flow") != self.flow_description():
-            raise TinodeError(f"{where}: the model's flow {data.get('flow', data.get('network'))} differs from "
-                              f"{self.flow_description()}")
+            raise SettingError("resume", f"the model's flow {data.get('flow', data.get('network'))} differs from "
+                                         f"{self.flow_description()}")
         resume = data.get("resume")
         if not isinstance(resume, dict):
-            raise TinodeError(f"{where}: the model file has no resume state (an exported, inference-only "
-                              "copy?); resume from the training output instead")
+            raise SettingError("resume", "the model file has no resume state (an exported, inference-only "
+                                         "copy?); resume from the training output instead")
         try:
             self.net.load_state_dict(resume["weights"])
             self.opt.load_state_dict(resume["optimizer"])
@@ -455,7 +447,7 @@ class Trainer:
             self.val_loss = _Mean(self.world.device, *resume["val_loss"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise TinodeError(f"{where}: the model's resume state does not load ({first[:160]})") from None
+            raise SettingError("resume", f"the model's resume state does not load ({first[:160]})") from None
 
     @property
     def elapsed(self) -> float:
@@ -586,8 +578,8 @@ class Trainer:
             KeyboardInterrupt: after saving a checkpoint, on Ctrl-C or SIGTERM.
         """
         s = self.settings
-        val_every = _Every(s.val_every, "--val-every", self.step)
-        save_every = _Every(s.checkpoint_every, "--checkpoint-every", self.step)
+        val_every = _Every(s.val_every, "val_every", self.step)
+        save_every = _Every(s.checkpoint_every, "checkpoint_every", self.step)
         device = self.world.device
         window, since_val = _Mean(device), self.val_loss
         window_start = (time.monotonic(), self.step)
