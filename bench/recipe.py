@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     import torch
 
     from tinode import load_robot
-    from tinode.train import TrainSettings
+    from tinode.settings import TrainSettings
 
     torch.set_num_threads(1)
     seconds = 2.0 if args.quick else 60 * args.minutes

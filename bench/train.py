@@ -35,7 +35,8 @@ BATCH = {"fm": 4096, "ml": 1024}
 
 def _trainer(robot, objective: str, width: int, batch: int, out: Path, **kw):
     from tinode.distributed import World
-    from tinode.train import Trainer, TrainSettings
+    from tinode.settings import TrainSettings
+    from tinode.train import Trainer
 
     settings = TrainSettings(objective=objective, width=width, batch=batch, checkpoint_every="0", **kw)
     return Trainer(robot, settings.validate(), out, World("cpu"))

@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     from tinode import IKSolver, load_model
     from tinode.kernels.refine import refine
     from tinode.pose import pose_errors
-    from tinode.train import TrainSettings
+    from tinode.settings import TrainSettings
 
     model = load_model(args.model)
     robot = model.robot

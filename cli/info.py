@@ -25,7 +25,7 @@ def command(model, show_all):
     """
     from ..modelfile import load_model
     from ..progress import format_duration
-    from ..train import format_raw
+    from ..validation import format_raw
 
     m = load_model(model)
     r, t = m.robot, m.training

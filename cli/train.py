@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ..train import TrainSettings
+from ..settings import TrainSettings
 from .options import base_option, ee_option
 
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainSettings)}
@@ -93,7 +93,8 @@ def command(robot, ee, base, output, time_text, data, cache, resume, device, thr
     from ..modelfile import read_model_file
     from ..robot import load_robot
     from ..distributed import World
-    from ..train import Trainer, parse_duration, settings_for_run
+    from ..settings import parse_duration, settings_for_run
+    from ..train import Trainer
 
     given = {k: v for k, v in options.items() if v is not None}
     if time_text is not None:

@@ -309,7 +309,8 @@ def test_short_training_learns_rotation_only_when_factorized(tmp_path):
     """Panda, equal steps: the factorized flow orients the hand, one flow over all joints does not (yet)."""
     from tinode.distributed import World
     from tinode.progress import Progress
-    from tinode.train import Trainer, TrainSettings
+    from tinode.settings import TrainSettings
+    from tinode.train import Trainer
 
     torch.set_num_threads(1)
     robot = load_robot("panda")

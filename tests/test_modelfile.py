@@ -20,7 +20,8 @@ from tinode.cli.main import cli
 from tinode.modelfile import FORMAT, IKModel, export_model, load_model, read_model_file, save_model
 from tinode.pose import pose_features
 from tinode.distributed import World
-from tinode.train import Trainer, TrainSettings
+from tinode.settings import TrainSettings
+from tinode.train import Trainer
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,8 @@ from tinode.pose import pose_errors
 from tinode.batches import shard_meta
 from tinode.distributed import World
 from tinode.errors import SettingError
-from tinode.train import Trainer, TrainSettings, parse_duration, parse_interval, resumed_settings
+from tinode.settings import TrainSettings, parse_duration, parse_interval, resumed_settings
+from tinode.train import Trainer
 
 torch.set_num_threads(1)
 
