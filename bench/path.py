@@ -42,6 +42,8 @@ from bench import alternatives as alt  # noqa: E402
 from bench import common  # noqa: E402
 from bench import solve as bsolve  # noqa: E402
 
+REPO = Path(__file__).resolve().parent.parent
+
 WAYPOINTS, QUICK_WAYPOINTS = 1000, 100
 # (candidates K, integrator, steps) per tinode row; the first is plan_path's and the CLI's default
 # (K 8 per round, midpoint 2 steps), the others spend more or less on sampling, where most time goes.
@@ -53,21 +55,15 @@ TRIES, QUICK_TRIES = 5, 2
 MAX_ATTEMPTS, QUICK_MAX_ATTEMPTS = 5, 1
 MAX_STEP = 0.1
 GOAL_PANDA_S = 2.0
-# The paper's circles: per end effector (centre, radius, normal, start, orientation w, x, y, z).
-PANDA_CIRCLE = [((0.5545, 0.0, 0.4745), 0.15, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 1.0, 0.0, 0.0))]
-TOCABI_CIRCLES = [((0.7, 0.3, 0.5), 0.15, (0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (-0.5, 0.5, 0.5, 0.5)),
-                  ((0.7, -0.3, 0.5), 0.15, (0.0, -1.0, 0.0), (-1.0, 0.0, 0.0), (0.5, 0.5, 0.5, -0.5))]
+# The paper's circles, as the examples give them to `tinode path circle`.
+PAPER_SPECS = {"panda": REPO / "examples" / "panda_circle.toml", "tocabi": REPO / "examples" / "tocabi_circles.toml"}
 
 
-def circle_spec(circles, waypoints: int):
-    """A closed PathSpec of one circle per end effector (tinode.pathspec's construction)."""
-    from tinode.pathspec import PathSpec, circle_points
+def paper_spec(name: str, ee_links, waypoints: int):
+    """The paper's circle(s) of robot ``name`` ('panda' or 'tocabi') at ``waypoints`` waypoints."""
+    from tinode.pathspec import load_spec
 
-    targets = np.empty((waypoints, len(circles), 7))
-    for e, (center, radius, normal, start, quat) in enumerate(circles):
-        targets[:, e, :3] = circle_points(center, radius, normal, start, waypoints)
-        targets[:, e, 3:] = np.asarray(quat) / np.linalg.norm(quat)
-    return PathSpec(targets=targets, closed=True)
+    return load_spec(PAPER_SPECS[name], ee_links, waypoints)
 
 
 def verify(checker, spec, traj: np.ndarray | None, max_step: float) -> dict:
@@ -272,7 +268,7 @@ def main(argv=None) -> int:
     models, profile, skipped = {}, [] if args.profile else None, []
 
     model, models["panda"] = bsolve.load(args.model)
-    spec = circle_spec(PANDA_CIRCLE, waypoints)
+    spec = paper_spec("panda", model.ee_links, waypoints)
     rows, checker = robot_rows(model, "panda", spec, settings, args, repeats, attempts, saved, profile)
     reason = alt.unavailable_reason(alt.TracIK)
     if reason:
@@ -282,7 +278,7 @@ def main(argv=None) -> int:
         rows.append(_finish(row, verify(checker, spec, traj, args.max_step), spec, saved, "trac-ik-panda", traj))
     if args.tocabi_model.lower() != "none":
         model, models["tocabi"] = bsolve.load(args.tocabi_model)
-        rows += robot_rows(model, "tocabi", circle_spec(TOCABI_CIRCLES, waypoints), tocabi_settings, args,
+        rows += robot_rows(model, "tocabi", paper_spec("tocabi", model.ee_links, waypoints), tocabi_settings, args,
                            repeats, attempts, saved, None)[0]
     if saved is not None:
         bsolve.write_npz(joints_path, saved)

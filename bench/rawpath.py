@@ -25,7 +25,7 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.common import parser, report  # noqa: E402
-from bench.path import PANDA_CIRCLE, TOCABI_CIRCLES, circle_spec  # noqa: E402
+from bench.path import paper_spec  # noqa: E402
 
 # NODE IK's figures (DESIGN.md): mean position [mm], half-angle rotation [deg].
 PAPER = {"panda": (4.39, 0.32), "tocabi": (48.09, 8.71)}
@@ -64,9 +64,9 @@ def main(argv=None) -> int:
     waypoints = 100 if args.quick else 1000
     candidates = 8 if args.quick else args.candidates
     rows = []
-    for name, source, circles in (("panda", args.model, PANDA_CIRCLE), ("tocabi", args.tocabi_model, TOCABI_CIRCLES)):
+    for name, source in (("panda", args.model), ("tocabi", args.tocabi_model)):
         model = load_model(source)
-        spec = circle_spec(circles, waypoints)
+        spec = paper_spec(name, model.ee_links, waypoints)
         for std in args.stds:
             row = raw_path(model, spec, candidates, std, args.seed)
             paper_pos, paper_half = PAPER[name]

@@ -6,7 +6,7 @@
 Prints markdown tables and writes JSON (machine, CPU, versions, date, command):
 
 - speed: microseconds per seed per iteration, Taichi kernel vs the torch
-  float64 reference (tests/refine_reference.py) as the straightforward
+  float64 reference (bench/refine_reference.py) as the straightforward
   alternative, Panda and TOCABI, N = 1k, 10k, 100k, on one thread each (CPU
   time) and on all cores each (wall time). Every seed runs exactly K
   iterations (negative tolerances), and the per-iteration figure is
@@ -37,11 +37,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 if __package__ in (None, ""):  # run as a script: make `bench` importable
     sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))  # the torch reference lives beside the tests
-
-import refine_reference as ref  # noqa: E402
 
 from bench import common  # noqa: E402
+from bench import refine_reference as ref  # noqa: E402
 from tinode.kernels import refine as kr  # noqa: E402
 from tinode.robot import load_robot  # noqa: E402
 

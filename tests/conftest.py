@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,8 @@ import pytest
 os.environ.setdefault("TINODE_ARCH", "cpu")
 
 REPO = Path(__file__).resolve().parent.parent
+# The references the benchmarks and the tests share live in bench/.
+sys.path.insert(0, str(REPO))
 UPSTREAM = REPO.parent / "shared" / "robots" / "upstream"
 
 

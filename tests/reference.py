@@ -1,25 +1,19 @@
-"""Independent references for tests: yourdfpy's own FK, finite-difference Jacobians."""
+"""Independent references for tests: yourdfpy's own FK (the benchmarks' one), finite-difference Jacobians."""
 
 from __future__ import annotations
 
-import numpy as np
-import yourdfpy
+from pathlib import Path
 
+import numpy as np
+
+from bench import common
 from tinode.pose import quat_to_matrix
 
 
 def yourdfpy_fk(urdf_path, joint_names, ee_links, base, q: np.ndarray) -> np.ndarray:
     """(N, n_ee, 4, 4) transforms of ``ee_links`` in ``base`` from yourdfpy, joints not named held at 0."""
-    urdf = yourdfpy.URDF.load(str(urdf_path), load_meshes=False, build_collision_scene_graph=False)
-    zero = {name: 0.0 for name in urdf.actuated_joint_names}
-    out = np.empty((len(q), len(ee_links), 4, 4))
-    for i, row in enumerate(q):
-        cfg = dict(zero)
-        cfg.update(zip(joint_names, row))
-        urdf.update_cfg(cfg)
-        for e, link in enumerate(ee_links):
-            out[i, e] = urdf.get_transform(link, base)
-    return out
+    urdf = common.load_yourdfpy(Path(urdf_path).read_text())
+    return np.stack([common.yourdfpy_transforms(urdf, joint_names, q, link, base) for link in ee_links], axis=1)
 
 
 def pose_matrices(poses: np.ndarray) -> np.ndarray:

@@ -86,7 +86,7 @@ def test_jacobian_matches_finite_differences(name, ee, rng):
 def test_float64_fk_and_jacobian_at_rounding_level(name, rng):
     """float64 stays float64-accurate: the refinement converges to 0.1 mm on these numbers."""
     import torch
-    from refine_reference import fk_jacobian
+    from bench.refine_reference import fk_jacobian
 
     robot = tinode.load_robot(name)
     q = robot.sample(200, rng)

@@ -37,6 +37,10 @@ def test_circle_waypoints(tmp_path):
     # v = normal x u = x × z = -y: a quarter turn later the point is at -y.
     np.testing.assert_allclose(p[250], [0.5545, -0.15, 0.4745], atol=1e-12)
     np.testing.assert_allclose(spec.targets[:, 0, 3:], [[0, 1, 0, 0]] * 1000)
+    # The same circle at another count: every tenth waypoint of the full one.
+    coarse = load_spec(_spec(tmp_path, PANDA_CIRCLE), ["panda_hand"], waypoints=100)
+    assert coarse.targets.shape == (100, 1, 7) and coarse.closed
+    np.testing.assert_allclose(coarse.targets, spec.targets[::10], atol=1e-12)
 
 
 def test_start_is_projected_onto_the_plane(tmp_path):

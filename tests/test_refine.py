@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from reference import yourdfpy_fk
 import torch
-from refine_reference import bounded_residual, fk_jacobian, problems
-from refine_reference import refine as reference_refine
+from bench.refine_reference import bounded_residual, fk_jacobian, problems
+from bench.refine_reference import refine as reference_refine
 
 from tinode import robots
 from tinode.kernels.refine import refine

@@ -134,12 +134,13 @@ def _shape_positions(kind: str, table: dict, n: int, where: str) -> np.ndarray:
     return start + np.linspace(0.0, 1.0, n)[:, None] * (end - start)
 
 
-def load_spec(path, ee_links) -> PathSpec:
+def load_spec(path, ee_links, waypoints: int | None = None) -> PathSpec:
     """Read a circle/line path spec for a model whose end effectors are ``ee_links``.
 
     Shapes follow the model's end-effector order, or name their link with an
     ``ee = "LINK"`` key (needed when circles and lines are mixed, since TOML
-    keeps each kind in its own array).
+    keeps each kind in its own array). ``waypoints`` replaces the file's count
+    (the same shapes, sampled more coarsely or finely).
 
     Raises:
         TinodeError: naming the file and key of the first problem: a missing or
@@ -151,7 +152,7 @@ def load_spec(path, ee_links) -> PathSpec:
     doc = _load_document(path)
     if not isinstance(doc, dict):
         raise TinodeError(f"{path}: expected a table at the top level")
-    n = doc.get("waypoints")
+    n = doc.get("waypoints") if waypoints is None else waypoints
     if n is None:
         raise TinodeError(f"{path}: missing key 'waypoints'")
     if isinstance(n, bool) or not isinstance(n, int):

@@ -5,6 +5,7 @@ geometric Jacobian from the chain arrays (whole-batch tensor ops, node by
 node), the rotation residual from a quaternion of R_target R^T, the damped
 system solved by torch.linalg. tests/test_refine.py checks the Taichi kernel
 against it; bench/refine.py times it as the straightforward alternative.
+It lives here, beside the benchmark, and the tests import it from here.
 """
 
 from __future__ import annotations
