@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from ..choices import METHODS
 from .options import backend_option, matmul_option, model_option
 
 
@@ -16,7 +17,7 @@ from .options import backend_option, matmul_option, model_option
 @click.option("--latent-std", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
               help="Latent spread of the raw solutions.")
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Integration steps [default: 8].")
-@click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
+@click.option("--method", type=click.Choice(METHODS), default=None,
               help="Integration method [default: rk4]; RK4-8 unless set.")
 @backend_option
 @matmul_option

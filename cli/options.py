@@ -2,6 +2,8 @@
 
 import click
 
+from ..choices import BACKENDS, MATMULS, METHODS
+
 # Settings whose option is not simply "--" + the name with dashes.
 _OPTIONS = {"time_s": "--time"}
 
@@ -15,9 +17,9 @@ ee_option = click.option("--ee", multiple=True, metavar="LINK",
                               "or the URDF's single leaf link.")
 base_option = click.option("--base", metavar="LINK", default=None,
                            help="Base link poses are expressed in. Default: the root link.")
-backend_option = click.option("--backend", type=click.Choice(["auto", "torch", "taichi-fused", "taichi-split"]),
+backend_option = click.option("--backend", type=click.Choice(BACKENDS),
                               default="auto", show_default=True, help="Flow sampler implementation.")
-matmul_option = click.option("--matmul", type=click.Choice(["auto", "float32", "bfloat16"]), default="auto",
+matmul_option = click.option("--matmul", type=click.Choice(MATMULS), default="auto",
                              show_default=True,
                              help="Dtype of the split sampler's hidden-layer products; auto: bfloat16 on "
                                   "CPUs with AMX bfloat16 tiles, else float32.")
@@ -36,7 +38,7 @@ def sampling_options(f):
                                              "accurate raw, larger more diverse."),
         click.option("--steps", type=click.IntRange(min=1), default=None,
                      help="Integration steps of the flow [default: per job, see --method]."),
-        click.option("--method", type=click.Choice(["rk4", "midpoint", "euler"]), default=None,
+        click.option("--method", type=click.Choice(METHODS), default=None,
                      help="Integration method of the flow [default: per job: rk4 with 8 steps for raw output, midpoint with 2 for several refined solutions, euler with 2 for one]."),
         backend_option,
         matmul_option,

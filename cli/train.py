@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..choices import METHODS
 from ..settings import TrainSettings
 from .options import base_option, ee_option
 
@@ -45,7 +46,7 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @_opt("--seed", int, "Seed of the initialisation and the data stream (each rank adds its own offset).")
 @_opt("--time-sampling", str, "fm: distribution of t.", "uniform|logit-normal")
 @_opt("--ml-steps", int, "ml: integration steps of the likelihood.")
-@_opt("--ml-method", str, "ml: integrator.", "rk4|midpoint|euler")
+@_opt("--ml-method", str, "ml: integrator.", "|".join(METHODS))
 @_opt("--trace", str, "ml: divergence by the Hutchinson estimator or exactly.", "hutchinson|exact")
 @_opt("--probe", str, "ml: Hutchinson probe distribution.", "rademacher|gaussian")
 @_opt("--chunk", int, "On-the-fly data: samples drawn per FK launch (and per --cache shard).")

@@ -263,3 +263,19 @@ def test_auto_with_bfloat16_products_follows_its_own_rule():
         for n in (1, 2, 100, 101, 1000, 10_000, 10_001):
             expected = one if n == 1 else "torch" if n <= largest_torch else "taichi-split"
             assert sampler.choose(n) == (expected if on_cpu else "taichi-fused")
+
+
+def test_one_registry_per_choice():
+    """tinode.choices is the list the implementations and the CLI share."""
+    import click
+
+    from tinode import choices, odeint
+    from tinode.cli.main import cli
+    from tinode.kernels import odeint as kode
+
+    assert tuple(odeint.METHODS) == choices.METHODS and set(kode.TABLEAUS) == set(choices.METHODS)
+    solve = cli.get_command(click.Context(cli), "solve")
+    params = {p.name: p for p in solve.params}
+    assert tuple(params["method"].type.choices) == choices.METHODS
+    assert tuple(params["backend"].type.choices) == choices.BACKENDS
+    assert tuple(params["matmul"].type.choices) == choices.MATMULS

@@ -14,6 +14,8 @@ from typing import Callable
 
 import torch
 
+from . import choices
+
 Field = Callable[[float, torch.Tensor], torch.Tensor]
 
 
@@ -52,7 +54,7 @@ class RK4:
         return z + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-METHODS = {"euler": Euler, "midpoint": Midpoint, "rk4": RK4}
+METHODS = dict(zip(choices.METHODS, (Euler, Midpoint, RK4)))
 
 
 def odeint(f: Field, z0: torch.Tensor, t0: float = 0.0, t1: float = 1.0, steps: int = 8,

@@ -38,12 +38,10 @@ import numpy as np
 import torch
 
 from . import flow
+from .choices import BACKENDS, MATMULS
 from .kernels import odeint as kode
 from .kernels.runtime import arch
 from .network import Dynamics
-
-BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
-MATMULS = ("auto", "float32", "bfloat16")
 
 
 @functools.lru_cache(maxsize=None)

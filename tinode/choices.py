@@ -1,0 +1,12 @@
+"""The named choices of the library, one list each: integrators, sampler backends, product dtypes.
+
+Kept apart from the modules that implement them (torch, Taichi) so that the
+CLI can offer them, and `--help` print them, without importing either.
+"""
+
+# Fixed-step integrators of the flow, cheapest first (tinode.odeint, kernels.odeint).
+METHODS = ("euler", "midpoint", "rk4")
+# Sampler backends (tinode.sampler): 'auto' picks one per batch.
+BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
+# Dtypes of the split backend's hidden-layer products: 'auto' picks bfloat16 where the CPU has AMX.
+MATMULS = ("auto", "float32", "bfloat16")
