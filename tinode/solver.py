@@ -355,8 +355,8 @@ class IKSolver:
         lower, upper = limits if limits is not None else (self.robot.lower, self.robot.upper)
         res = _refine.refine(self.robot.chain, q0, targets, lower, upper, tol_pos=tol_pos_mm / 1000.0,
                              tol_rot=math.radians(tol_rot_deg), max_iters=max_iters, bounds=bounds)
-        return Refined(res.q, 1000.0 * res.pos_err, np.degrees(res.rot_err), res.iters,
-                       res.converged & self.robot.within_limits(res.q))
+        pos, rot = 1000.0 * res.pos_err, np.degrees(res.rot_err)
+        return Refined(res.q, pos, rot, res.iters, self.exact(res.q, pos, rot, tol_pos_mm, tol_rot_deg))
 
     def _toward(self, ref, targets, slots, limits, bounds, tolerances) -> None:
         """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
@@ -435,8 +435,12 @@ class IKSolver:
         reached = self.robot.fk(joints.reshape(-1, self.robot.dof)).reshape(*lead, self.robot.n_ee, 7)
         pos, rot = pose_errors(targets, reached) if bounds is None else bounded_errors(targets, reached, bounds)
         pos, rot = pos.max(axis=-1), rot.max(axis=-1)
-        ok = (pos <= tol_pos_mm) & (rot <= tol_rot_deg) & self.robot.within_limits(joints)
-        return pos, rot, ok
+        return pos, rot, self.exact(joints, pos, rot, tol_pos_mm, tol_rot_deg)
+
+    def exact(self, joints, pos_err_mm, rot_err_deg, tol_pos_mm: float, tol_rot_deg: float) -> np.ndarray:
+        """The success rule, the one place it is written: both errors within the tolerances and every
+        joint within its limits. Shapes: joints (..., dof), errors (...); returns (...) bool."""
+        return (pos_err_mm <= tol_pos_mm) & (rot_err_deg <= tol_rot_deg) & self.robot.within_limits(joints)
 
 
 def _fill(slots, found, t, values, room) -> np.ndarray:
