@@ -7,18 +7,20 @@
 """
 
 from .errors import TinodeError
-from .kernels.runtime import arch
-from .modelfile import IKModel, load_model
-from .robot import Robot, load_robot
 
 __all__ = ["IKModel", "IKSolver", "Robot", "Solutions", "TinodeError", "arch", "load_model", "load_robot"]
 __version__ = "0.1.0"
 
+# Where each public name lives. They are imported on first use: the robot pulls
+# in Taichi and the solver torch, and `tinode --help` or a command that needs
+# neither should not wait for them.
+_LAZY = {"arch": "kernels.runtime", "IKModel": "modelfile", "load_model": "modelfile", "Robot": "robot",
+         "load_robot": "robot", "IKSolver": "solver", "Solutions": "solver"}
+
 
 def __getattr__(name):
-    # The solver pulls in torch; importing it lazily keeps `tinode fk` and
-    # `tinode --help` quick.
-    if name in ("IKSolver", "Solutions"):
-        from . import solver
-        return getattr(solver, name)
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module 'tinode' has no attribute {name!r}")
