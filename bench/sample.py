@@ -17,7 +17,7 @@ its first call; that cost is measured apart, in fresh processes against a new,
 empty offline cache (cold) and then against the cache the first filled.
 
 ``--tiles`` adds the fused kernel's per-sample cost per tile size
-(tinode.kernels.odeint.TILE_COST comes from it).
+(tinode.kernels.concatsquash.TILE_COST comes from it).
 
     python bench/sample.py [--quick] [--tiles] [--threads N] [--json PATH] [--widths 256,512] [--batches 1,100]
 """
@@ -127,14 +127,14 @@ def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int |
 
 
 def _tile(batch: int) -> int:
-    from tinode.kernels.odeint import choose_tile
+    from tinode.kernels.concatsquash import choose_tile
 
     return choose_tile(batch)
 
 
 def measure_tiles(width: int = 512, per_thread: int = 64) -> list[dict]:
     """Per-sample cost of every fused tile size, every tile full (batch = per_thread x threads)."""
-    from tinode.kernels import odeint as kode
+    from tinode.kernels import concatsquash as kode
     from tinode.sampler import Sampler
 
     threads = kode._cpu_threads()
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    from tinode.kernels import odeint as kode
+    from tinode.kernels import concatsquash as kode
 
     widths = args.widths or (QUICK_WIDTHS if args.quick else WIDTHS)
     batches = args.batches or (QUICK_BATCHES if args.quick else BATCHES)

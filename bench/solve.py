@@ -129,7 +129,7 @@ def set_threads(threads: int | None) -> dict:
     """Put torch on ``threads`` threads; returns the thread counts torch and Taichi use."""
     import torch
 
-    from tinode.kernels import odeint as kode
+    from tinode.kernels import concatsquash as kode
     from tinode.kernels.runtime import ensure_init
 
     if threads:

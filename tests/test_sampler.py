@@ -16,7 +16,7 @@ import taichi as ti
 import torch
 
 from tinode.flow import sample as torch_sample
-from tinode.kernels import odeint as kode
+from tinode.kernels import concatsquash as kode
 from tinode.kernels.runtime import ensure_init
 from tinode.network import Dynamics, NetworkConfig
 from tinode import sampler as sampler_module
@@ -271,7 +271,7 @@ def test_one_registry_per_choice():
 
     from tinode import choices, odeint
     from tinode.cli.main import cli
-    from tinode.kernels import odeint as kode
+    from tinode.kernels import concatsquash as kode
 
     assert tuple(odeint.METHODS) == choices.METHODS and set(kode.TABLEAUS) == set(choices.METHODS)
     solve = cli.get_command(click.Context(cli), "solve")

@@ -4,7 +4,7 @@ Kept apart from the modules that implement them (torch, Taichi) so that the
 CLI can offer them, and `--help` print them, without importing either.
 """
 
-# Fixed-step integrators of the flow, cheapest first (tinode.odeint, kernels.odeint).
+# Fixed-step integrators of the flow, cheapest first (tinode.odeint, kernels.concatsquash).
 METHODS = ("euler", "midpoint", "rk4")
 # Sampler backends (tinode.sampler): 'auto' picks one per batch.
 BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")

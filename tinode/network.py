@@ -15,6 +15,7 @@ W h products.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -48,6 +49,20 @@ class NetworkConfig:
         return asdict(self)
 
 
+class LayerArrays(NamedTuple):
+    """One ConcatSquash layer's parameters as plain float32 tensors, split by what they multiply:
+    weight (d_out, d_in) and bias (d_out,) of the linear map; gate_t, shift_t (d_out,) the time
+    columns; gate_c, shift_c (d_out, cond_dim) the condition columns; gate_b (d_out,) the gate's bias."""
+
+    weight: torch.Tensor
+    bias: torch.Tensor
+    gate_t: torch.Tensor
+    gate_c: torch.Tensor
+    gate_b: torch.Tensor
+    shift_t: torch.Tensor
+    shift_c: torch.Tensor
+
+
 class ConcatSquash(nn.Module):
     """One conditioned layer: (W h + b) ⊙ σ(G k + g) + B k with k = [t, c]."""
 
@@ -62,6 +77,14 @@ class ConcatSquash(nn.Module):
         gate = nn.functional.linear(cond, self.gate.weight[:, 1:], self.gate.bias)
         shift = nn.functional.linear(cond, self.shift.weight[:, 1:])
         return gate, shift
+
+    def arrays(self) -> LayerArrays:
+        """A detached float32 copy of the parameters, for integrators outside torch (kernels/)."""
+        with torch.no_grad():
+            g, s = self.gate.weight.detach().float(), self.shift.weight.detach().float()
+            return LayerArrays(self.linear.weight.detach().float().clone(), self.linear.bias.detach().float().clone(),
+                               g[:, 0].clone(), g[:, 1:].clone(), self.gate.bias.detach().float().clone(),
+                               s[:, 0].clone(), s[:, 1:].clone())
 
     def forward(self, h: torch.Tensor, t: torch.Tensor, gate_c: torch.Tensor, shift_c: torch.Tensor):
         """h (N, d_in), t (N, 1) or a scalar, constants from :meth:`condition`; returns (N, d_out)."""

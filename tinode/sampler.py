@@ -6,7 +6,7 @@
 Backends:
 
 - ``torch``: :func:`tinode.flow.sample`, the reference, under inference mode.
-- ``taichi-fused``: one Taichi kernel integrates everything (kernels/odeint.py).
+- ``taichi-fused``: one Taichi kernel integrates everything (kernels/concatsquash.py).
 - ``taichi-split``: torch does the matrix products, Taichi kernels the rest.
 - ``auto``: the fastest for the arch and batch by this project's benchmark
   (docs/sampling.md, bench/sample.py). On a CPU, by width, :data:`AUTO_CPU`:
@@ -39,7 +39,7 @@ import torch
 
 from . import flow
 from .choices import BACKENDS, MATMULS
-from .kernels import odeint as kode
+from .kernels import concatsquash as kode
 from .kernels.runtime import arch
 from .network import Dynamics
 
@@ -103,18 +103,16 @@ class Sampler:
         self.matmul = resolve_matmul(matmul)
         self.config = net.config
         with torch.no_grad():
-            layers = list(net.layers)
-            self.flat = kode.flatten(
-                [(l.linear.weight.detach().float().numpy(), l.linear.bias.detach().float().numpy(),
-                  l.gate.weight[:, 0].detach().float().numpy(), l.shift.weight[:, 0].detach().float().numpy())
-                 for l in layers], self.config.activation)
+            layers = [layer.arrays() for layer in net.layers]
+            self.flat = kode.flatten([(a.weight.numpy(), a.bias.numpy(), a.gate_t.numpy(), a.shift_t.numpy())
+                                      for a in layers], self.config.activation)
             # The split backend's matrices, zero-padded like the kernels' columns:
             # (padded d_out, padded d_in), layer 0 taking the dof latents as they are.
             self._weights = []
             d_in = self.config.dof
-            for l, d_pad in zip(layers, self.flat.meta[:, kode.M_DPAD]):
+            for a, d_pad in zip(layers, self.flat.meta[:, kode.M_DPAD]):
                 w = torch.zeros(int(d_pad), d_in)
-                w[:l.linear.out_features, :l.linear.in_features] = l.linear.weight.detach().float()
+                w[:a.weight.shape[0], :a.weight.shape[1]] = a.weight
                 self._weights.append(w)
                 d_in = int(d_pad)
             hidden = range(1, len(layers) - 1) if self.matmul == "bfloat16" else ()
@@ -126,11 +124,11 @@ class Sampler:
             self._gate_w = torch.zeros(n_cols, n_cond)
             self._gate_b = torch.zeros(n_cols)
             self._shift_w = torch.zeros(n_cols, n_cond)
-            for c, l in zip(cols, layers):
-                d = l.linear.out_features
-                self._gate_w[c:c + d] = l.gate.weight[:, 1:].detach().float()
-                self._gate_b[c:c + d] = l.gate.bias.detach().float()
-                self._shift_w[c:c + d] = l.shift.weight[:, 1:].detach().float()
+            for c, a in zip(cols, layers):
+                d = a.weight.shape[0]
+                self._gate_w[c:c + d] = a.gate_c
+                self._gate_b[c:c + d] = a.gate_b
+                self._shift_w[c:c + d] = a.shift_c
 
     def choose(self, n: int) -> str:
         """The backend "auto" uses for a batch of ``n`` samples on this arch."""
@@ -144,7 +142,7 @@ class Sampler:
         return next((backend for largest, backend in table[width] if n <= largest), "taichi-split")
 
     def constants(self, cond: torch.Tensor, method: str) -> torch.Tensor:
-        """The kernels' (4 + 2k, P) constants of (k, cond_dim) conditions (kernels/odeint.py)."""
+        """The kernels' (4 + 2k, P) constants of (k, cond_dim) conditions (kernels/concatsquash.py)."""
         k, top = len(cond), kode.STATIC_ROWS
         consts = torch.empty(top + 2 * k, self.flat.n_cols)
         consts[:top] = torch.from_numpy(kode.static_rows(self.flat, method))
