@@ -183,3 +183,22 @@ def test_bounds_option_and_its_errors(poses_csv, tmp_path):
         code, _, err = run_cli("solve", turned, "--bounds", bad, "-o", tmp_path / "never.csv")
         assert_one_line_error(code, err, "--bounds", needle)
     assert not (tmp_path / "never.csv").exists()
+
+
+def test_one_pose_output_is_the_same_cold_and_warm(tmp_path):
+    """A fresh process that compiles every kernel and one that loads them from Taichi's cache write the same bytes."""
+    import os
+    import subprocess
+    import sys
+
+    one = tmp_path / "one.csv"
+    one.write_text("\n".join((REPO / "examples" / "panda_poses.csv").read_text().splitlines()[:2]) + "\n")
+    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": str(tmp_path / "ticache"), "ENABLE_TAICHI_HEADER_PRINT": "0"}
+    outputs = []
+    for run in ("cold", "warm"):
+        proc = subprocess.run([sys.executable, "-m", "tinode.cli", "solve", str(one), "--seed", "3", "-n", "2"],
+                              capture_output=True, env=env, timeout=600)
+        assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+        outputs.append(proc.stdout)
+    assert (tmp_path / "ticache").is_dir()
+    assert outputs[0] == outputs[1] and outputs[0].count(b"\n") == 3  # header and two solutions
