@@ -21,12 +21,9 @@ fully by its deadline; with both budgets the further-along one rules.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
 import os
-import signal
-import threading
 import time
 from pathlib import Path
 
@@ -36,75 +33,14 @@ from .batches import FreshSamples, StoredSamples
 from .distributed import World
 from .errors import SettingError
 from .progress import Progress, format_duration
-from .settings import TrainSettings, parse_interval
+from .runcontrol import Every, RunningMean, deferred_interrupt
+from .settings import TrainSettings
 from .validation import Validation, format_raw
+
 
 def _seed(*keys: int) -> int:
     """A 63-bit torch seed mixed from integer keys."""
     return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1, np.uint64)[0] >> np.uint64(1))
-
-class _Mean:
-    """Running mean of detached loss tensors, summed on their device (no sync per step)."""
-
-    def __init__(self, device, total: float = 0.0, n: int = 0):
-        import torch
-
-        self.device = device
-        self.total, self.n = torch.tensor(float(total), device=device), int(n)
-
-    def add(self, value) -> None:
-        self.total += value
-        self.n += 1
-
-    def mean(self) -> float | None:
-        return float(self.total) / self.n if self.n else None
-
-    def reset(self) -> None:
-        self.total.zero_()
-        self.n = 0
-
-    def state(self) -> list:
-        """[sum, count] as plain numbers (for the model file)."""
-        return [float(self.total), self.n]
-
-
-class _Every:
-    """An interval in steps (due at multiples of it, so resumed runs keep the grid) or seconds; 0: never."""
-
-    def __init__(self, spec: str, setting: str, step: int):
-        self.kind, self.value = parse_interval(spec, setting)
-        self.last_step, self.last_time = step, time.monotonic()
-
-    def due(self, step: int) -> bool:
-        if self.value <= 0:
-            return False
-        if self.kind == "steps":
-            return step // self.value > self.last_step // self.value
-        return time.monotonic() - self.last_time >= self.value
-
-    def mark(self, step: int) -> None:
-        self.last_step, self.last_time = step, time.monotonic()
-
-
-@contextlib.contextmanager
-def _deferred_interrupt():
-    """Turn the first SIGINT/SIGTERM into a flag checked between steps; a second one interrupts at once."""
-    hit = {"signal": None}
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
-        return
-
-    def handler(signum, frame):
-        if hit["signal"] is not None:
-            raise KeyboardInterrupt
-        hit["signal"] = signum
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield lambda: hit["signal"] is not None
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def _to_cpu(obj):
@@ -168,7 +104,7 @@ class Trainer:
         self.metrics: dict = {}
         # Loss since the last validation, kept in checkpoints so a resumed run's first
         # validation reports the same mean an uninterrupted one would.
-        self.val_loss = _Mean(world.device)
+        self.val_loss = RunningMean(world.device)
         if resume is not None:
             self._restore(resume)
         world.broadcast(self.net)
@@ -212,7 +148,7 @@ class Trainer:
             self.samples = int(training["samples"])
             self.history = list(training["history"])
             self.metrics = dict(data["metrics"])
-            self.val_loss = _Mean(self.world.device, *resume["val_loss"])
+            self.val_loss = RunningMean(self.world.device, *resume["val_loss"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise SettingError("resume", f"the model's resume state does not load ({first[:160]})") from None
@@ -346,10 +282,10 @@ class Trainer:
             KeyboardInterrupt: after saving a checkpoint, on Ctrl-C or SIGTERM.
         """
         s = self.settings
-        val_every = _Every(s.val_every, "val_every", self.step)
-        save_every = _Every(s.checkpoint_every, "checkpoint_every", self.step)
+        val_every = Every(s.val_every, "val_every", self.step)
+        save_every = Every(s.checkpoint_every, "checkpoint_every", self.step)
         device = self.world.device
-        window, since_val = _Mean(device), self.val_loss
+        window, since_val = RunningMean(device), self.val_loss
         window_start = (time.monotonic(), self.step)
         p = self.progress
         from .factors import describe
@@ -362,7 +298,7 @@ class Trainer:
                f"{self.net.n_parameters():,} parameters, batch {s.batch}"
                f"{f' x {self.world.size} ranks' if self.world.size > 1 else ''}, {device}"
                f"{f', resuming at step {self.step}' if self.step else ''}")
-        with _deferred_interrupt() as interrupted:
+        with deferred_interrupt() as interrupted:
             while True:
                 fraction, stop = self.world.agree(self.fraction(), interrupted())
                 if stop or fraction >= 1:
@@ -374,7 +310,7 @@ class Trainer:
                     now = time.monotonic()
                     rate = (self.step - window_start[1]) / max(now - window_start[0], 1e-9)
                     p.status(self._status(window.mean(), rate, lr, fraction))
-                    window, window_start = _Mean(device), (now, self.step)
+                    window, window_start = RunningMean(device), (now, self.step)
                 if self.world.main and val_every.due(self.step):
                     self.validate(since_val.mean())
                     since_val.reset()
