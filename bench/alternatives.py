@@ -93,10 +93,11 @@ class Checker:
         self.upper = np.array([_limit(joints[n], "upper") for n in self.joint_names])
         self.pos_mm, self.rot_deg = pos_mm, rot_deg
 
-    def check(self, targets: np.ndarray, joints: np.ndarray) -> Verdict:
+    def check(self, targets: np.ndarray, joints: np.ndarray, bounds=None) -> Verdict:
         """Verdict on (k, n, dof) ``joints`` for (k, 7 * n_ee) ``targets`` (x, y, z, qw, qx, qy, qz
-        per end effector); errors are the worst over end effectors."""
-        from tinode.pose import matrix_to_quat, pose_errors
+        per end effector); errors are the worst over end effectors, and with (6,) ``bounds``
+        (tinode's partial poses) those beyond the bounds."""
+        from tinode.pose import bounded_errors, matrix_to_quat, pose_errors
 
         joints = np.asarray(joints, dtype=np.float64)
         k, n, dof = joints.shape
@@ -111,7 +112,8 @@ class Checker:
             for e, ee in enumerate(self.ee_links):
                 T = common.yourdfpy_transforms(self.urdf, self.joint_names, flat[finite], ee, self.base)
                 reached = np.concatenate([T[:, :3, 3], matrix_to_quat(T[:, :3, :3])], axis=1)
-                p, r = pose_errors(goals[:, e], reached)
+                p, r = (pose_errors(goals[:, e], reached) if bounds is None
+                        else bounded_errors(goals[:, e], reached, np.asarray(bounds, dtype=np.float64)))
                 pos[finite], rot[finite] = np.maximum(pos[finite], p), np.maximum(rot[finite], r)
         within = finite & np.all((flat >= self.lower - LIMIT_TOL) & (flat <= self.upper + LIMIT_TOL), axis=1)
         exact = within & (pos <= self.pos_mm) & (rot <= self.rot_deg)

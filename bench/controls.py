@@ -46,21 +46,6 @@ FREE_Z = [0, 0, 0, 0, 0, np.inf]
 GOAL_COST = 1.5  # every control's n = 1 time within this factor of the plain solve's
 
 
-def judge(checker, targets: np.ndarray, joints: np.ndarray, bounds=None) -> np.ndarray:
-    """(k, n) exact flags by yourdfpy's FK, beyond ``bounds`` (6,) when given."""
-    from tinode.pose import bounded_errors, matrix_to_quat
-
-    if bounds is None:
-        return checker.check(targets, joints).exact
-    k, n, dof = joints.shape
-    T = common.yourdfpy_transforms(checker.urdf, checker.joint_names, joints.reshape(k * n, dof),
-                                   checker.ee_links[0], checker.base)
-    reached = np.concatenate([T[:, :3, 3], matrix_to_quat(T[:, :3, :3])], axis=1)
-    pos, rot = bounded_errors(np.repeat(targets, n, axis=0), reached, np.asarray(bounds, dtype=np.float64))
-    within = np.all((joints >= checker.lower - alt.LIMIT_TOL) & (joints <= checker.upper + alt.LIMIT_TOL), axis=2)
-    return within & ((pos <= alt.POS_MM) & (rot <= alt.ROT_DEG)).reshape(k, n)
-
-
 def cost_rows(solver, checker, targets, q_true, refs, repeats: int, seed: int) -> list[dict]:
     """One row per control: median wall time of ``repeats`` calls and the judged exact rate."""
     from tinode.pose import axis_angle_quat, quat_mul
@@ -87,7 +72,7 @@ def cost_rows(solver, checker, targets, q_true, refs, repeats: int, seed: int) -
     for name, n, goal, options, bounds in jobs:
         timing = common.time_call(lambda: solver.solve(goal, n=n, seed=seed, **options), repeats=repeats)
         res = timing.result
-        exact = judge(checker, goal, res.joints, bounds)
+        exact = checker.check(goal, res.joints, bounds).exact
         rows.append({"control": name, "n": n, "targets": k, "time_s": timing.median, "first_call_s": timing.first,
                      "per_target_us": 1e6 * timing.median / k, "exact_rate": float(exact.mean()),
                      "targets_solved": float(exact.all(axis=1).mean()), "seeds": int(res.seeds.sum())})
@@ -119,7 +104,7 @@ def nearest_rows(solver, checker, targets, refs, seed: int, quick: bool) -> tupl
                             joints, time.perf_counter() - start))
     rows = []
     for solver_name, setting, joints, wall in answers:
-        exact = judge(checker, targets, joints)[:, 0]
+        exact = checker.check(targets, joints).exact[:, 0]
         dist = np.linalg.norm(joints[:, 0] - refs, axis=1)
         rows.append({"solver": solver_name, "setting": setting, "targets": k, "exact_rate": float(exact.mean()),
                      "dist_mean": float(dist[exact].mean()) if exact.any() else None,
