@@ -15,9 +15,14 @@ drawn logit-normal), ``wrist-pose`` (wrist factors see the relative position
 too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
 (the same with frame noise 0.03 / 0.1 of each joint's half range),
 ``wrist-point`` (the factors above the wrists also see each target's wrist
-point, tinode.factors.wrist_offsets).
+point, tinode.factors.wrist_offsets); ``lr3e-3`` / ``lr3e-4`` (peak learning
+rate, default 1e-3), ``batch1024`` / ``batch16384`` (default 4096),
+``depth3`` / ``depth6`` (default 4), ``ema0.9999`` (default 0.999).
+``--seeds`` repeats every row with other initialisation and data seeds, to
+tell a recipe's effect from a seed's.
 
     python bench/recipe.py --cases tocabi-arm --variants one-flow factorized --minutes 10
+    python bench/recipe.py --cases panda --variants factorized wrist-point --seeds 0 1 --minutes 10
     python bench/recipe.py --quick          # seconds, for the tests
 
 The load average at the start of each row is recorded: rows made while other
@@ -53,6 +58,13 @@ VARIANTS = {
     "wrist-pose-noise": {"wrist_condition": "pose", "frame_noise": 0.03},
     "wrist-pose-noise10": {"wrist_condition": "pose", "frame_noise": 0.1},
     "wrist-point": {"wrist_point": True},
+    "lr3e-3": {"lr": 3e-3},
+    "lr3e-4": {"lr": 3e-4},
+    "batch1024": {"batch": 1024},
+    "batch16384": {"batch": 16384},
+    "depth3": {"depth": 3},
+    "depth6": {"depth": 6},
+    "ema0.9999": {"ema": 0.9999},
 }
 
 
@@ -61,6 +73,7 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0, help="wall time per row")
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     ap.add_argument("--variants", nargs="+", default=["one-flow", "factorized"], choices=list(VARIANTS))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds; one row per seed")
     args = ap.parse_args(argv)
 
     import torch
@@ -77,18 +90,19 @@ def main(argv=None) -> int:
             source, ee = CASES[case]
             robot = load_robot(source, ee=ee)
             for variant in args.variants:
-                settings = {**VARIANTS[variant], **small}
-                if args.quick:
-                    settings["width"] = 16
-                width = settings.pop("width", TrainSettings.width)
-                batch = settings.pop("batch", TrainSettings().batch)
-                load = os.getloadavg()[0]
-                row = accuracy(robot, "fm", width, batch, seconds, Path(tmp) / "recipe.tinode", **settings)
-                row.update(case=case, variant=variant, load_at_start=round(load, 2))
-                print(f"{case} {variant}: {row['steps']} steps, {row['mm_std0.5']:.1f} mm "
-                      f"{row['deg_std0.5']:.1f} deg at std 0.5", file=sys.stderr)
-                rows.append(row)
-    columns = ["case", "variant", "width", "steps", ("train_s", "train s"), ("load_at_start", "load"),
+                for seed in args.seeds:
+                    settings = {**VARIANTS[variant], **small, "seed": seed}
+                    if args.quick:
+                        settings["width"] = 16
+                    width = settings.pop("width", TrainSettings.width)
+                    batch = settings.pop("batch", TrainSettings().batch)
+                    load = os.getloadavg()[0]
+                    row = accuracy(robot, "fm", width, batch, seconds, Path(tmp) / "recipe.tinode", **settings)
+                    row.update(case=case, variant=variant, seed=seed, load_at_start=round(load, 2))
+                    print(f"{case} {variant} seed {seed}: {row['steps']} steps, {row['mm_std0.5']:.1f} mm "
+                          f"{row['deg_std0.5']:.1f} deg at std 0.5", file=sys.stderr, flush=True)
+                    rows.append(row)
+    columns = ["case", "variant", "seed", "width", "steps", ("train_s", "train s"), ("load_at_start", "load"),
                ("mm_std1", "mm std 1"), ("deg_std1", "deg std 1"), ("mm_std0.5", "mm std 0.5"),
                ("deg_std0.5", "deg std 0.5")]
     report("recipe", args, rows, columns, title=f"Equal-time recipes, {seconds / 60:g} min each, one thread",

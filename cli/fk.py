@@ -10,39 +10,69 @@ from .options import base_option, ee_option
 
 @click.command("fk")
 @click.argument("robot")
-@click.argument("joints_csv", type=click.Path(dir_okay=False))
+@click.argument("joints", type=click.Path(dir_okay=False))
 @ee_option
 @base_option
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
-              help="Write the poses CSV here (default: stdout).")
-def command(robot, joints_csv, ee, base, output):
-    """Forward kinematics: poses of the configurations in JOINTS_CSV.
+              help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
+@click.option("--chunk", type=click.IntRange(min=1), default=100_000, show_default=True,
+              help="Configurations computed at a time: memory stays bounded whatever the input's size.")
+@click.option("--resume", is_flag=True,
+              help="Continue a killed run of the same command from its last finished chunk (needs -o).")
+def command(robot, joints, ee, base, output, chunk, resume):
+    """Forward kinematics: poses of the configurations in JOINTS (.csv, .npz or .h5).
 
-    JOINTS_CSV has a header of joint names (any order, see `tinode robots
-    --joints`), one configuration per row, radians (metres for prismatic).
+    A JOINTS CSV has a header of joint names (any order, see `tinode robots
+    --joints`), one configuration per row, radians (metres for prismatic). An
+    .npz or .h5 holds an array `joints` of shape (..., dof), in the robot's
+    joint order or in that of its `joint_names` (as `tinode solve` writes it).
     The output has columns x,y,z,qw,qx,qy,qz, or LINK.x,...,LINK.qz per end
-    effector when there are several. Joint values outside their limits are
-    computed anyway, with a warning on stderr.
+    effector when there are several (arrays: `poses`, (N, n_ee, 7)). Joint
+    values outside their limits are computed anyway, with a warning on stderr.
     """
+    from ..jobs import run_job
+    from ..outputs import check_output_path, write_chunks
     from ..robot import load_robot
-    from ..tables import pose_columns, read_joints, write_csv
+    from ..sources import Source
+    from ..workers import FKWorker, pose_columns_of
 
+    check_output_path(output)
     bot = load_robot(robot, ee=ee or None, base=base)
-    q, lines = read_joints(joints_csv, bot.joint_names)
-    warn_outside_limits(bot, q, lines, joints_csv)
-    poses = bot.fk(q)
-    header = pose_columns(bot.ee_links, prefixed=bot.n_ee > 1)
-    write_csv(output, header, list(poses.reshape(len(q), -1).T))
+    source = Source(joints, "joints", bot.joint_names)
+    outside = OutsideLimits(bot)
+
+    def inputs(c):
+        outside.check(c)
+        return {"joints": c.values}
+
+    worker = FKWorker(bot)
+    attrs = {"joint_names": list(bot.joint_names), "ee_links": list(bot.ee_links)}
+    manifest = {"command": "fk", "robot": robot, "ee": list(ee), "base": base}
+    columns = pose_columns_of(bot.ee_links)
+    run_job(source, inputs, worker, output, lambda out, chunks: write_chunks(out, chunks, attrs, columns),
+            manifest, chunk=chunk,
+            resume=resume, label="configurations")
+    outside.report()
 
 
-def warn_outside_limits(robot, q: np.ndarray, lines, path) -> None:
-    """One stderr line when rows of ``q`` leave the joint limits, naming the first offender."""
-    low, high = q < robot.lower - 1e-12, q > robot.upper + 1e-12
-    bad = np.argwhere(low | high)
-    if bad.size == 0:
-        return
-    r, j = bad[0]
-    side = f"< lower {robot.lower[j]}" if low[r, j] else f"> upper {robot.upper[j]}"
-    rows = len(np.unique(bad[:, 0]))
-    click.echo(f"warning: {path}:{lines[r]}: {robot.joint_names[j]} = {q[r, j]} {side} "
-               f"({rows} row(s) outside the limits; computed anyway)", err=True)
+class OutsideLimits:
+    """Counts rows with a joint outside its limits, chunk by chunk; one stderr line names the first."""
+
+    def __init__(self, robot):
+        self.robot, self.rows, self.first = robot, 0, None
+
+    def check(self, chunk) -> None:
+        q, robot = chunk.values, self.robot
+        low, high = q < robot.lower - 1e-12, q > robot.upper + 1e-12
+        bad = np.argwhere(low | high)
+        if bad.size == 0:
+            return
+        self.rows += len(np.unique(bad[:, 0]))
+        if self.first is None:
+            r, j = bad[0]
+            side = f"< lower {robot.lower[j]}" if low[r, j] else f"> upper {robot.upper[j]}"
+            self.first = f"{chunk.where(r)}: {robot.joint_names[j]} = {q[r, j]} {side}"
+
+    def report(self) -> None:
+        if self.first is not None:
+            click.echo(f"warning: {self.first} ({self.rows} row(s) outside the limits; computed anyway)", err=True)

@@ -91,3 +91,40 @@ def locked_joints(items, solver) -> dict:
     except TinodeError as exc:
         raise TinodeError(f"--lock: {str(exc).removeprefix('locked: ')}") from None
     return locked
+
+
+def chunk_options(f):
+    """--chunk, --resume, --ray and --actors: big jobs in chunks (tinode.jobs)."""
+    from ..jobs import DEFAULT_CHUNK
+
+    for option in reversed([
+        click.option("--chunk", type=click.IntRange(min=1), default=DEFAULT_CHUNK, show_default=True,
+                     help="Rows solved at a time: memory stays bounded whatever the input's size."),
+        click.option("--resume", is_flag=True,
+                     help="Continue a killed run of the same command from its last finished chunk (needs -o)."),
+        click.option("--ray", default=None, is_flag=False, flag_value="local", metavar="[ADDRESS]",
+                     help="Solve chunks on Ray actors: 'local' (the default value) starts Ray here, an address "
+                          "joins a cluster (needs the [ray] extra)."),
+        click.option("--actors", type=click.IntRange(min=1), default=None,
+                     help="Ray actors [default: the CPUs Ray sees, divided by --threads]."),
+        click.option("--threads", type=click.IntRange(min=1), default=None,
+                     help="CPU threads of each process (this one, or each Ray actor) [default: all cores here, "
+                          "1 per actor]. torch's products of small batches round differently with different "
+                          "thread counts, so results are bit-identical across runs with equal --threads."),
+    ]):
+        f = option(f)
+    return f
+
+
+def use_threads(threads: int | None) -> None:
+    """Hold this process to ``threads`` CPU threads (torch now, Taichi when it starts); None leaves the defaults."""
+    if threads is None:
+        return
+    import os
+
+    import torch
+
+    from ..cluster import thread_env
+
+    os.environ.update({k: v for k, v in thread_env(threads).items() if k.startswith("TI_")})
+    torch.set_num_threads(threads)

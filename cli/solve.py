@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import os
+
 import click
 
-from .options import bounds_option, locked_joints, model_option, parse_bounds, sampling_options
+from .options import (bounds_option, chunk_options, locked_joints, model_option, parse_bounds, sampling_options,
+                      use_threads)
 
 
 @click.command("solve")
-@click.argument("poses_csv", type=click.Path(dir_okay=False))
+@click.argument("poses", type=click.Path(dir_okay=False))
 @model_option
 @click.option("-n", "--num", "n", type=click.IntRange(min=1), default=1, show_default=True,
               help="Solutions per target.")
@@ -30,62 +33,82 @@ from .options import bounds_option, locked_joints, model_option, parse_bounds, s
 @sampling_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
-def command(poses_csv, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
-            bounds_text, latent_std, steps, method, backend, matmul, seed, output):
-    """Solve IK for every target pose in POSES_CSV.
+@chunk_options
+def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
+            bounds_text, latent_std, steps, method, backend, matmul, seed, output, chunk, resume, ray, actors, threads):
+    """Solve IK for every target pose in POSES (.csv, .npz or .h5).
 
-    POSES_CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
+    A POSES CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
     LINK.x, ..., LINK.qz per link), one target per row; quaternions are
-    normalized and their sign does not matter. The output has one row per
+    normalized and their sign does not matter. An .npz or .h5 holds an array
+    `poses` (or `targets`) of shape (N, n_ee, 7). The output has one row per
     solution: target,solution,<joints>,pos_err_mm,rot_err_deg,success. A summary
     goes to stderr. Unreachable targets come back with success 0 and their errors.
     With --near the solutions of a target come nearest to its reference first;
     with --distinct D they are pairwise at least D apart where the seed budget
     finds such a set. With --bounds the errors are those beyond the bounds.
+
+    Targets are solved --chunk at a time, so memory stays bounded; with -o each
+    finished chunk is kept until the output is complete, and a killed run
+    continues with the same command and --resume. The result depends on --seed
+    and --chunk only (not on interruptions or --ray).
     """
     import numpy as np
 
+    from ..errors import TinodeError
+    from ..jobs import job_seed, run_job
     from ..metrics import format_errors
     from ..modelfile import load_model
-    from ..outputs import check_output_path, write_output
+    from ..outputs import check_output_path, write_chunks
     from ..solver import IKSolver
-    from ..errors import TinodeError
-    from ..tables import read_joints, read_poses
+    from ..sources import Source
+    from ..tables import read_joints
+    from ..workers import SolveWorker, solve_columns
+    from ..cluster import make_pool
 
     check_output_path(output)
+    use_threads(threads)
     ik = load_model(model)
-    targets, _ = read_poses(poses_csv, ik.ee_links)
+    source = Source(poses, "poses", ik.ee_links)
     bounds = parse_bounds(bounds_text, len(ik.ee_links))
+    rows = source.count()
     near = None
     if near_csv is not None:
         near, lines = read_joints(near_csv, ik.joint_names)
-        if len(near) not in (1, len(targets)):
+        if len(near) not in (1, rows):
             raise TinodeError(f"--near {near_csv}:{lines[-1] if lines else 1}: {len(near)} configurations for "
-                              f"{len(targets)} targets; give one row for all or one per target")
-        near = near[0] if len(near) == 1 else near
-    solver = IKSolver(ik, backend=backend, steps=steps, method=method, matmul=matmul)
-    locked = locked_joints(locks, solver)
-    res = solver.solve(targets, n=n, latent_std=latent_std, refine=not no_refine, seed=seed,
-                       tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters, near=near,
-                       min_distance=distinct or 0.0, locked=locked, bounds=bounds)
-    k = len(targets)
-    columns = {"target": np.repeat(np.arange(k), n), "solution": np.tile(np.arange(n), k)}
-    flat = res.joints.reshape(k * n, -1)
-    columns.update({name: flat[:, j] for j, name in enumerate(ik.joint_names)})
-    columns.update(pos_err_mm=res.pos_err_mm.ravel(), rot_err_deg=res.rot_err_deg.ravel(),
-                   success=res.success.ravel().astype(np.int8))
-    arrays = {"joints": res.joints, "pos_err_mm": res.pos_err_mm, "rot_err_deg": res.rot_err_deg,
-              "success": res.success, "targets": targets}
-    attrs = {"joint_names": list(ik.joint_names), "ee_links": list(ik.ee_links), "model": str(ik.path),
-             "refined": not no_refine, "latent_std": latent_std, "seed": seed}
-    write_output(output, columns, arrays, attrs)
+                              f"{rows} targets; give one row for all or one per target")
+    solver_options = {"backend": backend, "steps": steps, "method": method, "matmul": matmul}
+    locked = locked_joints(locks, IKSolver(ik, **solver_options))
+    options = {"n": n, "latent_std": latent_std, "refine": not no_refine, "tol_pos_mm": tol_pos_mm,
+               "tol_rot_deg": tol_rot_deg, "max_iters": max_iters, "min_distance": distinct or 0.0,
+               "locked": locked, "bounds": None if bounds is None else bounds.tolist()}
 
-    t = res.timings
+    def inputs(chunk):
+        if near is None:
+            return {"targets": chunk.values}
+        rows_near = near[chunk.start:chunk.start + len(chunk.values)] if len(near) > 1 else \
+            np.repeat(near, len(chunk.values), axis=0)
+        return {"targets": chunk.values, "near": rows_near}
+
+    seed = job_seed(seed, output, resume)
+    worker = SolveWorker(ik.path, solver_options, options, seed)
+    manifest = {"command": "solve", "model": str(ik.path), "options": options, "solver": solver_options,
+                "seed": seed, "near": None if near_csv is None else os.path.realpath(near_csv)}
+    attrs = {"joint_names": list(ik.joint_names), "ee_links": list(ik.ee_links), "model": str(ik.path),
+             "refined": not no_refine, "latent_std": latent_std, "seed": seed, "chunk": chunk}
+    columns = solve_columns(ik.joint_names)
+    job = run_job(source, inputs, worker, output, lambda out, chunks: write_chunks(out, chunks, attrs, columns),
+                  manifest, chunk=chunk,
+                  resume=resume, label="targets", keep=("pos_err_mm", "rot_err_deg"),
+                  pool=make_pool(worker, ray, actors, threads))
+    st, k = job.stats, rows
     beyond = "" if bounds is None else f" beyond --bounds {bounds_text}"
-    click.echo(f"{k} targets, {k * n} solutions ({'refined' if not no_refine else 'raw'}), "
-               f"exact {100 * res.exact_rate:.2f} % (tolerance {tol_pos_mm} mm / {tol_rot_deg} deg{beyond}), "
-               f"targets fully solved {100 * res.targets_solved:.2f} %", err=True)
-    click.echo(format_errors("position", "mm", res.pos_err_mm), err=True)
-    click.echo(format_errors("rotation", "deg", res.rot_err_deg), err=True)
-    click.echo(f"time {t['total']:.3f} s (sample {t['sample']:.3f} s, refine {t['refine']:.3f} s), "
-               f"{int(res.seeds.sum())} seeds", err=True)
+    click.echo(f"{k} targets, {int(st['solutions'])} solutions ({'refined' if not no_refine else 'raw'}), "
+               f"exact {100 * st['exact'] / max(st['solutions'], 1):.2f} % (tolerance {tol_pos_mm} mm / "
+               f"{tol_rot_deg} deg{beyond}), targets fully solved {100 * st['solved'] / max(k, 1):.2f} %", err=True)
+    click.echo(format_errors("position", "mm", job.values["pos_err_mm"]), err=True)
+    click.echo(format_errors("rotation", "deg", job.values["rot_err_deg"]), err=True)
+    click.echo(f"time {st['total_s']:.3f} s (sample {st['sample_s']:.3f} s, refine {st['refine_s']:.3f} s), "
+               f"{int(st['seeds'])} seeds"
+               + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)

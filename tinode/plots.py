@@ -70,3 +70,31 @@ def plot_error_histograms(path, pos_mm: np.ndarray, rot_deg: np.ndarray, title: 
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def plot_reach(path, index: np.ndarray, grid, link: str, title: str = "") -> None:
+    """Horizontal slices of a reachability map: the reachability index per voxel, one panel per height.
+
+    Args:
+        path: PNG to write.
+        index: (V,) reachable share of orientations per voxel, in the grid's order.
+        grid: the :class:`tinode.reach.Grid` of the voxels.
+        link: the end effector's name (panel titles).
+    """
+    plt = _pyplot()
+    nx, ny, nz = grid.shape
+    cube = np.asarray(index).reshape(nx, ny, nz)
+    heights = np.unique(np.linspace(0, nz - 1, min(nz, 6)).round().astype(int))
+    fig, axes = plt.subplots(1, len(heights), figsize=(3.2 * len(heights), 3.4), squeeze=False)
+    extent = [grid.origin[0] - grid.voxel / 2, grid.origin[0] + (nx - 0.5) * grid.voxel,
+              grid.origin[1] - grid.voxel / 2, grid.origin[1] + (ny - 0.5) * grid.voxel]
+    for ax, k in zip(axes[0], heights):
+        image = ax.imshow(cube[:, :, k].T, origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis")
+        ax.set_title(f"{link}, z = {grid.origin[2] + k * grid.voxel:.2f} m", fontsize=9)
+        ax.set_xlabel("x [m]")
+    axes[0][0].set_ylabel("y [m]")
+    fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="reachability index")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    _save(fig, path)
+    plt.close(fig)

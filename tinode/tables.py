@@ -7,7 +7,6 @@ through a temporary file, so a failed run leaves no half-written output.
 from __future__ import annotations
 
 import csv
-import io
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,33 +53,54 @@ class Table:
 
 def read_table(path: str | Path) -> Table:
     """Read a CSV file with a header row; blank lines are skipped, ragged rows are errors."""
+    return next(iter_tables(path, rows=None))
+
+
+def iter_tables(path: str | Path, rows: int | None, skip: int = 0):
+    """Read a CSV file as consecutive tables of at most ``rows`` data rows (None: all in one).
+
+    The first ``skip`` data rows are passed over unparsed (a resumed job's
+    finished chunks). Errors are those of :func:`read_table`; a ragged row is
+    reported when its table is reached.
+    """
     path = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8-sig")
+        fh = open(path, newline="", encoding="utf-8-sig")
     except FileNotFoundError:
         raise TinodeError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise TinodeError(f"{path}: cannot read: {exc}") from None
-    reader = csv.reader(io.StringIO(text))
-    header, rows, lines = None, [], []
-    for row in reader:
-        if not any(cell.strip() for cell in row):
-            continue
-        if header is None:
-            header = [cell.strip() for cell in row]
-            dupes = sorted({h for h in header if header.count(h) > 1})
-            if dupes:
-                raise TinodeError(f"{path}:{reader.line_num}: duplicate column {dupes[0]!r}")
-            continue
-        if len(row) != len(header):
-            raise TinodeError(f"{path}:{reader.line_num}: {len(row)} fields, the header has {len(header)}")
-        rows.append(row)
-        lines.append(reader.line_num)
+    with fh:
+        reader = csv.reader(fh)
+        header, block, lines, seen = None, [], [], 0
+        try:
+            for row in reader:
+                if not any(cell.strip() for cell in row):
+                    continue
+                if header is None:
+                    header = [cell.strip() for cell in row]
+                    dupes = sorted({h for h in header if header.count(h) > 1})
+                    if dupes:
+                        raise TinodeError(f"{path}:{reader.line_num}: duplicate column {dupes[0]!r}")
+                    continue
+                seen += 1
+                if seen <= skip:
+                    continue
+                if len(row) != len(header):
+                    raise TinodeError(f"{path}:{reader.line_num}: {len(row)} fields, the header has {len(header)}")
+                block.append(row)
+                lines.append(reader.line_num)
+                if rows is not None and len(block) == rows:
+                    yield Table(path, header, block, lines)
+                    block, lines = [], []
+        except UnicodeDecodeError as exc:
+            raise TinodeError(f"{path}: cannot read: {exc}") from None
     if header is None:
         raise TinodeError(f"{path}: empty file (expected a header row)")
-    if not rows:
+    if seen == 0:
         raise TinodeError(f"{path}: no data rows below the header")
-    return Table(path, header, rows, lines)
+    if block or rows is None:
+        yield Table(path, header, block, lines)
 
 
 def _check_columns(table: Table, wanted: list[str], what: str) -> None:
@@ -101,9 +121,14 @@ def read_joints(path: str | Path, joint_names) -> tuple[np.ndarray, list[int]]:
         (N, dof) float64 in ``joint_names`` order, and the file line of each row.
     """
     table = read_table(path)
+    return joints_from_table(table, joint_names), table.lines
+
+
+def joints_from_table(table: Table, joint_names) -> np.ndarray:
+    """(rows, dof) float64 joint values of a table, columns by name in ``joint_names`` order."""
     names = list(joint_names)
     _check_columns(table, names, "the joints are")
-    return table.floats(names), table.lines
+    return table.floats(names)
 
 
 def pose_columns(ee_links, prefixed: bool) -> list[str]:
@@ -121,6 +146,11 @@ def read_poses(path: str | Path, ee_links) -> tuple[np.ndarray, list[int]]:
         (N, n_ee, 7) float64 poses, and the file line of each row.
     """
     table = read_table(path)
+    return poses_from_table(table, ee_links), table.lines
+
+
+def poses_from_table(table: Table, ee_links) -> np.ndarray:
+    """(rows, n_ee, 7) float64 poses of a table (see :func:`read_poses`), quaternions normalized."""
     ee_links = list(ee_links)
     prefixed = len(ee_links) > 1 or any(h.startswith(f"{ee_links[0]}.") for h in table.header)
     names = pose_columns(ee_links, prefixed)
@@ -136,7 +166,7 @@ def read_poses(path: str | Path, ee_links) -> tuple[np.ndarray, list[int]]:
         raise TinodeError(f"{table.path}:{table.lines[r]}: column {names[7 * e + 3]!r}: "
                           "zero quaternion (qw, qx, qy, qz all 0)")
     values[..., 3:] /= norms[..., None]
-    return values, table.lines
+    return values
 
 
 def format_rows(header, columns) -> str:

@@ -1,0 +1,95 @@
+"""The per-chunk work of big jobs, as picklable objects (a Ray actor holds one; so does a local run).
+
+A worker is built from plain values (a model file, options) and loads what
+it needs on its first chunk, so sending it to another process costs a few
+bytes, and each process loads its model once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .jobs import Done, Work, chunk_seed
+
+
+class SolveWorker:
+    """IK for a chunk of targets: :meth:`tinode.IKSolver.solve` seeded per chunk.
+
+    Args:
+        model: a model file (``IKModel.path``).
+        solver: IKSolver keyword arguments (backend, steps, method, matmul).
+        options: solve keyword arguments (n, latent_std, refine, tolerances, max_iters,
+            min_distance, locked, bounds); not ``seed`` or ``near``.
+        seed: the job's seed; chunk i is solved with :func:`tinode.jobs.chunk_seed` (seed, i).
+    Work inputs: ``targets`` (rows, n_ee, 7) and optionally ``near`` (rows, dof).
+    Done arrays: joints (rows, n, dof), pos_err_mm, rot_err_deg, success (rows, n), targets;
+    stats: solutions, exact, solved (targets with all n exact), seeds, sample_s, refine_s, total_s.
+    """
+
+    def __init__(self, model: str, solver: dict, options: dict, seed: int):
+        self.model, self.solver_options, self.options, self.seed = str(model), dict(solver), dict(options), int(seed)
+        self._solver = None
+
+    def __getstate__(self):
+        return {**self.__dict__, "_solver": None}
+
+    def solver(self):
+        """The IKSolver, loaded on first use."""
+        if self._solver is None:
+            from .modelfile import load_model
+            from .solver import IKSolver
+            self._solver = IKSolver(load_model(self.model), **self.solver_options)
+        return self._solver
+
+    def __call__(self, work: Work) -> Done:
+        targets = work.inputs["targets"]
+        res = self.solver().solve(targets, seed=chunk_seed(self.seed, work.index), near=work.inputs.get("near"),
+                                  **self.options)
+        t = res.timings
+        stats = {"solutions": float(res.success.size), "exact": float(res.success.sum()),
+                 "solved": float(res.success.all(axis=1).sum()), "seeds": float(res.seeds.sum()),
+                 "sample_s": t["sample"], "refine_s": t["refine"], "total_s": t["total"]}
+        arrays = {"joints": res.joints, "pos_err_mm": res.pos_err_mm, "rot_err_deg": res.rot_err_deg,
+                  "success": res.success, "targets": targets}
+        return Done(work.index, arrays, stats)
+
+
+def solve_columns(joint_names):
+    """The CSV columns of a solve result chunk: target,solution,<joints>,pos_err_mm,rot_err_deg,success."""
+    def columns(arrays: dict, start: int) -> dict:
+        k, n, dof = arrays["joints"].shape
+        cols = {"target": start + np.repeat(np.arange(k), n), "solution": np.tile(np.arange(n), k)}
+        flat = np.asarray(arrays["joints"]).reshape(k * n, dof)
+        cols.update({name: flat[:, j] for j, name in enumerate(joint_names)})
+        cols.update(pos_err_mm=np.asarray(arrays["pos_err_mm"]).ravel(),
+                    rot_err_deg=np.asarray(arrays["rot_err_deg"]).ravel(),
+                    success=np.asarray(arrays["success"]).ravel().astype(np.int8))
+        return cols
+    return columns
+
+
+class FKWorker:
+    """Forward kinematics of a chunk of joint configurations (in this process: FK needs no actors).
+
+    Args:
+        robot: a loaded :class:`tinode.Robot`.
+    Work inputs: ``joints`` (rows, dof). Done arrays: ``poses`` (rows, n_ee, 7).
+    """
+
+    def __init__(self, robot):
+        self.robot = robot
+
+    def __call__(self, work: Work) -> Done:
+        return Done(work.index, {"poses": self.robot.fk(work.inputs["joints"])})
+
+
+def pose_columns_of(ee_links):
+    """The CSV columns of an FK chunk: x..qz, or LINK.x..LINK.qz per end effector."""
+    from .tables import pose_columns
+
+    names = pose_columns(ee_links, prefixed=len(ee_links) > 1)
+
+    def columns(arrays: dict, start: int) -> dict:
+        flat = np.asarray(arrays["poses"]).reshape(len(arrays["poses"]), -1)
+        return {name: flat[:, j] for j, name in enumerate(names)}
+    return columns
