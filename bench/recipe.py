@@ -9,7 +9,8 @@ Cases: ``panda``; ``tocabi-arm`` (TOCABI's left arm with the waist,
 L_Wrist2_Link, 11 joints); ``arm7`` (examples/arm7_wide.urdf, four ±2 pi
 joints). Variants (TrainSettings overrides): ``one-flow`` (one network over
 all joints, no folding: the first-round recipe), ``factorized`` (the
-defaults: chain split and folding), ``unfolded`` (split, no folding),
+defaults: chain split, folding and, since 2026-12-16's study, the wrist
+point), ``no-wrist-point`` (the defaults before that), ``unfolded`` (split, no folding),
 ``w512`` (factorized at width 512), ``logit-normal`` (factorized, fm times
 drawn logit-normal), ``wrist-pose`` (wrist factors see the relative position
 too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
@@ -58,6 +59,7 @@ VARIANTS = {
     "wrist-pose-noise": {"wrist_condition": "pose", "frame_noise": 0.03},
     "wrist-pose-noise10": {"wrist_condition": "pose", "frame_noise": 0.1},
     "wrist-point": {"wrist_point": True},
+    "no-wrist-point": {"wrist_point": False},
     "lr3e-3": {"lr": 3e-3},
     "lr3e-4": {"lr": 3e-4},
     "batch1024": {"batch": 1024},

@@ -128,3 +128,31 @@ def use_threads(threads: int | None) -> None:
 
     os.environ.update({k: v for k, v in thread_env(threads).items() if k.startswith("TI_")})
     torch.set_num_threads(threads)
+
+
+view_option = click.option("--view", is_flag=True,
+                           help="Then open the result in the browser viewer (`tinode view`; needs -o and the [view] "
+                                "extra), serving on 127.0.0.1:8080 until Ctrl-C.")
+
+
+def check_view(view: bool, output) -> None:
+    """--view needs a written result (and viser, checked before any work)."""
+    from ..errors import TinodeError
+
+    if not view:
+        return
+    if output is None or str(output) == "-":
+        raise TinodeError("--view: needs -o (the viewer opens the written result)")
+    import importlib.util
+    if importlib.util.find_spec("viser") is None:
+        raise TinodeError("--view: the viewer needs viser: pip install 'tinode[view]' (or pip install viser)")
+
+
+def open_view(view: bool, output, model) -> None:
+    """Serve the viewer on the result just written, when --view asked for it."""
+    if not view:
+        return
+    from ..viewer import load_result
+    from .view import show
+
+    show(load_result(output, model.joint_names), model, "127.0.0.1", 8080, no_open=False)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from .options import bounds_option, locked_joints, model_option, parse_bounds, sampling_options
+from .options import (bounds_option, check_view, locked_joints, model_option, open_view, parse_bounds,
+                      sampling_options, view_option)
 
 
 def _path_options(f):
@@ -38,6 +39,7 @@ def _path_options(f):
         click.option("--all", "write_all", is_flag=True,
                      help="Write every accepted trajectory (a 'path' column in CSV), best first."),
         click.option("--plot", type=click.Path(dir_okay=False), help="Draw the path to this PNG."),
+        view_option,
         sampling_options,
     ]):
         f = option(f)
@@ -113,6 +115,7 @@ def _run(model, spec, o):
     from ..solver import IKSolver
 
     check_output_path(o["output"])
+    check_view(o["view"], o["output"])
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"])
     locked = locked_joints(o["locks"], solver)
     bounds = parse_bounds(o["bounds_text"], model.robot.n_ee)
@@ -171,3 +174,4 @@ def _run(model, spec, o):
         reached = model.robot.fk(res.joints)
         plot_path(o["plot"], spec.targets, reached, res.joints, names, model.ee_links,
                   title=f"{model.robot.name}: {n_way} waypoints, largest step {res.largest_step:.3f}")
+    open_view(o["view"], o["output"], model)

@@ -7,7 +7,7 @@ import os
 import click
 
 from .options import (bounds_option, chunk_options, locked_joints, model_option, parse_bounds, sampling_options,
-                      use_threads)
+                      use_threads, view_option, check_view, open_view)
 
 
 @click.command("solve")
@@ -34,8 +34,9 @@ from .options import (bounds_option, chunk_options, locked_joints, model_option,
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
 @chunk_options
+@view_option
 def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
-            bounds_text, latent_std, steps, method, backend, matmul, seed, output, chunk, resume, ray, actors, threads):
+            bounds_text, latent_std, steps, method, backend, matmul, seed, output, chunk, resume, ray, actors, threads, view):
     """Solve IK for every target pose in POSES (.csv, .npz or .h5).
 
     A POSES CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
@@ -67,6 +68,7 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     from ..cluster import make_pool
 
     check_output_path(output)
+    check_view(view, output)
     use_threads(threads)
     ik = load_model(model)
     source = Source(poses, "poses", ik.ee_links)
@@ -112,3 +114,4 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     click.echo(f"time {st['total_s']:.3f} s (sample {st['sample_s']:.3f} s, refine {st['refine_s']:.3f} s), "
                f"{int(st['seeds'])} seeds"
                + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)
+    open_view(view, output, ik)

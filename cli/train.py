@@ -66,7 +66,7 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
       "the whole pose (lets it place an offset tool; wants --frame-noise).", "rotation|pose")
 @click.option("--wrist-point/--no-wrist-point", "wrist_point", default=None,
               help="The factors above the wrists also see where each target puts its end effector's last joint "
-                   "(the wrist centre of a spherical wrist). [default: no-wrist-point]")
+                   "(the wrist centre of a spherical wrist). [default: wrist-point]")
 @_opt("--frame-noise", float, "Training: std of the noise on the joints that place each factor's frame, "
       "a fraction of the joint's half range (0: exact teacher forcing).")
 @click.option("--data", type=click.Path(), default=None,

@@ -247,20 +247,12 @@ def framed(factors) -> list[Factor]:
 
 def frames_chain(chain: _fk.Chain, factors) -> _fk.Chain | None:
     """A chain whose "end effectors" are the frame links of :func:`framed` factors, for one FK launch (None: none)."""
+    from .robot import node_frames_chain
+
     wrists = framed(factors)
     if not wrists:
         return None
-    n_nodes = chain.node_int.shape[0]
-    node_int = np.zeros((n_nodes, _fk.I_ANC + 2 * len(wrists)), dtype=np.int32)
-    node_int[:, :_fk.I_ANC] = chain.node_int[:, :_fk.I_ANC]
-    for w, f in enumerate(wrists):
-        on_path = chain.node_int[:, _fk.I_ANC + f.ee].astype(bool) & (np.arange(n_nodes) <= f.frame_node)
-        node_int[:, _fk.I_ANC + w] = on_path
-    _fk.set_jacobian_modes(node_int)
-    identity = np.concatenate([np.eye(3).reshape(9), np.zeros(3)])
-    return _fk.Chain(node_int=node_int, node_float=chain.node_float,
-                     ee_node=np.array([f.frame_node for f in wrists], dtype=np.int32),
-                     ee_tip=np.tile(identity, (len(wrists), 1)), n_slots=chain.n_slots, dof=chain.dof)
+    return node_frames_chain(chain, [f.frame_node for f in wrists])
 
 
 def wrist_offsets(robot) -> np.ndarray:

@@ -135,6 +135,19 @@ class Robot:
         poses, jac = _fk.forward(self.chain, q, with_jacobian=True, out=given)
         return (poses[0], jac[0]) if single else (poses, jac)
 
+    def joint_frames(self, q) -> np.ndarray:
+        """Poses of every movable joint's frame: (N, n_nodes, 7) for (N, dof) ``q``, in the order of
+        :attr:`joint_parents` (the compiled tree's nodes, depth-first), base frame."""
+        q, single = self._batch(q)
+        frames = _fk.forward(node_frames_chain(self.chain, range(self.chain.node_int.shape[0])),
+                             np.ascontiguousarray(q, dtype=np.float64))[0]
+        return frames[0] if single else frames
+
+    @property
+    def joint_parents(self) -> np.ndarray:
+        """(n_nodes,) the parent node of each node of :meth:`joint_frames` (-1: attached to the base)."""
+        return node_parents(self.chain)
+
     def jacobian(self, q) -> np.ndarray:
         """Geometric Jacobians (N, n_ee, 6, dof): linear rows [m/rad] then angular, base frame."""
         return self.fk_jacobian(q)[1]
@@ -312,6 +325,45 @@ def robot_from_urdf(text: str, ee=None, base: str | None = None, name: str = "ro
     return Robot(name=name, urdf_text=text, base=base, ee_links=ee_links,
                  joint_names=tuple(active), joint_types=tuple(types),
                  lower=np.array(lower), upper=np.array(upper), chain=chain)
+
+
+def _node_path(chain: _fk.Chain, k: int) -> int:
+    """An end effector whose path holds node ``k``."""
+    n_ee = len(chain.ee_node)
+    return next(e for e in range(n_ee) if chain.node_int[k, _fk.I_ANC + e])
+
+
+def node_ancestry(chain: _fk.Chain, k: int) -> np.ndarray:
+    """(n_nodes,) bool: the nodes from the root down to node ``k``, ``k`` included.
+
+    Nodes are laid out depth-first, so along one end effector's path the
+    ancestors of a node are the path's nodes up to it.
+    """
+    n = chain.node_int.shape[0]
+    return chain.node_int[:, _fk.I_ANC + _node_path(chain, k)].astype(bool) & (np.arange(n) <= k)
+
+
+def node_parents(chain: _fk.Chain) -> np.ndarray:
+    """(n_nodes,) each node's parent node (-1 for a node on the base)."""
+    parents = np.full(chain.node_int.shape[0], -1, dtype=np.int64)
+    for k in range(len(parents)):
+        above = np.flatnonzero(node_ancestry(chain, k))
+        parents[k] = above[-2] if len(above) > 1 else -1
+    return parents
+
+
+def node_frames_chain(chain: _fk.Chain, nodes) -> _fk.Chain:
+    """A chain whose "end effectors" are the frames of ``nodes`` (joint frames, no tip offset), for one FK launch."""
+    nodes = list(nodes)
+    n = chain.node_int.shape[0]
+    node_int = np.zeros((n, _fk.I_ANC + 2 * len(nodes)), dtype=np.int32)
+    node_int[:, :_fk.I_ANC] = chain.node_int[:, :_fk.I_ANC]
+    for w, k in enumerate(nodes):
+        node_int[:, _fk.I_ANC + w] = node_ancestry(chain, k)
+    _fk.set_jacobian_modes(node_int)
+    identity = np.concatenate([np.eye(3).reshape(9), np.zeros(3)])
+    return _fk.Chain(node_int=node_int, node_float=chain.node_float, ee_node=np.array(nodes, dtype=np.int32),
+                     ee_tip=np.tile(identity, (len(nodes), 1)), n_slots=chain.n_slots, dof=chain.dof)
 
 
 def _compile(paths, qidx, leader, where) -> _fk.Chain:

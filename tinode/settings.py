@@ -47,7 +47,10 @@ class TrainSettings:
     frame_noise: std of the noise on the joints that place framed factors in
         training, in normalized joint units (tinode.chainflow.FlowInputs).
     wrist_point: the factors above the wrists also see each target's wrist
-        point (tinode.factors.wrist_offsets).
+        point (tinode.factors.wrist_offsets); on by default since the
+        equal-time study (docs/training.md): 7 % less raw position error on
+        the Panda at two seeds, where the point equals the target (TOCABI) a
+        redundant feature.
     """
 
     objective: str = "fm"
@@ -82,7 +85,7 @@ class TrainSettings:
     fold: bool = True
     wrist_condition: str = "rotation"
     frame_noise: float = 0.0
-    wrist_point: bool = False
+    wrist_point: bool = True
 
     def __post_init__(self):
         if self.objective in DEFAULT_BATCH and self.batch == 0:
