@@ -185,6 +185,8 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
         rotation = wrist_condition == "rotation"
         wrists.append(Factor(joints, e, rotation, frame, wrist_point and not rotation))
     taken = {j for f in wrists for j in f.joints}
+    # Only factors above a wrist see the wrist point: with no wrist there are none.
+    wrist_point = wrist_point and bool(wrists)
     arm_factors = []
     if arms and robot.n_ee > 1:
         for e in range(robot.n_ee):
