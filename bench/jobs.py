@@ -9,6 +9,8 @@ with its peak resident memory (the child's ru_maxrss). Rows:
   ``--resume``: the time of the rest, and whether the output equals the straight run's.
 - ``single`` / ``ray``: 200,000 targets in chunks, one process against ``--ray local --actors 2``
   (both at one thread per process, so the outputs must be identical).
+- ``ray-big``: the 2,000,000-target job on ``--ray local --actors 2``, against ``streamed``
+  (one process at its default threads), with the actors' start-up amortized.
 - ``reach``: ``tinode reach panda --voxel 0.05 --orientations 64``, and its verdicts on
   1000 random poses of the map rechecked with ten times the seed budget.
 
@@ -34,7 +36,7 @@ if __package__ in (None, ""):
 
 from bench.common import parser, report  # noqa: E402
 
-ROWS = ("in-memory", "streamed", "resumed", "single", "ray", "reach")
+ROWS = ("in-memory", "streamed", "resumed", "single", "ray", "ray-big", "reach")
 ENV = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}
 
 
@@ -99,7 +101,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         small, big = tmp / "small.h5", tmp / "big.h5"
         _targets(small, args.small, 1)
-        if {"streamed", "resumed"} & set(args.rows):
+        if {"streamed", "resumed", "ray-big"} & set(args.rows):
             _targets(big, args.big, 2)
         per_s = {}
         if "in-memory" in args.rows:
@@ -133,6 +135,10 @@ def main(argv=None) -> int:
             if "single" in per_s and "ray" in per_s:
                 rows[-1]["vs_single"] = per_s["ray"] / per_s["single"]
                 rows[-1]["identical"] = _same_h5(tmp / "single.h5", tmp / "ray.h5")
+        if "ray-big" in args.rows:
+            r = _tinode("solve", big, "--seed", 0, *chunk, "-o", tmp / "big-ray.h5", "--ray", "local", "--actors", 2)
+            rows.append({"row": "ray-big", "targets": args.big, "seconds": r["seconds"], "rss_mb": r["rss_mb"],
+                         "targets_per_s": args.big / r["seconds"], "exact_pct": _exact(r["stderr"])})
         if "reach" in args.rows:
             voxel, orient = ("0.2", "8") if args.quick else ("0.05", "64")
             r = _tinode("reach", "panda", "--voxel", voxel, "--orientations", orient, "--seed", 0,

@@ -16,9 +16,12 @@ drawn logit-normal), ``wrist-pose`` (wrist factors see the relative position
 too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
 (the same with frame noise 0.03 / 0.1 of each joint's half range),
 ``wrist-point`` (the factors above the wrists also see each target's wrist
-point, tinode.factors.wrist_offsets); ``lr3e-3`` / ``lr3e-4`` (peak learning
+point, tinode.factors.wrist_offsets). The variants below change one thing from
+the defaults as they were before the wrist point became one, so they keep it off: ``lr3e-3`` / ``lr3e-4`` (peak learning
 rate, default 1e-3), ``batch1024`` / ``batch16384`` (default 4096),
-``depth3`` / ``depth6`` (default 4), ``ema0.9999`` (default 0.999).
+``depth3`` / ``depth6`` (default 4), ``ema0.9999`` (default 0.999); then,
+without the wrist point like the rows they are compared with, ``lr1e-2`` and
+``lr3e-3-batch1024`` (both changes at once).
 ``--seeds`` repeats every row with other initialisation and data seeds, to
 tell a recipe's effect from a seed's.
 
@@ -52,21 +55,23 @@ CASES = {
 VARIANTS = {
     "one-flow": {"wrist": "0", "fold": False},
     "factorized": {},
-    "unfolded": {"fold": False},
-    "w512": {"width": 512},
-    "logit-normal": {"time_sampling": "logit-normal"},
-    "wrist-pose": {"wrist_condition": "pose"},
-    "wrist-pose-noise": {"wrist_condition": "pose", "frame_noise": 0.03},
-    "wrist-pose-noise10": {"wrist_condition": "pose", "frame_noise": 0.1},
+    "unfolded": {"fold": False, "wrist_point": False},
+    "w512": {"width": 512, "wrist_point": False},
+    "logit-normal": {"time_sampling": "logit-normal", "wrist_point": False},
+    "wrist-pose": {"wrist_condition": "pose", "wrist_point": False},
+    "wrist-pose-noise": {"wrist_condition": "pose", "frame_noise": 0.03, "wrist_point": False},
+    "wrist-pose-noise10": {"wrist_condition": "pose", "frame_noise": 0.1, "wrist_point": False},
     "wrist-point": {"wrist_point": True},
     "no-wrist-point": {"wrist_point": False},
-    "lr3e-3": {"lr": 3e-3},
-    "lr3e-4": {"lr": 3e-4},
-    "batch1024": {"batch": 1024},
-    "batch16384": {"batch": 16384},
-    "depth3": {"depth": 3},
-    "depth6": {"depth": 6},
-    "ema0.9999": {"ema": 0.9999},
+    "lr3e-3": {"lr": 3e-3, "wrist_point": False},
+    "lr3e-4": {"lr": 3e-4, "wrist_point": False},
+    "batch1024": {"batch": 1024, "wrist_point": False},
+    "batch16384": {"batch": 16384, "wrist_point": False},
+    "depth3": {"depth": 3, "wrist_point": False},
+    "depth6": {"depth": 6, "wrist_point": False},
+    "ema0.9999": {"ema": 0.9999, "wrist_point": False},
+    "lr1e-2": {"lr": 1e-2, "wrist_point": False},
+    "lr3e-3-batch1024": {"lr": 3e-3, "batch": 1024, "wrist_point": False},
 }
 
 

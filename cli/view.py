@@ -19,26 +19,31 @@ open_option = click.option("--no-open", is_flag=True, help="Do not open a browse
 @host_option
 @port_option
 @open_option
-def command(result, model, host, port, no_open):
+@click.option("--meshes", type=click.Path(file_okay=False, exists=True), default=None, metavar="DIR",
+              help="Draw the URDF's visual meshes, found in DIR (their paths are relative to it; package:// too), "
+                   "instead of capsules between the joints.")
+def command(result, model, host, port, no_open, meshes):
     """Show RESULT, a `tinode solve` or `tinode path` output (.csv, .npz, .h5), in the browser.
 
     Solve results: a target selector, the target's solutions (one solid, the
     others translucent), their errors. Paths: the Cartesian curve, the robot
     moving along it (play, waypoint slider, speed), the joint curves and the
-    largest joint step marked. Serves until Ctrl-C; the URL goes to stderr.
+    largest joint step marked. The robot is drawn as capsules between its
+    joint frames, or with its URDF's meshes given --meshes. Serves until
+    Ctrl-C; the URL goes to stderr.
     """
     from ..modelfile import load_model
     from ..viewer import load_result
 
     ik = load_model(model)
-    show(load_result(result, ik.joint_names), ik, host, port, no_open)
+    show(load_result(result, ik.joint_names), ik, host, port, no_open, meshes)
 
 
-def show(result, model, host: str, port: int, no_open: bool) -> None:
+def show(result, model, host: str, port: int, no_open: bool, meshes=None) -> None:
     """Serve ``result`` until Ctrl-C, saying where on stderr (also what `solve --view` and `path --view` call)."""
     from ..viewer import Viewer
 
-    viewer = Viewer(result, model, host=host, port=port)
+    viewer = Viewer(result, model, host=host, port=port, meshes=meshes)
     click.echo(f"viewer: {viewer.url} (Ctrl-C to stop)", err=True)
     if not no_open:
         import webbrowser

@@ -95,14 +95,13 @@ def _middle_differs(a, b) -> float:
 def test_browser_shows_the_panda_solutions(solve_files, panda_model, tmp_path):
     _browser()
     from bench.viewer import free_port, pixels, screenshot
-    from tinode.viewer import Viewer
+    from tinode.viewer import Viewer, set_visible
 
     viewer = Viewer(load_result(solve_files / "solve.h5", panda_model.joint_names), panda_model, port=free_port())
     try:
         screenshot(viewer.url, tmp_path / "robot.png")
         for handles in viewer.robots:                            # the same scene without the robots
-            for h in handles:
-                h.visible = False
+            set_visible(handles, False)
         screenshot(viewer.url, tmp_path / "empty.png")
     finally:
         viewer.server.stop()
@@ -128,3 +127,36 @@ def test_browser_path_slider_moves_the_tocabi(tmp_path):
     finally:
         viewer.server.stop()
     assert _middle_differs(pixels(tmp_path / "first.png"), pixels(tmp_path / "half.png")) > 0.002
+
+
+def test_urdf_meshes_replace_the_capsules_where_they_load(solve_files, panda_model, tmp_path):
+    pytest.importorskip("viser", reason="the [view] extra is not installed")
+    import types
+
+    import trimesh
+
+    from bench.viewer import free_port
+    from tinode import load_robot
+    from tinode.viewer import MeshFigure, Viewer
+
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    trimesh.creation.box(extents=(0.1, 0.1, 0.3)).export(tmp_path / "meshes" / "box.stl")
+    text = (REPO / "robots" / "panda.urdf").read_text()
+    visual = '<visual><geometry><mesh filename="box.stl"/></geometry></visual>'
+    text = text.replace('<link name="panda_link3"/>', f'<link name="panda_link3">{visual}</link>', 1)
+    assert visual in text
+    urdf = tmp_path / "panda_mesh.urdf"
+    urdf.write_text(text)
+    robot = load_robot(urdf, ee="panda_hand")
+    result = load_result(solve_files / "solve.h5", robot.joint_names)
+    viewer = Viewer(result, types.SimpleNamespace(robot=robot), port=free_port(), meshes=tmp_path / "meshes")
+    try:
+        assert isinstance(viewer.figure, MeshFigure) and len(viewer.figure.urdf.scene.geometry) == 1
+        np.testing.assert_array_equal(viewer.figure.frames(result.joints[0])[:, viewer.figure.columns],
+                                      result.joints[0][:, viewer.figure.ours])
+    finally:
+        viewer.server.stop()
+    from tinode.errors import TinodeError
+    with pytest.raises(TinodeError, match="none of the URDF's visual meshes"):
+        MeshFigure(robot, tmp_path / "elsewhere")

@@ -190,8 +190,9 @@ class Figure:
             return np.asarray(point, float)
         return _quat_conj_rotate(frames[parent, 3:], np.asarray(point) - frames[parent, :3])
 
-    def add(self, scene, name: str, color, opacity: float | None = None) -> list:
-        """Add the robot under ``name``; returns the frame handles whose poses :meth:`pose` sets."""
+    def add(self, server, name: str, color, opacity: float | None = None) -> list:
+        """Add the robot to a ViserServer under ``name``; returns the handles :meth:`pose` moves."""
+        scene = server.scene
         handles = [scene.add_frame(f"{name}/f{k}", show_axes=False) for k in range(len(self.parents))]
         base = scene.add_frame(f"{name}/base", show_axes=False)
         for i, (parent, tip) in enumerate(self.links):
@@ -211,6 +212,64 @@ class Figure:
             h.position, h.wxyz = f[:3], f[3:]
 
 
+class MeshFigure:
+    """A robot drawn with its URDF's visual meshes (viser's ViserUrdf), the interface of :class:`Figure`.
+
+    Args:
+        robot: a :class:`tinode.Robot`; meshes: the directory its URDF's mesh file names are relative to
+            (``package://`` names are looked up there too).
+    Raises:
+        TinodeError: the URDF has no visual mesh that loads from ``meshes``.
+    """
+
+    def __init__(self, robot, meshes):
+        import io
+        import logging
+        from functools import partial
+
+        import yourdfpy
+
+        logging.getLogger("yourdfpy").setLevel(logging.ERROR)
+        self.robot = robot
+        handler = partial(yourdfpy.filename_handler_magic, dir=str(meshes))
+        self.urdf = yourdfpy.URDF.load(io.BytesIO(robot.urdf_text.encode()), build_scene_graph=True,
+                                       load_meshes=True, build_collision_scene_graph=False,
+                                       load_collision_meshes=False, filename_handler=handler)
+        if not self.urdf.scene.geometry:
+            raise TinodeError(f"--meshes {meshes}: none of the URDF's visual meshes loads from there")
+        names = list(self.urdf.actuated_joint_names)
+        self.columns = [names.index(n) for n in robot.joint_names if n in names]
+        self.ours = [j for j, n in enumerate(robot.joint_names) if n in names]
+        self.width = len(names)
+        self.parents = np.zeros(len(self.urdf.actuated_joint_names))   # one "frame" per actuated joint
+
+    def add(self, server, name: str, color, opacity: float | None = None):
+        from viser.extras import ViserUrdf
+
+        override = None if opacity is None else (*[c / 255 for c in color], opacity)
+        return [ViserUrdf(server, self.urdf, root_node_name=name, mesh_color_override=override)]
+
+    def frames(self, q: np.ndarray) -> np.ndarray:
+        """(N, actuated joints) configurations in the URDF's actuated order (others at 0)."""
+        q = np.atleast_2d(q)
+        full = np.zeros((len(q), self.width))
+        full[:, self.columns] = q[:, self.ours]
+        return full
+
+    @staticmethod
+    def pose(handles, frames: np.ndarray) -> None:
+        handles[0].update_cfg(frames)
+
+
+def set_visible(handles, visible: bool) -> None:
+    """Show or hide a robot drawn by :meth:`Figure.add` or :meth:`MeshFigure.add`."""
+    for h in handles:
+        if hasattr(h, "show_visual"):
+            h.show_visual = visible
+        else:
+            h.visible = visible
+
+
 class Viewer:
     """The page for one result: robot, targets, and the controls of its kind.
 
@@ -218,11 +277,12 @@ class Viewer:
         result: from :func:`load_result`.
         model: the IKModel whose robot the result is for.
         host, port: where the server listens (127.0.0.1 unless told otherwise).
+        meshes: a directory the URDF's mesh files are found in: draw the meshes instead of capsules.
     Raises:
         TinodeError: viser is not installed, or the result's joints are not the model's.
     """
 
-    def __init__(self, result: Result, model, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(self, result: Result, model, host: str = "127.0.0.1", port: int = 8080, meshes=None):
         try:
             import viser
         except ImportError:
@@ -234,7 +294,7 @@ class Viewer:
         self.result, self.robot = result, robot
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="medium", show_share_button=False)
-        self.figure = Figure(robot)
+        self.figure = Figure(robot) if meshes is None else MeshFigure(robot, meshes)
         self.scene = self.server.scene
         self.scene.set_up_direction("+z")
         self.scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, plane="xy")
@@ -263,7 +323,7 @@ class Viewer:
     def _build_solve(self):
         r = self.result
         k, n, _ = r.joints.shape
-        self.robots = [self.figure.add(self.scene, f"/solution{i}", SOLID if i == 0 else GHOST,
+        self.robots = [self.figure.add(self.server, f"/solution{i}", SOLID if i == 0 else GHOST,
                                        None if i == 0 else 0.25) for i in range(n)]
         self.targets = [self.scene.add_frame(f"/target{e}", axes_length=0.12, axes_radius=0.006)
                         for e in range(self.robot.n_ee)]
@@ -287,9 +347,7 @@ class Viewer:
         with self._lock:
             for slot, handles in enumerate(self.robots):
                 self.figure.pose(handles, frames[slot])
-                handles[0].visible = slot == 0 or bool(self.show_all.value)
-                for h in handles[1:]:
-                    h.visible = slot == 0 or bool(self.show_all.value)
+                set_visible(handles, slot == 0 or bool(self.show_all.value))
             poses = r.targets[t] if r.targets is not None else self.robot.fk(q[solid][None])[0]
             for handle, pose in zip(self.targets, poses):
                 handle.position, handle.wxyz = pose[:3], pose[3:]
@@ -317,7 +375,7 @@ class Viewer:
         for e in range(self.robot.n_ee):
             self.scene.add_icosphere(f"/largest{e}", radius=0.015, color=(220, 30, 30),
                                      position=reached[self.largest, e, :3])
-        self.robots = [self.figure.add(self.scene, "/robot", SOLID)]
+        self.robots = [self.figure.add(self.server, "/robot", SOLID)]
         gui = self.server.gui
         gui.add_markdown(f"**{Path(r.source).name}**: {w} waypoints; largest joint step "
                          f"{steps.max():.4f} (rad/m) into waypoint {self.largest} (red)")
