@@ -132,7 +132,7 @@ def make_targets(robot, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         targets (k, 7) x, y, z, qw, qx, qy, qz and the configurations (k, dof) that reach them.
     """
-    q = robot.sample(k, np.random.default_rng(seed))
+    q = robot.uniform(k, np.random.default_rng(seed))
     return robot.fk(q)[:, 0], q
 
 

@@ -75,7 +75,7 @@ def cost_rows(solver, checker, targets, q_true, refs, repeats: int, seed: int) -
         exact = checker.check(goal, res.joints, bounds).exact
         rows.append({"control": name, "n": n, "targets": k, "time_s": timing.median, "first_call_s": timing.first,
                      "per_target_us": 1e6 * timing.median / k, "exact_rate": float(exact.mean()),
-                     "targets_solved": float(exact.all(axis=1).mean()), "seeds": int(res.seeds.sum())})
+                     "targets_solved": float(exact.all(axis=1).mean()), "seeds": int(res.starts.sum())})
     for row in rows:
         base = next(r for r in rows if r["control"] == "plain" and r["n"] == row["n"])
         row["x_plain"] = row["time_s"] / base["time_s"]

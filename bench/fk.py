@@ -120,7 +120,7 @@ def measure_batches(robot, sizes, subset: int, rng: np.random.Generator):
     ee = robot.ee_links[0]
     rows, checks = [], []
     for n in sizes:
-        q64 = robot.sample(n, rng)
+        q64 = robot.uniform(n, rng)
         q32 = q64.astype(np.float32)
         reps = _repeats(n)
         reused = (np.empty((n, 1, 7)), np.empty((n, 1, 6, robot.dof)))
@@ -174,7 +174,7 @@ def _probe() -> None:
     ensure_init()
     out["import_init_ms"] = (time.perf_counter() - start) * 1e3
     robot = load_robot(ROBOT)
-    q = robot.sample(1000, np.random.default_rng(0))
+    q = robot.uniform(1000, np.random.default_rng(0))
     for dtype, jac in _PROBE_VARIANTS:
         qd = q.astype(dtype)
         call = (lambda: robot.fk_jacobian(qd)) if jac else (lambda: robot.fk(qd))

@@ -84,7 +84,7 @@ def _targets(path: Path, count: int, seed: int) -> None:
         data = f.create_dataset("poses", shape=(count, 1, 7), dtype="f8")
         for start in range(0, count, 100_000):
             stop = min(count, start + 100_000)
-            data[start:stop] = robot.fk(robot.sample(stop - start, rng))
+            data[start:stop] = robot.fk(robot.uniform(stop - start, rng))
 
 
 def main(argv=None) -> int:
@@ -176,14 +176,14 @@ def _recheck(path: Path, count: int) -> dict:
     with h5py.File(path) as f:
         g = f["panda_hand"]
         centres, reachable, index = g["centres"][()], g["reachable"][()], g["index"][()]
-        quats, budget = f["orientations"][()], int(f.attrs["max_seeds"])
+        quats, budget = f["orientations"][()], int(f.attrs["max_starts"])
     rng = np.random.default_rng(7)
     solver = IKSolver(load_model("panda"))
     out = {}
     for name, voxels in (("all", np.arange(len(centres))), ("reach", np.flatnonzero(index > 0))):
         v, o = rng.choice(voxels, size=count), rng.integers(len(quats), size=count)
         targets = np.concatenate([centres[v], quats[o]], axis=1)
-        again = solver.solve(targets, seed=3, max_seeds=10 * budget).success[:, 0]
+        again = solver.solve(targets, seed=3, max_starts=10 * budget).success[:, 0]
         mapped = reachable[v, o]
         out.update({f"agree_{name}_pct": 100 * float((again == mapped).mean()),
                     f"reachable_{name}": int(mapped.sum()), f"missed_{name}": int((again & ~mapped).sum()),

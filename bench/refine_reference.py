@@ -236,10 +236,10 @@ def problems(robot, n: int, rng: np.random.Generator, noise_deg: float | None):
     scaled alike for prismatic joints), clipped to the limits; ``None`` draws
     the seeds uniformly within the limits instead.
     """
-    q_true = robot.sample(n, rng)
+    q_true = robot.uniform(n, rng)
     targets = robot.fk(q_true)
     if noise_deg is None:
-        q0 = robot.sample(n, rng)
+        q0 = robot.uniform(n, rng)
     else:
         q0 = np.clip(q_true + math.radians(noise_deg) * rng.standard_normal(q_true.shape),
                      robot.lower, robot.upper)

@@ -193,7 +193,7 @@ def tinode_row(solver, row_id: str, setting: str, targets, n: int, checker, chec
            "compile_s": max(first - wall, 0.0), "solutions_per_s": k * n / wall,
            "exact_rate": rate, "checked": checked, "own_rate": res.exact_rate,
            "exact_per_s": rate * k * n / wall, "targets_solved": res.targets_solved,
-           "seeds_per_target": float(res.seeds.mean()),
+           "seeds_per_target": float(res.starts.mean()),
            "phase_s": {key: float(v) for key, v in res.timings.items()}}
     return row, res
 
@@ -240,10 +240,10 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
         label = name + (f", seeds/solution {spp}" if spp else "")
         tag = f"{name.replace('-', '')}-spp{spp or 'auto'}"
         row1, _ = tinode_row(solvers[name], f"tinode-n1-{tag}", f"n=1, refined, {label}", targets, 1, checker,
-                             k, rng, reps, saved, seeds_per_solution=spp, **kw)
+                             k, rng, reps, saved, starts_per_solution=spp, **kw)
         row_many, res_many = tinode_row(solvers[name], f"tinode-n{n_many}-{tag}", f"n={n_many}, refined, {label}",
                                         targets, n_many, checker, args.check_subset, rng, reps, saved,
-                                        seeds_per_solution=spp, **kw)
+                                        starts_per_solution=spp, **kw)
         row_many["diversity"] = diversity(res_many.joints, res_many.success)
         rows += [row1, row_many]
         budget_rows.append(row1)
@@ -304,7 +304,7 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
         for spp, budget, iters in (QUICK_TINODE_BUDGETS if quick else TINODE_BUDGETS):
             setting = f"{name}, seeds/solution {spp}, max seeds {budget}, max iters {iters}"
             row, _ = tinode_row(solver, f"budget-tinode-{name}-{spp}-{budget}-{iters}", setting, targets, 1,
-                                checker, k, rng, reps, saved, seeds_per_solution=spp, max_seeds=budget,
+                                checker, k, rng, reps, saved, starts_per_solution=spp, max_starts=budget,
                                 max_iters=iters, **kw)
             budget_rows.append(row)
     if any(a.name == "trac-ik" for a in adapters):

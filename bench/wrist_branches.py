@@ -56,7 +56,7 @@ def main(argv=None) -> int:
         return 1
     held = [j for j in range(robot.dof) if j not in wrist]
     rng = np.random.default_rng(TrainSettings.val_seed)
-    targets = robot.fk(robot.sample(k, rng))
+    targets = robot.fk(robot.uniform(k, rng))
     raw = IKSolver(model).solve(targets.reshape(k, -1), n=1, refine=False, latent_std=args.latent_std,
                                 seed=0).joints[:, 0]
     rotation_only = np.tile([np.inf, np.inf, np.inf, 0.0, 0.0, 0.0], (robot.n_ee, 1))
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         lower, upper = robot.lower.copy(), robot.upper.copy()
         lower[held] = upper[held] = raw[i, held]
         starts = np.tile(raw[i], (m, 1))
-        starts[1:, wrist] = robot.sample(m - 1, rng)[:, wrist]
+        starts[1:, wrist] = robot.uniform(m - 1, rng)[:, wrist]
         res = refine(robot.chain, starts, np.repeat(targets[i:i + 1], m, 0), lower, upper, bounds=rotation_only,
                      tol_pos=math.inf, tol_rot=math.radians(0.1), max_iters=50)
         pos = pose_errors(np.repeat(targets[i:i + 1], m, 0), robot.fk(res.q))[0].max(-1)

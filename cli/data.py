@@ -37,7 +37,7 @@ def command(robot, ee, base, samples, output, shard_size, seed, dtype):
     def report(done: int, total: int) -> None:
         progress.status(f"{Progress.bar(done / total)} {done:,}/{total:,} samples", force=done == total)
 
-    paths = write_dataset(output, bot.sample, bot.chain, shard_meta(bot), samples, shard_size, seed, dtype,
+    paths = write_dataset(output, bot.uniform, bot.chain, shard_meta(bot), samples, shard_size, seed, dtype,
                           progress=report)
     progress.close()
     progress.line(f"wrote {samples:,} samples of {bot.name} in {len(paths)} shard(s) to {output}")

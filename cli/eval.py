@@ -26,15 +26,15 @@ from .options import backend_option, matmul_option, model_option
 @click.option("--plot", type=click.Path(dir_okay=False), help="Histograms of the raw errors (PNG).")
 @click.option("--save", is_flag=True,
               help="Store the summary in the model file's metrics (the solver sizes its first "
-                   "round of seeds from the measured exact rate).")
+                   "round of refinement starts from the measured exact rate).")
 def command(model, targets, samples, latent_std, steps, method, backend, matmul, seed, json_path, plot, save):
     """Raw errors, refinement, diversity and speed of a model, as a markdown table.
 
     Reports raw (unrefined) position and rotation errors (mean, median, p90,
     p98; rotation as the full geodesic angle, and the half angle NODE IK's own
     scripts print, labelled), the share within 1 mm / 1 deg and 10 mm / 10 deg,
-    the exact rate and iterations of refinement from the flow's seeds and from
-    uniform random seeds, the diversity of the solutions, the parameter count
+    the exact rate and iterations of refinement from the flow's starts and from
+    uniform random starts, the diversity of the solutions, the parameter count
     and the time per 1000 raw and per 1000 exact solutions.
     """
     import json

@@ -76,6 +76,6 @@ def command(model, show_all):
         p, cnf, uni = e["protocol"], e["refined"]["cnf_seeds"], e["refined"]["uniform_seeds"]
         click.echo(f"eval      {p['targets']} x {p['samples']}, {p['method']}-{p['steps']}, latent std "
                    f"{p['latent_std']:g} ({e['machine']['date']}): raw median {e['raw']['position_mm']['median']:.1f} "
-                   f"mm / {e['raw']['rotation_deg']['median']:.2f} deg; refined seeds exact {100 * cnf['exact_rate']:.1f} %"
-                   f" (uniform seeds {100 * uni['exact_rate']:.1f} %)")
+                   f"mm / {e['raw']['rotation_deg']['median']:.2f} deg; refined starts exact {100 * cnf['exact_rate']:.1f} %"
+                   f" (uniform starts {100 * uni['exact_rate']:.1f} %)")
     click.echo(f"resumable {'yes' if m.resumable else 'no (inference-only export)'}")

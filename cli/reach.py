@@ -34,7 +34,7 @@ def _extent(text):
 @click.option("--ee", "ee_link", default=None, metavar="LINK", help="Map only this end effector.")
 @click.option("-n", "--num", "n", type=click.IntRange(min=1), default=1, show_default=True,
               help="Exact solutions asked per pose (the solution count is stored).")
-@click.option("--max-seeds", type=click.IntRange(min=1), default=8, show_default=True,
+@click.option("--max-starts", type=click.IntRange(min=1), default=8, show_default=True,
               help="Latents per pose before it counts as unreachable (bench/reach.py checks the verdicts "
                    "against 10x this).")
 @click.option("--tol-pos-mm", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True)
@@ -42,7 +42,7 @@ def _extent(text):
 @click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs).")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Horizontal slices of the reachability index (PNG).")
 @chunk_options
-def command(model, output, voxel, n_orient, extent, ee_link, n, max_seeds, tol_pos_mm, tol_rot_deg, seed, plot,
+def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_pos_mm, tol_rot_deg, seed, plot,
             chunk, resume, ray, actors, threads):
     """Which poses of the workspace have exact IK solutions: a voxel grid x orientations.
 
@@ -78,14 +78,14 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_seeds, tol_p
     quats = orientations(n_orient)
     neutral = robot.fk((robot.lower + robot.upper) / 2)
     seed = job_seed(seed, output, resume)
-    options = {"tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_seeds": max_seeds}
+    options = {"tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_starts": max_starts}
     ee_index = [links.index(link) for link in chosen]
     worker = ReachWorker(ik.path, {}, quats, neutral, n, options, seed)
     description = {"model": str(ik.path), "grids": [{"origin": g.origin.tolist(), "shape": list(g.shape),
                                                       "voxel": g.voxel} for g in grids], "ee": chosen}
     source = VoxelSource(grids, description)
     attrs = {"model": str(ik.path), "ee_links": chosen, "joint_names": list(robot.joint_names), "voxel": voxel,
-             "orientations": n_orient, "num": n, "max_seeds": max_seeds, "seed": seed,
+             "orientations": n_orient, "num": n, "max_starts": max_starts, "seed": seed,
              "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg}
     per_chunk = max(1, chunk // n_orient)
 
@@ -101,7 +101,7 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_seeds, tol_p
     st = job.stats
     click.echo(f"{source.count()} voxels x {n_orient} orientations = {int(st['poses'])} poses: "
                f"{int(st['reachable'])} reachable ({100 * st['reachable'] / max(st['poses'], 1):.2f} %); "
-               f"{int(st['positions_reachable'])} voxels reachable in position; {int(st['seeds'])} seeds, "
+               f"{int(st['positions_reachable'])} voxels reachable in position; {int(st['starts'])} starts, "
                f"{st['total_s']:.1f} s solving"
                + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)
     if plot:

@@ -24,7 +24,7 @@ from .options import (bounds_option, chunk_options, locked_joints, model_option,
               help="Refinement iterations per seed.")
 @click.option("--near", "near_csv", type=click.Path(dir_okay=False), default=None,
               help="Joint configurations (named joint columns; one row for all targets or one per target): "
-                   "each seeds its target, and solutions come sorted nearest first.")
+                   "each joins its target's starts, and solutions come sorted nearest first.")
 @click.option("--distinct", type=click.FloatRange(min=0, min_open=True), default=None, metavar="D",
               help="A target's solutions are pairwise at least D apart (joint-space distance, rad/m).")
 @click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
@@ -112,6 +112,6 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     click.echo(format_errors("position", "mm", job.values["pos_err_mm"]), err=True)
     click.echo(format_errors("rotation", "deg", job.values["rot_err_deg"]), err=True)
     click.echo(f"time {st['total_s']:.3f} s (sample {st['sample_s']:.3f} s, refine {st['refine_s']:.3f} s), "
-               f"{int(st['seeds'])} seeds"
+               f"{int(st['starts'])} starts"
                + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)
     open_view(view, output, ik)

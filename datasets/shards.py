@@ -63,7 +63,7 @@ def draw(sample: Sampler, chain: _fk.Chain, seed: int, index: int, n: int,
          dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
     """Shard ``index`` of ``seed``: (n, dof) configurations and their (n, n_ee, 7) poses.
 
-    ``sample(n, rng)`` draws configurations (``Robot.sample``). q is rounded to
+    ``sample(n, rng)`` draws configurations (``Robot.uniform``). q is rounded to
     ``dtype`` first and FK runs in float64 on the rounded values, so stored
     poses are those of the stored joints to the last digit of ``dtype``.
     """
@@ -175,7 +175,7 @@ def write_dataset(directory: str | Path, sample: Sampler, chain: _fk.Chain, meta
 
     Args:
         directory: created if missing; shards are named :func:`shard_name`.
-        sample, chain, meta: the robot, as plain values (``Robot.sample``,
+        sample, chain, meta: the robot, as plain values (``Robot.uniform``,
             ``Robot.chain``, fingerprint and names).
         samples, shard_size: total pairs and pairs per shard (>= 1 each).
         seed: shard i draws from ``default_rng([seed, i])``.

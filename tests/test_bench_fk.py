@@ -85,7 +85,7 @@ def test_numpy_fk_matches_yourdfpy_on_other_robots(name, rng):
     ee = robot.ee_links[0]
     npfk = NumpyFK(robot.urdf_text, robot.base, ee)
     sub = load_robot(name, ee=ee)  # the joints on this end effector's path only
-    q = sub.sample(20, rng)
+    q = sub.uniform(20, rng)
     cols = [sub.joint_names.index(n) for n in npfk.joint_names]
     T = common.yourdfpy_transforms(common.load_yourdfpy(robot.urdf_text), sub.joint_names, q, ee, robot.base)
     got = npfk(q[:, cols])

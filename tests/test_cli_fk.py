@@ -18,7 +18,7 @@ def _write_joints(path, header, rows):
 
 def test_fk_csv_round_trips_float64(tmp_path, rng):
     robot = tinode.load_robot("panda")
-    q = robot.sample(20, rng)
+    q = robot.uniform(20, rng)
     order = PANDA_JOINTS[::-1]  # columns in another order must be matched by name
     src = _write_joints(tmp_path / "q.csv", order, [[repr(float(v)) for v in row[::-1]] for row in q])
     out = tmp_path / "poses.csv"

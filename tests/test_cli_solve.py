@@ -16,7 +16,7 @@ POSE_HEADER = "x,y,z,qw,qx,qy,qz"
 @pytest.fixture(scope="module")
 def poses_csv(tmp_path_factory, panda_model):
     d = tmp_path_factory.mktemp("solve")
-    q = panda_model.robot.sample(30, np.random.default_rng(11))
+    q = panda_model.robot.uniform(30, np.random.default_rng(11))
     joints = d / "q.csv"
     joints.write_text(",".join(PANDA_JOINTS) + "\n" + "".join(",".join(map(repr, map(float, r))) + "\n" for r in q))
     out = d / "poses.csv"

@@ -24,12 +24,12 @@ def planar():
 
 
 def _write(robot, directory, samples=1000, shard_size=300, seed=5, dtype="float32"):
-    return write_dataset(directory, robot.sample, robot.chain, shard_meta(robot), samples, shard_size, seed, dtype)
+    return write_dataset(directory, robot.uniform, robot.chain, shard_meta(robot), samples, shard_size, seed, dtype)
 
 
 def test_shards_hold_uniform_configurations_and_their_fk(planar, tmp_path):
     seen = []
-    paths = write_dataset(tmp_path, planar.sample, planar.chain, shard_meta(planar), 1000, 300, 5,
+    paths = write_dataset(tmp_path, planar.uniform, planar.chain, shard_meta(planar), 1000, 300, 5,
                           progress=lambda done, total: seen.append((done, total)))
     assert [p.name for p in paths] == [shard_name(i) for i in range(4)]
     assert seen == [(300, 1000), (600, 1000), (900, 1000), (1000, 1000)]
@@ -58,7 +58,7 @@ def test_shards_are_reproducible_one_by_one(planar, tmp_path):
     c = read_shard(tmp_path / "c" / shard_name(2))
     np.testing.assert_array_equal(a[0], b[0])
     assert not np.allclose(a[0], c[0])
-    q, _ = draw(planar.sample, planar.chain, 5, 2, 300)
+    q, _ = draw(planar.uniform, planar.chain, 5, 2, 300)
     np.testing.assert_array_equal(q, a[0])
 
 
@@ -118,7 +118,7 @@ def test_directory_errors(planar, tmp_path):
 
 
 def test_write_is_atomic(planar, tmp_path):
-    q, pose = draw(planar.sample, planar.chain, 0, 0, 10)
+    q, pose = draw(planar.uniform, planar.chain, 0, 0, 10)
     with pytest.raises(ValueError):
         write_shard(tmp_path / "x.h5", q, pose[:5], shard_meta(planar), 0, 0)
     assert list(tmp_path.iterdir()) == []

@@ -97,7 +97,7 @@ def test_wrist_frames_match_yourdfpy_link_poses(name, ee, rng):
     robot = load_robot(upstream(name) if name.endswith(".urdf") else name, ee=ee)
     factors = split(robot)
     inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
-    q = robot.sample(20, rng)
+    q = robot.uniform(20, rng)
     frames = inputs.frames(q)
     # A factor's frame link is the child of the last joint above it on its end effector's path.
     above = []
@@ -112,7 +112,7 @@ def test_wrist_frames_match_yourdfpy_link_poses(name, ee, rng):
 def test_wrist_condition_is_the_target_rotation_seen_from_the_frame(rng):
     robot = load_robot("panda")
     factors = split(robot)
-    q = robot.sample(50, rng)
+    q = robot.uniform(50, rng)
     poses = robot.fk(q)
     inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
     up, wrist = conditions(factors, poses, inputs.frames(q)).values()
@@ -123,7 +123,7 @@ def test_wrist_condition_is_the_target_rotation_seen_from_the_frame(rng):
     np.testing.assert_allclose((a * b).sum(axis=1), 0, atol=1e-12)
     # Of true joints it depends on the wrist joints alone: other upstream joints, same wrist, same condition.
     q2 = q.copy()
-    q2[:, :4] = robot.sample(50, rng)[:, :4]
+    q2[:, :4] = robot.uniform(50, rng)[:, :4]
     _, again = conditions(factors, robot.fk(q2), inputs.frames(q2)).values()
     np.testing.assert_allclose(again, wrist, atol=1e-9)
     assert np.abs(up - conditions(factors, robot.fk(q2), inputs.frames(q2))[0]).max() > 1e-3
@@ -136,7 +136,7 @@ def test_wrist_pose_condition_and_frame_noise(rng):
     assert [f.cond_dim(1) for f in factors] == [9, 9] and not factors[1].rotation_only
     described = describe(robot, factors)
     assert described[1]["condition"] == "pose" and from_description(robot, described, "test") == factors
-    q = robot.sample(200, rng)
+    q = robot.uniform(200, rng)
     poses = robot.fk(q)
     exact = FlowInputs(robot, FlowSpace.of(robot), factors)
     noisy = FlowInputs(robot, FlowSpace.of(robot), factors, frame_noise=0.05)
@@ -159,7 +159,7 @@ def test_wrist_point_is_where_the_last_joint_sits_for_every_configuration(name, 
     """The target pose alone places it: yourdfpy's pose of the last joint's child link, at random joints."""
     robot = load_robot(name)
     offsets = wrist_offsets(robot)
-    q = robot.sample(30, rng)
+    q = robot.uniform(30, rng)
     points = wrist_points(robot.fk(q), offsets)
     last = [[j for j in path_joints(robot, e) if j >= 0][-1] for e in range(robot.n_ee)]
     ref = child_link_poses(robot, last, q)
@@ -175,7 +175,7 @@ def test_wrist_point_conditions_and_model_description(rng):
     assert [f.cond_dim(2) for f in factors] == [24, 12, 12, 6, 6]
     assert from_description(robot, describe(robot, factors), "test") == factors
     inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
-    q = robot.sample(20, rng)
+    q = robot.uniform(20, rng)
     poses = robot.fk(q)
     conds = conditions(factors, poses, inputs.frames(q), offsets=inputs.offsets)
     plain = conditions(split(robot), poses, inputs.frames(q))
@@ -190,11 +190,11 @@ def test_an_arm_sees_its_target_from_its_shoulder(rng):
     robot = load_robot("tocabi")
     factors = split(robot)
     inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
-    q = robot.sample(30, rng)
+    q = robot.uniform(30, rng)
     conds = conditions(factors, robot.fk(q), inputs.frames(q))
     assert [conds[k].shape[1] for k in range(5)] == [18, 9, 9, 6, 6]
     q2 = q.copy()
-    q2[:, list(factors[0].joints)] = robot.sample(30, rng)[:, list(factors[0].joints)]  # another waist
+    q2[:, list(factors[0].joints)] = robot.uniform(30, rng)[:, list(factors[0].joints)]  # another waist
     again = conditions(factors, robot.fk(q2), inputs.frames(q2))
     for k in (1, 2, 3, 4):
         np.testing.assert_allclose(again[k], conds[k], atol=1e-9)
@@ -207,7 +207,7 @@ def test_folding_round_trips_on_an_arm_with_4pi_joints(rng):
     assert space.folded.tolist() == [True, False, True, False, True, False, True]
     np.testing.assert_allclose(space.upper - space.lower, np.where(space.folded, TURN, robot.upper - robot.lower))
     assert robot.within_limits(space.lower) and robot.within_limits(space.upper)
-    q = robot.sample(500, rng)
+    q = robot.uniform(500, rng)
     folded = fold(q, space.lower, space.folded)
     # Same pose, within the window and the limits, and only whole turns away.
     np.testing.assert_allclose(robot.fk(folded)[..., :3], robot.fk(q)[..., :3], atol=1e-9)
@@ -226,7 +226,7 @@ def test_flow_space_of_an_arm_without_wide_joints_is_its_limits(rng):
     space = FlowSpace.of(robot)
     assert not space.folded.any()
     np.testing.assert_array_equal(space.lower, robot.lower)
-    q = robot.sample(100, rng)
+    q = robot.uniform(100, rng)
     x = space.normalize(q)
     assert x.min() >= -1 and x.max() <= 1
     np.testing.assert_allclose(space.denormalize(x), q, atol=1e-12)
@@ -268,7 +268,7 @@ def test_torch_and_taichi_sampling_agree(name, split_kw, rng):
     robot = load_robot(name)
     flow = tiny_flow(robot, **split_kw)
     space = FlowSpace.of(robot)
-    targets = robot.fk(robot.sample(6, rng))
+    targets = robot.fk(robot.uniform(6, rng))
     z = rng.standard_normal((6 * 5, robot.dof)).astype(np.float32)
     ref = ChainSampler(robot, space, flow, backend="torch").sample(targets, z, 3, "rk4", repeats=5)
     for backend in ("taichi-fused", "taichi-split"):
@@ -288,7 +288,7 @@ def test_log_prob_is_the_sum_of_the_factors(rng):
     flow = tiny_flow(robot)
     space = FlowSpace.of(robot)
     inputs = FlowInputs(robot, space, flow.factors)
-    q = robot.sample(16, rng)
+    q = robot.uniform(16, rng)
     qn, conds = inputs(q, robot.fk(q))
     qn, conds = torch.from_numpy(qn).double(), [torch.from_numpy(c).double() for c in conds]
     flow = flow.double()

@@ -13,7 +13,7 @@ BUILTIN = REPO / "robots"
 
 
 def _check_against_yourdfpy(robot, urdf_path, rng, n=1000):
-    q = robot.sample(n, rng)
+    q = robot.uniform(n, rng)
     ours = pose_matrices(robot.fk(q))
     ref = yourdfpy_fk(urdf_path, robot.joint_names, robot.ee_links, robot.base, q)
     assert np.abs(ours[..., :3, 3] - ref[..., :3, 3]).max() < 1e-6
@@ -57,7 +57,7 @@ def test_builtin_panda_equals_upstream(rng):
     assert ours.joint_names == theirs.joint_names
     np.testing.assert_array_equal(ours.lower, theirs.lower)
     np.testing.assert_array_equal(ours.upper, theirs.upper)
-    q = ours.sample(1000, rng)
+    q = ours.uniform(1000, rng)
     np.testing.assert_allclose(pose_matrices(ours.fk(q)), pose_matrices(theirs.fk(q)), atol=1e-9)
 
 
@@ -68,7 +68,7 @@ def test_builtin_tocabi_equals_upstream(rng):
     assert ours.joint_names == theirs.joint_names and ours.dof == 19
     np.testing.assert_array_equal(ours.lower, theirs.lower)
     np.testing.assert_array_equal(ours.upper, theirs.upper)
-    q = ours.sample(1000, rng)
+    q = ours.uniform(1000, rng)
     np.testing.assert_allclose(pose_matrices(ours.fk(q)), pose_matrices(theirs.fk(q)), atol=1e-9)
 
 
@@ -76,7 +76,7 @@ def test_builtin_tocabi_equals_upstream(rng):
                                      ("planar3", None)])
 def test_jacobian_matches_finite_differences(name, ee, rng):
     robot = tinode.load_robot(name, ee=ee)
-    q = robot.sample(200, rng)
+    q = robot.uniform(200, rng)
     J = robot.jacobian(q)
     assert J.shape == (200, robot.n_ee, 6, robot.dof)
     np.testing.assert_allclose(J, finite_difference_jacobian(robot, q), atol=1e-6)
@@ -89,7 +89,7 @@ def test_float64_fk_and_jacobian_at_rounding_level(name, rng):
     from bench.refine_reference import fk_jacobian
 
     robot = tinode.load_robot(name)
-    q = robot.sample(200, rng)
+    q = robot.uniform(200, rng)
     poses, J = robot.fk_jacobian(q)
     ref = yourdfpy_fk(BUILTIN / f"{name}.urdf", robot.joint_names, robot.ee_links, robot.base, q)
     np.testing.assert_allclose(pose_matrices(poses), ref, rtol=0, atol=1e-12)
@@ -99,7 +99,7 @@ def test_float64_fk_and_jacobian_at_rounding_level(name, rng):
 
 def test_float32_matches_float64(rng):
     robot = tinode.load_robot("tocabi")
-    q = robot.sample(500, rng)
+    q = robot.uniform(500, rng)
     p64, J64 = robot.fk_jacobian(q)
     p32, J32 = robot.fk_jacobian(q.astype(np.float32))
     assert p32.dtype == np.float32 and J32.dtype == np.float32
@@ -115,7 +115,7 @@ def test_single_configuration_shape():
 
 def test_out_arrays_are_written_and_returned(rng):
     robot = tinode.load_robot("tocabi")
-    q = robot.sample(300, rng)
+    q = robot.uniform(300, rng)
     pose, jac = np.full((300, 2, 7), np.nan), np.full((300, 2, 6, 19), np.nan)
     got = robot.fk_jacobian(q, out=(pose, jac))
     assert got[0] is pose and got[1] is jac
@@ -136,4 +136,4 @@ def test_out_arrays_are_written_and_returned(rng):
 def test_bad_out_array_is_refused(bad, message, rng):
     robot = tinode.load_robot("tocabi")
     with pytest.raises(ValueError, match=message):
-        robot.fk(robot.sample(300, rng), out=bad)
+        robot.fk(robot.uniform(300, rng), out=bad)

@@ -30,7 +30,7 @@ def _poses_csv(path, poses):
 
 @pytest.fixture(scope="module")
 def targets(panda_model):
-    q = panda_model.robot.sample(230, np.random.default_rng(5))
+    q = panda_model.robot.uniform(230, np.random.default_rng(5))
     return panda_model.robot.fk(q)                               # (230, 1, 7)
 
 
@@ -166,9 +166,12 @@ def test_kill_9_then_resume_gives_the_uninterrupted_output(files, tmp_path):
     # A different job may not take them over.
     code, _, stderr = run_cli(*_solve_cmd(files / "poses.csv", out, "--resume", "-n", "2")[3:])
     assert_one_line_error(code, stderr, "another job", "options")
-    code, _, stderr = run_cli(*_solve_cmd(files / "poses.csv", out, "--resume")[3:])
-    assert code == 0, stderr
-    assert f"{finished} of 6 chunks from the interrupted run" in stderr
+    # The resume runs as the user would run it: the same command, in a fresh process (with the
+    # same torch threads as the killed one; see --threads).
+    proc = subprocess.run(_solve_cmd(files / "poses.csv", out, "--resume"), env=env, cwd=REPO,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"{finished} of 6 chunks from the interrupted run" in proc.stderr
     assert out.read_bytes() == straight.read_bytes() and not parts.exists()
 
 
@@ -209,7 +212,7 @@ def test_ray_local_two_actors_gives_the_single_process_output(files, tmp_path):
 
 
 def test_fk_streams_array_files_and_names_the_bad_row(tmp_path, panda_model, rng):
-    q = panda_model.robot.sample(250, rng)
+    q = panda_model.robot.uniform(250, rng)
     with h5py.File(tmp_path / "q.h5", "w") as f:
         f["joints"] = q
     code, _, stderr = run_cli("fk", "panda", tmp_path / "q.h5", "--chunk", "64", "-o", tmp_path / "p.npz")

@@ -66,7 +66,7 @@ def test_load_model_rebuilds_robot_and_network(trained):
     np.testing.assert_array_equal(m.robot.upper, robot.upper)
     assert m.n_parameters == trainer.net.n_parameters() and not m.flow.training and m.version == 2
     assert next(m.flow.parameters()).dtype == torch.float32
-    poses = robot.fk(robot.sample(5, np.random.default_rng(0)))
+    poses = robot.fk(robot.uniform(5, np.random.default_rng(0)))
     feats = torch.from_numpy(pose_features(poses).astype(np.float32))
     z, t = torch.randn(5, 3), torch.full((5, 1), 0.3)
     with torch.no_grad():
@@ -96,8 +96,8 @@ def test_a_version_1_file_still_loads_and_solves(tmp_path):
     assert not m.space.folded.any()
     for a, b in zip(m.flow.nets[0].parameters(), net.parameters()):
         assert torch.equal(a, b)
-    targets = robot.fk(robot.sample(4, np.random.default_rng(1)))
-    res = IKSolver(m).solve(targets.reshape(4, 7), n=2, seed=0, max_seeds=200)
+    targets = robot.fk(robot.uniform(4, np.random.default_rng(1)))
+    res = IKSolver(m).solve(targets.reshape(4, 7), n=2, seed=0, max_starts=200)
     assert res.success.all()
     ref = yourdfpy_fk(builtin("panda").urdf_path, robot.joint_names, robot.ee_links, robot.base,
                       res.joints.reshape(-1, 7))

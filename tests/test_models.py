@@ -29,7 +29,7 @@ def test_builtin_model_solves_and_keeps_its_accuracy(fixture, request):
     model = request.getfixturevalue(fixture)
     robot = model.robot
     rng = np.random.default_rng(50)
-    targets = robot.fk(robot.sample(50, rng))
+    targets = robot.fk(robot.uniform(50, rng))
     solver = IKSolver(model)
     res = solver.solve(targets.reshape(50, -1), n=1, seed=0)
     assert res.success.any(axis=1).mean() >= 0.99

@@ -62,7 +62,7 @@ def test_panda_map_is_empty_beyond_reach_and_full_where_the_arm_goes(panda_map, 
     far = np.linalg.norm(centres - [0, 0, 0.333], axis=1) > 1.2
     assert far.sum() > 100 and index[far].max() == 0
     # The voxels holding FK of random configurations are reachable at some orientation.
-    p = robot.fk(robot.sample(200, rng))[:, 0, :3]
+    p = robot.fk(robot.uniform(200, rng))[:, 0, :3]
     ijk = np.rint((p - grid.origin) / grid.voxel).astype(int)
     voxel = (ijk[:, 0] * grid.shape[1] + ijk[:, 1]) * grid.shape[2] + ijk[:, 2]
     assert (index[voxel] > 0).mean() >= 0.9
@@ -71,7 +71,7 @@ def test_panda_map_is_empty_beyond_reach_and_full_where_the_arm_goes(panda_map, 
     from tinode import IKSolver
     empty = np.unique(voxel[index[voxel] == 0])
     targets = np.concatenate([centres[empty], np.tile([1.0, 0, 0, 0], (len(empty), 1))], axis=1)
-    res = IKSolver(panda_model).solve(targets, seed=2, max_seeds=256, bounds=[0, 0, 0, np.inf, np.inf, np.inf])
+    res = IKSolver(panda_model).solve(targets, seed=2, max_starts=256, bounds=[0, 0, 0, np.inf, np.inf, np.inf])
     assert res.success.mean() <= 0.05
     assert np.isfinite(manip[index > 0]).all() and (manip[index > 0] > 0).all() and np.isnan(manip[index == 0]).all()
 
@@ -87,7 +87,7 @@ def test_reach_poses_marked_reachable_are_solved_by_an_independent_check(panda_m
     v, o = np.nonzero(reachable)
     pick = rng.choice(len(v), 50, replace=False)
     targets = np.concatenate([centres[v[pick]], quats[o[pick]]], axis=1)
-    res = IKSolver(panda_model).solve(targets, seed=1, max_seeds=32)
+    res = IKSolver(panda_model).solve(targets, seed=1, max_starts=32)
     assert res.success.mean() >= 0.96
     robot, ok = panda_model.robot, res.success[:, 0]
     T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base,

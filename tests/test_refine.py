@@ -118,8 +118,8 @@ def test_bounded_matches_reference_for_fixed_iterations(name, ee, rng):
 
 def test_bounded_jacobian_is_the_derivative_of_the_deviation(panda, rng):
     """Against central differences of tinode.pose.pose_deviation, large rotations included."""
-    q = panda.sample(50, rng)
-    targets = panda.fk(panda.sample(50, rng))
+    q = panda.uniform(50, rng)
+    targets = panda.fk(panda.uniform(50, rng))
     t = torch.as_tensor(targets[:, :, :3]), torch.as_tensor(quat_to_matrix(targets[:, :, 3:]))
     pos, rot, J = fk_jacobian(panda.chain, torch.as_tensor(q))
     _, Jb, *_ = bounded_residual(pos, rot, J, *t, np.zeros(6), 0.3)
@@ -156,7 +156,7 @@ def test_bounds_free_the_axes_they_name(panda, rng):
 
 
 def test_bad_bounds_are_refused(panda):
-    q0, targets = panda.sample(2, np.random.default_rng(0)), panda.fk(panda.sample(2, np.random.default_rng(1)))
+    q0, targets = panda.uniform(2, np.random.default_rng(0)), panda.fk(panda.uniform(2, np.random.default_rng(1)))
     for bad in ([0.0] * 5, [-1.0, 0, 0, 0, 0, 0], [np.nan] * 6):
         with pytest.raises(ValueError):
             run(panda, q0, targets, bounds=bad)
@@ -218,7 +218,7 @@ def test_unreachable_target_reports_its_error(panda, rng):
 
 
 def test_limits_hold_when_the_target_needs_a_joint_beyond_them(panda, rng):
-    q_true = panda.sample(200, rng)
+    q_true = panda.uniform(200, rng)
     q_true[:, 3] = panda.upper[3] + rng.uniform(0.3, 1.0, 200)  # joint 4 bent the wrong way
     targets = panda.fk(q_true)
     q0 = np.clip(q_true + math.radians(3) * rng.standard_normal(q_true.shape),

@@ -67,7 +67,7 @@ def test_joint_selection_and_types(odd_urdf):
 def test_all_joint_types_match_yourdfpy(odd_urdf, rng):
     robot = tinode.load_robot(odd_urdf, ee=["tip", "camera"])
     assert robot.joint_names == ("slide", "spin", "elbow", "camera_joint")
-    q = robot.sample(300, rng)
+    q = robot.uniform(300, rng)
     # yourdfpy applies mimic joints itself from the actuated (leader) values.
     ref = yourdfpy_fk(odd_urdf, robot.joint_names, robot.ee_links, robot.base, q)
     np.testing.assert_allclose(pose_matrices(robot.fk(q)), ref, atol=1e-9)
@@ -80,14 +80,14 @@ def test_axis_is_normalized_as_ros_does(tmp_path, rng):
     path.write_text(ODD_URDF.replace('<axis xyz="0 1 0"/>', '<axis xyz="0 3 0"/>'))
     unit = tmp_path / "unit.urdf"
     unit.write_text(ODD_URDF)
-    q = tinode.load_robot(unit, ee="tip").sample(20, rng)
+    q = tinode.load_robot(unit, ee="tip").uniform(20, rng)
     np.testing.assert_allclose(tinode.load_robot(path, ee="tip").fk(q), tinode.load_robot(unit, ee="tip").fk(q))
 
 
 def test_base_below_root(odd_urdf, rng):
     robot = tinode.load_robot(odd_urdf, ee="tip", base="arm")
     assert robot.joint_names == ("elbow",)
-    q = robot.sample(50, rng)
+    q = robot.uniform(50, rng)
     ref = yourdfpy_fk(odd_urdf, robot.joint_names, robot.ee_links, "arm", q)
     np.testing.assert_allclose(pose_matrices(robot.fk(q)), ref, atol=1e-9)
 

@@ -22,7 +22,7 @@ def solver(panda_model):
 @pytest.fixture(scope="module")
 def targets(panda_model):
     robot = panda_model.robot
-    return robot.fk(robot.sample(50, np.random.default_rng(7))).reshape(50, 7)
+    return robot.fk(robot.uniform(50, np.random.default_rng(7))).reshape(50, 7)
 
 
 def _independent_errors(robot, joints, targets):
@@ -46,14 +46,14 @@ def test_n_exact_solutions_per_target(solver, targets):
     np.testing.assert_allclose(res.pos_err_mm, pos, atol=1e-6)
     # Five solutions of one target are five different configurations.
     assert diversity(res.joints, res.success) > 0.3
-    assert res.seeds.sum() >= 250
+    assert res.starts.sum() >= 250
 
 
 def test_raw_mode_is_clamped_and_honest(solver, targets):
     res = solver.solve(targets, n=3, refine=False, seed=1)
     robot = solver.robot
     assert robot.within_limits(res.joints).all()
-    assert (res.iterations == 0).all() and (res.seeds == 3).all()
+    assert (res.iterations == 0).all() and (res.starts == 3).all()
     pos, rot = _independent_errors(robot, res.joints, targets)
     np.testing.assert_allclose(res.pos_err_mm, pos, atol=1e-6)
     np.testing.assert_array_equal(res.success, (pos <= 0.1) & (rot <= 0.1))
@@ -62,11 +62,11 @@ def test_raw_mode_is_clamped_and_honest(solver, targets):
 def test_unreachable_target_fails_loudly(solver, targets):
     far = targets[:2].copy()
     far[1, :3] = [3.0, 0.0, 0.5]          # 3 m away: outside the Panda's reach
-    res = solver.solve(far, n=2, seed=2, max_seeds=6)
+    res = solver.solve(far, n=2, seed=2, max_starts=6)
     assert res.success[0].all()
     assert not res.success[1].any()
     assert (res.pos_err_mm[1] > 1000).all()  # the error is reported, not hidden
-    assert res.seeds[1] == 6                  # the seed budget bounds the work
+    assert res.starts[1] == 6                  # the seed budget bounds the work
 
 
 def test_seed_repeats_and_quaternion_sign_is_irrelevant(solver, targets):
@@ -96,7 +96,7 @@ def test_bad_targets(bad, needle):
 
 def test_tocabi_dual_arm(tocabi_model):
     robot = tocabi_model.robot
-    poses = robot.fk(robot.sample(20, np.random.default_rng(8)))
+    poses = robot.fk(robot.uniform(20, np.random.default_rng(8)))
     res = IKSolver(tocabi_model).solve(poses.reshape(20, 14), n=3, seed=5)
     assert res.joints.shape == (20, 3, 19)
     assert res.targets_solved >= 0.95
@@ -124,7 +124,7 @@ def test_bfloat16_products_still_give_exact_solutions(panda_model, targets):
 
 def test_near_returns_the_reference_when_it_already_reaches(solver):
     robot = solver.robot
-    q_true = robot.sample(1000, np.random.default_rng(21))
+    q_true = robot.uniform(1000, np.random.default_rng(21))
     res = solver.solve(robot.fk(q_true).reshape(1000, 7), n=1, near=q_true, seed=0)
     assert (np.abs(res.joints[:, 0] - q_true).max(axis=1) <= 1e-3).mean() >= 0.999
     five = solver.solve(robot.fk(q_true[:100]).reshape(100, 7), n=5, near=q_true[:100], seed=1)
@@ -160,7 +160,7 @@ def test_near_and_distinct_refuse_bad_values(solver, targets):
 
 def test_locked_joint_keeps_its_value_exactly(solver):
     robot = solver.robot
-    q = robot.sample(1000, np.random.default_rng(9))
+    q = robot.uniform(1000, np.random.default_rng(9))
     q[:, 0] = 0.3
     targets = robot.fk(q).reshape(1000, 7)
     res = solver.solve(targets, n=1, locked={"panda_joint1": 0.3}, seed=0)
@@ -187,7 +187,7 @@ def _turned_about_z(poses, angles):
 def test_position_only_bounds_reach_positions_with_any_rotation(solver):
     robot = solver.robot
     rng = np.random.default_rng(31)
-    targets = robot.fk(robot.sample(1000, rng)).reshape(1000, 7)
+    targets = robot.fk(robot.uniform(1000, rng)).reshape(1000, 7)
     targets[:, 3:] = tinode.pose.axis_angle_quat(rng.standard_normal((1000, 3)), rng.uniform(0, np.pi, 1000))
     res = solver.solve(targets, n=1, seed=0, bounds=[0, 0, 0, np.inf, np.inf, np.inf])
     pos, rot = _independent_errors(robot, res.joints, targets)
@@ -201,7 +201,7 @@ def test_position_only_bounds_reach_positions_with_any_rotation(solver):
 def test_free_rotation_about_the_tool_axis(solver):
     robot = solver.robot
     rng = np.random.default_rng(32)
-    poses = robot.fk(robot.sample(300, rng)).reshape(300, 7)
+    poses = robot.fk(robot.uniform(300, rng)).reshape(300, 7)
     targets = _turned_about_z(poses, rng.uniform(-np.pi, np.pi, 300))
     res = solver.solve(targets, n=2, seed=0, bounds=[0, 0, 0, 0, 0, np.inf])
     assert res.exact_rate >= 0.99
@@ -218,7 +218,7 @@ def test_free_rotation_about_the_tool_axis(solver):
 def test_bounds_per_end_effector_on_tocabi(tocabi_model):
     robot = tocabi_model.robot
     rng = np.random.default_rng(33)
-    poses = robot.fk(robot.sample(100, rng))
+    poses = robot.fk(robot.uniform(100, rng))
     poses[:, 0, 3:] = tinode.pose.axis_angle_quat(rng.standard_normal((100, 3)), rng.uniform(0, np.pi, 100))
     bounds = [[0, 0, 0, np.inf, np.inf, np.inf], [0, 0, 0, 0, 0, 0]]  # left: position only; right: whole pose
     res = IKSolver(tocabi_model).solve(poses.reshape(100, 14), n=1, seed=0, bounds=bounds)
@@ -243,7 +243,7 @@ def test_near_moves_the_nearest_solution_along_the_null_space(solver, monkeypatc
 
     robot = solver.robot
     rng = np.random.default_rng(41)
-    q_true = robot.sample(300, rng)
+    q_true = robot.uniform(300, rng)
     ref = np.clip(q_true + 0.3 * rng.standard_normal(q_true.shape), robot.lower, robot.upper)
     targets = robot.fk(q_true).reshape(300, 7)
     polished = solver.solve(targets, n=1, near=ref, seed=0)
@@ -257,3 +257,22 @@ def test_near_moves_the_nearest_solution_along_the_null_space(solver, monkeypatc
     ok = polished.success
     assert (pos[ok] <= 0.1 + 1e-6).all() and (rot[ok] <= 0.1 + 1e-6).all()
     np.testing.assert_allclose(polished.pos_err_mm, pos, atol=1e-6)
+
+
+def test_old_names_still_work_with_a_deprecation_warning(panda_model, rng):
+    from tinode import IKSolver
+
+    robot = panda_model.robot
+    with pytest.warns(DeprecationWarning, match="Robot.uniform"):
+        q = robot.sample(5, np.random.default_rng(0))
+    np.testing.assert_array_equal(q, robot.uniform(5, np.random.default_rng(0)))
+    solver, targets = IKSolver(panda_model), robot.fk(q)
+    with pytest.warns(DeprecationWarning, match="max_starts"):
+        old = solver.solve(targets, seed=1, max_seeds=4)
+    new = solver.solve(targets, seed=1, max_starts=4)
+    np.testing.assert_array_equal(old.joints, new.joints)
+    with pytest.warns(DeprecationWarning, match="Solutions.starts"):
+        np.testing.assert_array_equal(old.seeds, new.starts)
+    assert new.starts.max() <= 4
+    with pytest.raises(TypeError, match="max_seed"):
+        solver.solve(targets, max_seed=4)

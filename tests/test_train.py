@@ -36,7 +36,7 @@ def planar():
 
 def random_median_errors(robot, validation) -> tuple[float, float]:
     """Median position [mm] / rotation [deg] error of uniform random configurations on the val targets."""
-    q = robot.sample(len(validation.poses), np.random.default_rng(99))
+    q = robot.uniform(len(validation.poses), np.random.default_rng(99))
     pos, rot = pose_errors(validation.poses, robot.fk(q))
     return float(np.median(pos)), float(np.median(rot))
 
@@ -96,7 +96,7 @@ def test_time_budget_anneals_to_the_floor(planar, tmp_path):
     trainer = _train(planar, tmp_path / "t.tinode", width=16, depth=2, batch=64, time_s=2.0, warmup=1,
                      lr_floor=0.05, val_every="0", val_targets=50)
     assert 2.0 <= trainer.elapsed < 60
-    assert trainer.history[-1]["lr"] == pytest.approx(1e-3 * 0.05)
+    assert trainer.history[-1]["lr"] == pytest.approx(TrainSettings.lr * 0.05)
     assert read_model_file(tmp_path / "t.tinode")["training"]["finished"] is True
 
 
@@ -154,7 +154,7 @@ def test_resume_with_a_larger_budget_extends_the_run(planar, tmp_path):
     trainer.run()
     assert trainer.step == 30 and trainer.samples == 30 * 128
     assert [h["step"] for h in trainer.history] == [10, 20, 30]
-    assert trainer.history[-1]["lr"] == pytest.approx(1e-3 * 0.02)
+    assert trainer.history[-1]["lr"] == pytest.approx(TrainSettings.lr * 0.02)
     with pytest.raises(SettingError, match="width: 64 differs from the resumed run's 32"):
         resumed_settings(saved["training"]["settings"], {"width": 64})
 
@@ -218,10 +218,10 @@ def bad_inputs(tmp_path_factory, planar):
     (d / "corrupt.tinode").write_bytes(blob[: len(blob) // 3])
     torch.save({"state_dict": {"w": torch.zeros(3)}}, d / "foreign.tinode")
     (d / "empty").mkdir()
-    (paths := write_dataset(d / "truncated", planar.sample, planar.chain, shard_meta(planar), 100, 100))
+    (paths := write_dataset(d / "truncated", planar.uniform, planar.chain, shard_meta(planar), 100, 100))
     data = paths[0].read_bytes()
     paths[0].write_bytes(data[: len(data) - 200])
-    write_dataset(d / "pandashards", panda.sample, panda.chain, shard_meta(panda), 50, 50)
+    write_dataset(d / "pandashards", panda.uniform, panda.chain, shard_meta(panda), 50, 50)
     return d
 
 

@@ -12,7 +12,7 @@ from tinode.viewer import capsule, load_result
 
 def test_joint_frames_are_yourdfpys_link_frames(panda_model, rng):
     robot = panda_model.robot
-    q = robot.sample(20, rng)
+    q = robot.uniform(20, rng)
     frames = robot.joint_frames(q)                              # (20, 7, 7): panda_joint1..7, depth-first
     links = [f"panda_link{k}" for k in range(1, 8)]
     T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, links, robot.base, q)

@@ -61,7 +61,7 @@ class FreshSamples:
 
         if j not in self._chunks:
             index = j * self.world.size + self.world.rank
-            q, pose = draw(self.robot.sample, self.robot.chain, self.seed, index, self.chunk)
+            q, pose = draw(self.robot.uniform, self.robot.chain, self.seed, index, self.chunk)
             if self.cache is not None and not (self.cache / shard_name(index)).exists():
                 write_shard(self.cache / shard_name(index), q, pose, self.meta, self.seed, index)
             self._chunks = {k: v for k, v in self._chunks.items() if k == j - 1}

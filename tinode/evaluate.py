@@ -53,7 +53,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     robot = model.robot
     solver = IKSolver(model, backend=backend, steps=steps, method=method, matmul=matmul)
     rng = np.random.default_rng(seed)
-    poses = robot.fk(robot.sample(targets, rng))
+    poses = robot.fk(robot.uniform(targets, rng))
     counts = np.full(targets, samples)
 
     integrator = solver.integrator(refine=False)
@@ -70,7 +70,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     say("refining the flow's seeds")
     cnf = _refined(solver, raw, seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
     say("refining uniform random seeds (reference)")
-    uniform = _refined(solver, robot.sample(len(raw), rng), seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
+    uniform = _refined(solver, robot.uniform(len(raw), rng), seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
 
     say("diversity")
     refined_q = cnf.pop("_q").reshape(targets, samples, -1)
@@ -78,7 +78,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     uniform.pop("_q"), uniform.pop("_ok")
     div = {"raw": diversity(raw.reshape(targets, samples, -1)),
            "refined_exact": diversity(refined_q, refined_ok),
-           "uniform": diversity(robot.sample(targets * samples, rng).reshape(targets, samples, -1))}
+           "uniform": diversity(robot.uniform(targets * samples, rng).reshape(targets, samples, -1))}
 
     say("solve with refinement (1 exact solution per target)")
     # Untimed call first: the solve's integrator and batch sizes may load other compiled kernels.

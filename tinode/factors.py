@@ -118,7 +118,7 @@ def _wrist(robot, e: int, size: int) -> tuple[tuple[int, ...], int] | str:
 
 def _spans_rotation(robot, e: int, joints: tuple[int, ...]) -> bool:
     rng = np.random.default_rng(0)
-    jac = robot.jacobian(robot.sample(_RANK_SAMPLES, rng))[:, e, 3:, list(joints)]
+    jac = robot.jacobian(robot.uniform(_RANK_SAMPLES, rng))[:, e, 3:, list(joints)]
     smallest = np.linalg.svd(jac, compute_uv=False)[:, -1]
     return float(np.median(smallest)) > _RANK_TOL
 
@@ -274,7 +274,7 @@ def wrist_offsets(robot) -> np.ndarray:
         nodes = _path_nodes(chain, e)
         moving = nodes[chain.node_int[nodes, _fk.I_QIDX] >= 0]
         probes.append(Factor((), e, frame_node=int(moving[-1]) if len(moving) else -1))
-    q = robot.sample(1, np.random.default_rng(0))
+    q = robot.uniform(1, np.random.default_rng(0))
     points = np.zeros((robot.n_ee, 7))
     points[:, 3] = 1.0
     framed_probes = framed(probes)

@@ -84,8 +84,12 @@ def plot_reach(path, index: np.ndarray, grid, link: str, title: str = "") -> Non
     plt = _pyplot()
     nx, ny, nz = grid.shape
     cube = np.asarray(index).reshape(nx, ny, nz)
-    heights = np.unique(np.linspace(0, nz - 1, min(nz, 6)).round().astype(int))
-    fig, axes = plt.subplots(1, len(heights), figsize=(3.2 * len(heights), 3.4), squeeze=False)
+    # Slices spread over the heights where something is reachable (all of them when nothing is).
+    seen = np.flatnonzero(cube.max(axis=(0, 1)) > 0)
+    low, high = (seen[0], seen[-1]) if len(seen) else (0, nz - 1)
+    heights = np.unique(np.linspace(low, high, min(high - low + 1, 6)).round().astype(int))
+    fig, axes = plt.subplots(1, len(heights), figsize=(2.9 * len(heights) + 1.2, 3.3), squeeze=False,
+                             layout="constrained")
     extent = [grid.origin[0] - grid.voxel / 2, grid.origin[0] + (nx - 0.5) * grid.voxel,
               grid.origin[1] - grid.voxel / 2, grid.origin[1] + (ny - 0.5) * grid.voxel]
     for ax, k in zip(axes[0], heights):
@@ -93,7 +97,7 @@ def plot_reach(path, index: np.ndarray, grid, link: str, title: str = "") -> Non
         ax.set_title(f"{link}, z = {grid.origin[2] + k * grid.voxel:.2f} m", fontsize=9)
         ax.set_xlabel("x [m]")
     axes[0][0].set_ylabel("y [m]")
-    fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="reachability index")
+    fig.colorbar(image, ax=axes[0].tolist(), shrink=0.85, label="reachability index")
     if title:
         fig.suptitle(title, fontsize=10)
     _save(fig, path)

@@ -84,7 +84,7 @@ def workspace_box(robot, samples: int = EXTENT_SAMPLES, seed: int = 0) -> tuple[
     rng = np.random.default_rng(seed)
     low, high = np.full((robot.n_ee, 3), np.inf), np.full((robot.n_ee, 3), -np.inf)
     for start in range(0, samples, 50_000):
-        p = robot.fk(robot.sample(min(50_000, samples - start), rng))[..., :3]
+        p = robot.fk(robot.uniform(min(50_000, samples - start), rng))[..., :3]
         low, high = np.minimum(low, p.min(axis=0)), np.maximum(high, p.max(axis=0))
     return low, high
 
@@ -124,10 +124,10 @@ class ReachWorker:
         quats: (N, 4) orientations tried at every voxel.
         neutral: (n_ee, 7) poses given as the free end effectors' targets.
         n: solutions asked per pose; options: further solve keyword arguments (tolerances,
-            max_iters, max_seeds, latent_std).
+            max_iters, max_starts, latent_std).
         seed: the job's seed (chunk i: seeds [seed, i, 0] for the positions, [seed, i, 1] for the poses).
     Work inputs: ``voxels`` (rows, 4). Done arrays: reachable, solutions (rows, N), index,
-    manipulability (rows,); stats: poses, reachable, positions_reachable, seeds, total_s.
+    manipulability (rows,); stats: poses, reachable, positions_reachable, starts, total_s.
     """
 
     def __init__(self, model: str, solver: dict, quats, neutral, n: int, options: dict, seed: int):
@@ -151,7 +151,7 @@ class ReachWorker:
         m, nq = len(voxels), len(self.quats)
         out = {"reachable": np.zeros((m, nq), bool), "solutions": np.zeros((m, nq), np.int16),
                "index": np.zeros(m), "manipulability": np.full(m, np.nan)}
-        stats = {"poses": float(m * nq), "reachable": 0.0, "positions_reachable": 0.0, "seeds": 0.0, "total_s": 0.0}
+        stats = {"poses": float(m * nq), "reachable": 0.0, "positions_reachable": 0.0, "starts": 0.0, "total_s": 0.0}
         for e in np.unique(voxels[:, 0]).astype(int):
             rows = np.flatnonzero(voxels[:, 0] == e)
             self._voxels(e, rows, voxels[rows, 1:], work.index, out, stats)
@@ -172,7 +172,7 @@ class ReachWorker:
         identity = np.broadcast_to([1.0, 0, 0, 0], (len(centres), 4))
         at = solver.solve(self._targets(e, centres, identity), n=1, seed=chunk_seed(self.seed, index, 0),
                           bounds=self._bounds(e, True), **self.options)
-        stats["seeds"] += float(at.seeds.sum())
+        stats["starts"] += float(at.starts.sum())
         stats["total_s"] += at.timings["total"]
         live = np.flatnonzero(at.success[:, 0])
         stats["positions_reachable"] += float(len(live))
@@ -180,7 +180,7 @@ class ReachWorker:
             return
         poses = self._targets(e, np.repeat(centres[live], nq, axis=0), np.tile(self.quats, (len(live), 1)))
         res = solver.solve(poses, n=self.n, seed=chunk_seed(self.seed, index, 1), bounds=self._bounds(e, False), **self.options)
-        stats["seeds"] += float(res.seeds.sum())
+        stats["starts"] += float(res.starts.sum())
         stats["total_s"] += res.timings["total"]
         count = res.success.sum(axis=1).reshape(len(live), nq)
         out["solutions"][rows[live]] = count

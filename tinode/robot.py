@@ -152,9 +152,15 @@ class Robot:
         """Geometric Jacobians (N, n_ee, 6, dof): linear rows [m/rad] then angular, base frame."""
         return self.fk_jacobian(q)[1]
 
-    def sample(self, n: int, rng: np.random.Generator, dtype=np.float64) -> np.ndarray:
-        """(n, dof) configurations drawn uniformly within the joint limits."""
+    def uniform(self, n: int, rng: np.random.Generator, dtype=np.float64) -> np.ndarray:
+        """(n, dof) configurations drawn uniformly within the joint limits [rad, m]."""
         return (self.lower + (self.upper - self.lower) * rng.random((n, self.dof))).astype(dtype)
+
+    def sample(self, n: int, rng: np.random.Generator, dtype=np.float64) -> np.ndarray:
+        """Deprecated name of :meth:`uniform` ("sample" is the flow's word)."""
+        import warnings
+        warnings.warn("Robot.sample is now Robot.uniform", DeprecationWarning, stacklevel=2)
+        return self.uniform(n, rng, dtype)
 
     def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
         """(...,) True where every joint of (..., dof) ``q`` lies within its limits (± tol)."""

@@ -58,7 +58,7 @@ class TrainSettings:
     depth: int = 4
     activation: str = "silu"
     batch: int = 0
-    lr: float = 1e-3
+    lr: float = 1e-2
     lr_floor: float = 0.02
     warmup: int = 200
     weight_decay: float = 0.0

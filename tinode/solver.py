@@ -25,16 +25,16 @@ from .chainflow import ChainSampler
 
 # The integrator each job needs (docs/models.md, "Integrator per job"): raw
 # output is only as good as the integration, so RK4 with 8 steps (the Panda
-# model: 43 mm median against 84 mm with 4 steps); a refined seed only has to
+# model: 43 mm median against 84 mm with 4 steps); a refined start only has to
 # land in the right basin, and midpoint with 2 steps keeps most of RK4's
 # diversity at an eighth of RK4-8's network evaluations; a single solution per
 # target needs no diversity, and Euler with 2 steps converges as often, cheapest.
 RAW_INTEGRATOR = ("rk4", 8)
 DIVERSE_INTEGRATOR = ("midpoint", 2)
 SINGLE_INTEGRATOR = ("euler", 2)
-# Per-seed exact rate assumed before a model's own is known (`tinode eval --save`
+# Per-start exact rate assumed before a model's own is known (`tinode eval --save`
 # stores it; the shipped models measure 92 % and 99 %): two thirds, so an unmeasured
-# model's first round errs towards more seeds. And the floor that keeps round sizes
+# model's first round errs towards more starts. And the floor that keeps round sizes
 # finite on hard targets.
 DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
@@ -52,7 +52,7 @@ class Solutions:
         rot_err_deg: (k, n) rotation error (full geodesic angle), worst over end effectors [deg];
             with bounds, the norm of the rotation vector beyond them.
         success: (k, n) True where both errors meet the tolerances (and joints are within limits).
-        seeds: (k,) latent samples drawn per target, all rounds together.
+        starts: (k,) latent samples drawn per target, all rounds together.
         iterations: (k, n) refinement iterations of each returned solution (0 when raw).
         timings: seconds spent per phase: 'sample', 'refine', 'total'.
     """
@@ -61,9 +61,16 @@ class Solutions:
     pos_err_mm: np.ndarray
     rot_err_deg: np.ndarray
     success: np.ndarray
-    seeds: np.ndarray
+    starts: np.ndarray
     iterations: np.ndarray
     timings: dict = field(default_factory=dict)
+
+    @property
+    def seeds(self) -> np.ndarray:
+        """Deprecated name of :attr:`starts`."""
+        import warnings
+        warnings.warn("Solutions.seeds is now Solutions.starts", DeprecationWarning, stacklevel=2)
+        return self.starts
 
     @property
     def exact_rate(self) -> float:
@@ -78,7 +85,7 @@ class Solutions:
 
 @dataclass
 class Refined:
-    """What :meth:`IKSolver.refine` returns, one row per seed.
+    """What :meth:`IKSolver.refine` returns, one row per start.
 
     Attributes:
         q: (N, dof) refined joints [rad, m], within the limits.
@@ -193,9 +200,9 @@ class IKSolver:
 
     def solve(self, targets, n: int = 1, latent_std: float = 1.0, refine: bool = True,
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
-              max_iters: int = 30, seeds_per_solution: float | None = None,
-              max_seeds: int | None = None, near=None, min_distance: float = 0.0,
-              locked: dict | None = None, bounds=None) -> Solutions:
+              max_iters: int = 30, starts_per_solution: float | None = None,
+              max_starts: int | None = None, near=None, min_distance: float = 0.0,
+              locked: dict | None = None, bounds=None, **renamed) -> Solutions:
         """Solve IK for every target.
 
         Args:
@@ -206,32 +213,35 @@ class IKSolver:
             refine: run the LM refinement; False returns the raw flow output clamped to limits.
             seed: seeds the latents, so a call is repeatable.
             tol_pos_mm, tol_rot_deg: the success thresholds.
-            max_iters: refinement iterations per seed.
-            seeds_per_solution: latents per wanted solution in the first round (default: sized
-                from the per-seed exact rate `tinode eval --save` stored in the model, else 67 %).
-            max_seeds: latents per target over all rounds at most (default max(32, 4 n),
+            max_iters: refinement iterations per start.
+            starts_per_solution: latents per wanted solution in the first round (default: sized
+                from the per-start exact rate `tinode eval --save` stored in the model, else 67 %).
+            max_starts: latents per target over all rounds at most (default max(32, 4 n),
                 twice that with ``min_distance``, three times with ``locked``:
-                a hard target near the joint limits may need a few dozen seeds for one
+                a hard target near the joint limits may need a few dozen starts for one
                 exact solution, while an unreachable one should not cost hundreds).
             near: (dof,) or (k, dof) reference configurations [rad, m], e.g. where the robot
-                is now: each joins its target's first seeds (a target it already reaches is
-                solved from it), the nearest exact seeds are kept, a target's solutions
+                is now: each joins its target's first starts (a target it already reaches is
+                solved from it), the nearest exact starts are kept, a target's solutions
                 come back sorted by joint-space distance to its reference, nearest first,
                 and the nearest is moved towards the reference along the null space.
             min_distance: a target's solutions are pairwise at least this far apart
                 (Euclidean joint-space distance [rad, m]); near-duplicates are replaced
-                by further seeds within ``max_seeds``.
+                by further starts within ``max_starts``.
             locked: {joint name: value [rad, m]}: those joints keep exactly that value in
-                every seed and solution (refinement holds them as limits lower = upper).
+                every start and solution (refinement holds them as limits lower = upper).
             bounds: a partial pose, TRAC-IK's convention: (6,) for every end effector or
                 (n_ee, 6), the deviation seen from the target's frame that counts as none per
                 axis, x, y, z [m] and rotation vector x, y, z [rad]; ``inf`` frees an axis.
                 Position only: (0, 0, 0, inf, inf, inf); free about the tool's z:
                 (0, 0, 0, 0, 0, inf). Refinement minimizes what lies beyond the bounds,
                 success is judged on it, and the returned errors are it.
+            renamed: ``max_seeds`` and ``seeds_per_solution``, the old names of ``max_starts``
+                and ``starts_per_solution`` (deprecated; "seed" is the RNG's word).
         Returns:
             :class:`Solutions`.
         """
+        max_starts, starts_per_solution = _renamed(renamed, max_starts, starts_per_solution)
         if n < 1:
             raise TinodeError(f"n must be at least 1, got {n}")
         if not min_distance >= 0:
@@ -248,7 +258,7 @@ class IKSolver:
         ref = None if near is None else np.clip(self.references(near, k), lower, upper)
         rng = np.random.default_rng(seed)
         timings = {"sample": 0.0, "refine": 0.0}
-        # A locked joint moves seeds off the flow's distribution, where Euler-2 seeds converge
+        # A locked joint moves starts off the flow's distribution, where Euler-2 starts converge
         # less often (Panda, joint 1 locked at 0.3, 500 targets, solve(n=1, seed=0): 98.4 %
         # against midpoint-2's 99.8 %; 2026-12-16, 2-core AMD EPYC, first-round model).
         integrator = self.integrator(refine, max(n, 2) if hold else n)
@@ -267,27 +277,27 @@ class IKSolver:
         # measured them (its FK is the one an extra check would run again).
         slots = (np.zeros((k, n, dof)), np.zeros((k, n), dtype=np.int32), np.zeros((k, n)), np.zeros((k, n)),
                  np.zeros((k, n), dtype=bool))
-        seeds = np.zeros(k, dtype=np.int64)
+        starts = np.zeros(k, dtype=np.int64)
         failures = []                                   # (target, score, slot values) per round
-        rate = (1.0 / seeds_per_solution if seeds_per_solution
+        rate = (1.0 / starts_per_solution if starts_per_solution
                 else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
         rate = min(max(rate, MIN_RATE), 1.0)
-        # Distinct solutions discard near-duplicates, so they get twice the seeds; locked
-        # joints three times, since the flow's seeds do not know the lock (the same setting:
-        # 97.8 % of targets solved at 32 seeds, 99.6 % at 100 with n = 3).
+        # Distinct solutions discard near-duplicates, so they get twice the starts; locked
+        # joints three times, since the flow's starts do not know the lock (the same setting:
+        # 97.8 % of targets solved at 32 starts, 99.6 % at 100 with n = 3).
         scale = (2 if min_distance > 0 else 1) * (3 if hold else 1)
-        budget = max(32, 4 * n) * scale if max_seeds is None else int(max_seeds)
+        budget = max(32, 4 * n) * scale if max_starts is None else int(max_starts)
         while True:
             deficit = n - found
-            budget_left = budget - seeds
+            budget_left = budget - starts
             active = (deficit > 0) & (budget_left > 0)
             if not active.any():
                 break
-            # Enough seeds that most targets finish this round at the exact rate
+            # Enough starts that most targets finish this round at the exact rate
             # seen so far: the mean plus one binomial deviation, rounded (n = 1
-            # at 80 % takes 2 seeds and 96 % finish; at 95 % one seed, and the
+            # at 80 % takes 2 starts and 96 % finish; at 95 % one start, and the
             # 5 % left retry, which bench/solve.py measured 1.4x faster than
-            # giving every target a second seed up front).
+            # giving every target a second start up front).
             want = np.maximum(1, np.rint((deficit + np.sqrt(deficit * (1 - rate))) / rate)).astype(np.int64)
             counts = np.where(active, np.minimum(want, budget_left), 0)
             idx = np.repeat(np.arange(k), counts)
@@ -295,8 +305,8 @@ class IKSolver:
             ts = time.perf_counter()
             q0 = self.sample_raw(targets[active], counts[active], latent_std, rng, integrator, hold)
             timings["sample"] += time.perf_counter() - ts
-            if ref is not None and not seeds.any():
-                # The references join the first round, each as its target's first seed.
+            if ref is not None and not starts.any():
+                # The references join the first round, each as its target's first start.
                 q0 = np.concatenate([ref, q0])
                 idx = np.concatenate([np.arange(k), idx])
                 order = np.argsort(idx, kind="stable")
@@ -305,11 +315,11 @@ class IKSolver:
             ts = time.perf_counter()
             res = self.refine(q0, targets[idx], tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds)
             timings["refine"] += time.perf_counter() - ts
-            seeds += counts
+            starts += counts
             ok = res.ok
             rate = min(max(float(ok.mean()), MIN_RATE), 1.0)
             values = (res.q, res.iters, res.pos_err_mm, res.rot_err_deg, ok)
-            # Exact seeds fill free slots in draw order, so the kept set is as
+            # Exact starts fill free slots in draw order, so the kept set is as
             # random, hence as diverse, as the latents; nearest first with a reference.
             t_ok, v_ok = idx[ok], [v[ok] for v in values]
             if ref is not None:
@@ -322,7 +332,7 @@ class IKSolver:
             score = np.maximum(res.pos_err_mm / tol_pos_mm, res.rot_err_deg / tol_rot_deg)
             failures.append((idx[~ok], score[~ok], [v[~ok] for v in values]))
 
-        # Targets that used up their budget get their least wrong seeds in the free slots.
+        # Targets that used up their budget get their least wrong starts in the free slots.
         if (found < n).any() and failures:
             t_f, score = np.concatenate([f[0] for f in failures]), np.concatenate([f[1] for f in failures])
             v_f = [np.concatenate([f[2][i] for f in failures]) for i in range(len(slots))]
@@ -340,15 +350,15 @@ class IKSolver:
                          (tol_pos_mm, tol_rot_deg, max_iters))
             timings["refine"] += time.perf_counter() - ts
         timings["total"] = time.perf_counter() - t0
-        return Solutions(joints, pos, rot, ok, seeds, iters, timings)
+        return Solutions(joints, pos, rot, ok, starts, iters, timings)
 
     def refine(self, q0: np.ndarray, targets: np.ndarray, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
                max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None) -> Refined:
         """Seeds refined towards their targets, judged by the one success rule (:class:`Refined`).
 
         Args:
-            q0: (N, dof) seeds [rad, m]; targets: (N, n_ee, 7) poses.
-            tol_pos_mm, tol_rot_deg: the tolerances; max_iters: iterations per seed.
+            q0: (N, dof) starts [rad, m]; targets: (N, n_ee, 7) poses.
+            tol_pos_mm, tol_rot_deg: the tolerances; max_iters: iterations per start.
             limits: (lower, upper) (dof,) arrays, e.g. from :meth:`locked_limits` (default: the robot's).
             bounds: None or (n_ee, 6) per-axis bounds (:func:`as_bounds`).
         """
@@ -361,7 +371,7 @@ class IKSolver:
     def _toward(self, ref, targets, slots, limits, bounds, tolerances) -> None:
         """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
 
-        A refined seed lands near, not at, the point of its self-motion
+        A refined start lands near, not at, the point of its self-motion
         manifold nearest the reference. Each round steps along the Jacobian's
         null space towards the reference (first order: the pose stays),
         refines the result back to exact, and keeps it where it is exact and
@@ -441,6 +451,22 @@ class IKSolver:
         """The success rule, the one place it is written: both errors within the tolerances and every
         joint within its limits. Shapes: joints (..., dof), errors (...); returns (...) bool."""
         return (pos_err_mm <= tol_pos_mm) & (rot_err_deg <= tol_rot_deg) & self.robot.within_limits(joints)
+
+
+def _renamed(renamed: dict, max_starts, starts_per_solution):
+    """``max_starts`` and ``starts_per_solution``, taking their deprecated names too."""
+    import warnings
+
+    old = {"max_seeds": "max_starts", "seeds_per_solution": "starts_per_solution"}
+    unknown = [k for k in renamed if k not in old]
+    if unknown:
+        raise TypeError(f"solve() got an unexpected keyword argument {unknown[0]!r}")
+    for name, new in old.items():
+        if name in renamed:
+            warnings.warn(f"solve({name}=...) is now solve({new}=...)", DeprecationWarning, stacklevel=3)
+    return (renamed.get("max_seeds", max_starts) if max_starts is None else max_starts,
+            renamed.get("seeds_per_solution", starts_per_solution) if starts_per_solution is None
+            else starts_per_solution)
 
 
 def _fill(slots, found, t, values, room) -> np.ndarray:

@@ -21,7 +21,7 @@ class Validation:
 
         self.robot, self.space, self.settings = robot, space, settings
         rng = np.random.default_rng(settings.val_seed)
-        self.poses = robot.fk(robot.sample(settings.val_targets, rng))
+        self.poses = robot.fk(robot.uniform(settings.val_targets, rng))
         gen = torch.Generator().manual_seed(settings.val_seed)
         self.z = torch.randn(settings.val_targets, robot.dof, generator=gen).numpy()
 

@@ -23,7 +23,7 @@ class SolveWorker:
         seed: the job's seed; chunk i is solved with :func:`tinode.jobs.chunk_seed` (seed, i).
     Work inputs: ``targets`` (rows, n_ee, 7) and optionally ``near`` (rows, dof).
     Done arrays: joints (rows, n, dof), pos_err_mm, rot_err_deg, success (rows, n), targets;
-    stats: solutions, exact, solved (targets with all n exact), seeds, sample_s, refine_s, total_s.
+    stats: solutions, exact, solved (targets with all n exact), starts, sample_s, refine_s, total_s.
     """
 
     def __init__(self, model: str, solver: dict, options: dict, seed: int):
@@ -47,7 +47,7 @@ class SolveWorker:
                                   **self.options)
         t = res.timings
         stats = {"solutions": float(res.success.size), "exact": float(res.success.sum()),
-                 "solved": float(res.success.all(axis=1).sum()), "seeds": float(res.seeds.sum()),
+                 "solved": float(res.success.all(axis=1).sum()), "starts": float(res.starts.sum()),
                  "sample_s": t["sample"], "refine_s": t["refine"], "total_s": t["total"]}
         arrays = {"joints": res.joints, "pos_err_mm": res.pos_err_mm, "rot_err_deg": res.rot_err_deg,
                   "success": res.success, "targets": targets}
