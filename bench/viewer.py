@@ -56,12 +56,12 @@ def screenshot(url: str, out: Path, size=(1100, 700), budget_ms: int = 8000) -> 
 
 
 def pixels(path: Path):
-    """(H, W, 3) uint8 pixels of a PNG (matplotlib's reader)."""
-    import matplotlib.image
+    """(H, W, 3) uint8 pixels of a PNG (Pillow's reader, which viser brings)."""
     import numpy as np
+    from PIL import Image
 
-    image = matplotlib.image.imread(str(path))
-    return (np.asarray(image)[..., :3] * 255).round().astype(np.uint8)
+    with Image.open(path) as image:
+        return np.asarray(image.convert("RGB"))
 
 
 def results(tmp: Path) -> tuple[Path, Path]:
