@@ -28,6 +28,7 @@ import numpy as np
 from .errors import TinodeError
 from .jobs import Done, Work, chunk_seed
 from .sources import Chunk
+from .workers import SolverWorker
 
 # psi**4 = psi + 4: with sqrt(2), the two irrational steps of the super-Fibonacci
 # spiral (Alexa, CVPR 2022), whose points cover the unit quaternions evenly.
@@ -116,7 +117,7 @@ class VoxelSource:
             yield Chunk(i, a, np.concatenate(blocks), lambda r, a=a: f"voxel {a + r}")
 
 
-class ReachWorker:
+class ReachWorker(SolverWorker):
     """Reachability of a chunk of voxels (see the module docstring).
 
     Args:
@@ -131,20 +132,9 @@ class ReachWorker:
     """
 
     def __init__(self, model: str, solver: dict, quats, neutral, n: int, options: dict, seed: int):
-        self.model, self.solver_options = str(model), dict(solver)
+        super().__init__(model, solver)
         self.quats, self.neutral = np.asarray(quats, float), np.asarray(neutral, float)
         self.n, self.options, self.seed = int(n), dict(options), int(seed)
-        self._solver = None
-
-    def __getstate__(self):
-        return {**self.__dict__, "_solver": None}
-
-    def solver(self):
-        if self._solver is None:
-            from .modelfile import load_model
-            from .solver import IKSolver
-            self._solver = IKSolver(load_model(self.model), **self.solver_options)
-        return self._solver
 
     def __call__(self, work: Work) -> Done:
         voxels = work.inputs["voxels"]

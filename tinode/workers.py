@@ -12,7 +12,30 @@ import numpy as np
 from .jobs import Done, Work, chunk_seed
 
 
-class SolveWorker:
+class SolverWorker:
+    """A worker that loads its IKSolver from a model file on first use and pickles without it.
+
+    Args:
+        model: a model file (``IKModel.path``); solver: IKSolver keyword arguments.
+    """
+
+    def __init__(self, model: str, solver: dict):
+        self.model, self.solver_options = str(model), dict(solver)
+        self._solver = None
+
+    def __getstate__(self):
+        return {**self.__dict__, "_solver": None}
+
+    def solver(self):
+        """The IKSolver, loaded on first use."""
+        if self._solver is None:
+            from .modelfile import load_model
+            from .solver import IKSolver
+            self._solver = IKSolver(load_model(self.model), **self.solver_options)
+        return self._solver
+
+
+class SolveWorker(SolverWorker):
     """IK for a chunk of targets: :meth:`tinode.IKSolver.solve` seeded per chunk.
 
     Args:
@@ -27,19 +50,8 @@ class SolveWorker:
     """
 
     def __init__(self, model: str, solver: dict, options: dict, seed: int):
-        self.model, self.solver_options, self.options, self.seed = str(model), dict(solver), dict(options), int(seed)
-        self._solver = None
-
-    def __getstate__(self):
-        return {**self.__dict__, "_solver": None}
-
-    def solver(self):
-        """The IKSolver, loaded on first use."""
-        if self._solver is None:
-            from .modelfile import load_model
-            from .solver import IKSolver
-            self._solver = IKSolver(load_model(self.model), **self.solver_options)
-        return self._solver
+        super().__init__(model, solver)
+        self.options, self.seed = dict(options), int(seed)
 
     def __call__(self, work: Work) -> Done:
         targets = work.inputs["targets"]
