@@ -194,7 +194,7 @@ def markdown_table(rows: Sequence[dict], columns: Sequence) -> str:
 
 def write_json(path: str | os.PathLike, payload: dict) -> None:
     """Write ``payload`` as indented JSON through a temporary file and a rename."""
-    from tinode.fileio import write_text_atomic
+    from tinode.atomic import write_text_atomic
 
     write_text_atomic(path, json.dumps(payload, indent=2, default=_jsonable) + "\n")
 

@@ -1,4 +1,4 @@
-"""Cartesian circles to exact, continuous joint paths: tinode.path.plan_path against TRAC-IK.
+"""Cartesian circles to exact, continuous joint paths: tinode.trajectory.plan_path against TRAC-IK.
 
 The paper's paths (DESIGN.md): the Panda circle (centre (0.5545, 0, 0.4745) m,
 radius 0.15 m, y-z plane, hand down, 1000 waypoints) and the TOCABI dual
@@ -16,7 +16,7 @@ normal (0, -1, 0), in antiphase). Rows:
 
 A path is accepted when every waypoint is exact and no joint moves more than
 ``--max-step`` (0.1 rad) between waypoints, the closing segment included
-(``tinode.path.is_continuous``). The chosen path of every row is checked again
+(``tinode.trajectory.is_continuous``). The chosen path of every row is checked again
 here, independently: yourdfpy FK at every waypoint (``bench.alternatives.Checker``)
 and the step rule. ``phase_s`` splits tinode's time into sampling, refinement
 and the rest (FK of every waypoint for the error check, continuity, selection).
@@ -69,7 +69,7 @@ def paper_spec(name: str, ee_links, waypoints: int):
 def verify(checker, spec, traj: np.ndarray | None, max_step: float) -> dict:
     """The independent check of one trajectory: yourdfpy at every waypoint and the step rule."""
     from tinode.metrics import error_summary
-    from tinode.path import is_continuous, largest_step
+    from tinode.trajectory import is_continuous, largest_step
 
     if traj is None:
         return {"checked_exact_rate": None, "checked_largest_step": None, "checked_accepted": False}
@@ -84,7 +84,7 @@ def verify(checker, spec, traj: np.ndarray | None, max_step: float) -> dict:
 def tinode_path(solver, spec, robot_name: str, candidates: int, max_step: float, seed: int, repeats: int,
                 max_attempts: int, latent_std: float) -> tuple[dict, object]:
     """Time plan_path to an accepted path; returns (row, the accepted PathResult or the last one)."""
-    from tinode.path import plan_path
+    from tinode.trajectory import plan_path
 
     def run(s):
         return plan_path(solver, spec, candidates=candidates, max_step=max_step, seed=s, latent_std=latent_std)
@@ -129,7 +129,7 @@ def tracik_path(adapter, spec, tries: int, max_step: float, seed: int, checker) 
         (row, the first accepted trajectory, else the last try's), accepted meaning
         every waypoint exact by the yourdfpy check and every step within ``max_step``.
     """
-    from tinode.path import is_continuous
+    from tinode.trajectory import is_continuous
 
     rng = np.random.default_rng(seed)
     goals = spec.targets[:, 0]
@@ -182,7 +182,7 @@ def profile_plan(solver, spec, candidates: int, seed: int, latent_std: float, to
     import cProfile
     import pstats
 
-    from tinode.path import plan_path
+    from tinode.trajectory import plan_path
 
     prof = cProfile.Profile()
     prof.enable()

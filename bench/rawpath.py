@@ -32,7 +32,7 @@ PAPER = {"panda": (4.39, 0.32), "tocabi": (48.09, 8.71)}
 
 
 def raw_path(model, spec, candidates: int, std: float, seed: int) -> dict:
-    from tinode.path import plan_path
+    from tinode.trajectory import plan_path
     from tinode.pose import pose_errors
     from tinode.solver import IKSolver
 

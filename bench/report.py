@@ -228,7 +228,7 @@ def _have_matplotlib() -> bool:
 
 
 def _save(fig, path: Path) -> Path:
-    from tinode.fileio import atomic_path
+    from tinode.atomic import atomic_path
 
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -349,7 +349,7 @@ def main(argv=None) -> int:
 
 
 def _write(path: Path, text: str) -> None:
-    from tinode.fileio import write_text_atomic
+    from tinode.atomic import write_text_atomic
 
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(path, text + "\n")

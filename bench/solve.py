@@ -156,7 +156,7 @@ class Saved:
 
 def write_npz(path: Path, arrays: dict) -> None:
     """Write named arrays to a compressed .npz through a temporary file and a rename."""
-    from tinode.fileio import atomic_path
+    from tinode.atomic import atomic_path
 
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:

@@ -26,10 +26,9 @@ def command(robot, ee, base, samples, output, shard_size, seed, dtype):
     end-effector poses into OUTPUT as shard-00000.h5, shard-00001.h5, ... Shard
     i is drawn from seed (SEED, i), so shards can be regenerated one by one.
     """
-    from ..datasets.shards import write_dataset
+    from ..datasets.shards import shard_meta, write_dataset
     from ..progress import Progress
     from ..robot import load_robot
-    from ..batches import shard_meta
 
     bot = load_robot(robot, ee=ee or None, base=base)
     progress = Progress()

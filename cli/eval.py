@@ -40,7 +40,7 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
     import json
 
     from ..evaluate import evaluate, markdown
-    from ..fileio import write_text_atomic
+    from ..atomic import write_text_atomic
     from ..modelfile import load_model, read_model_file, save_model
 
     ik = load_model(model)

@@ -31,7 +31,7 @@ def command(robot, joints, ee, base, output, chunk, resume):
     values outside their limits are computed anyway, with a warning on stderr.
     """
     from ..jobs import run_job
-    from ..outputs import check_output_path, write_chunks
+    from ..resultfiles import check_output_path, write_chunks
     from ..robot import load_robot
     from ..sources import Source
     from ..workers import FKWorker, pose_columns_of

@@ -83,7 +83,7 @@ def waypoints(poses_csv, **options):
     """Follow the target poses of POSES_CSV, one row per waypoint (the solve format; open)."""
     from ..modelfile import load_model
     from ..pathspec import PathSpec
-    from ..tables import read_poses
+    from ..csvfiles import read_poses
 
     model = load_model(options["model"])
     targets, _ = read_poses(poses_csv, model.ee_links)
@@ -110,8 +110,8 @@ def _run(model, spec, o):
 
     from ..errors import TinodeError
     from ..metrics import format_errors
-    from ..outputs import check_output_path, write_output
-    from ..path import plan_path
+    from ..resultfiles import check_output_path, write_output
+    from ..trajectory import plan_path
     from ..solver import IKSolver
 
     check_output_path(o["output"])
@@ -121,7 +121,7 @@ def _run(model, spec, o):
     bounds = parse_bounds(o["bounds_text"], model.robot.n_ee)
     start = None
     if o["start_csv"] is not None:
-        from ..tables import read_joints
+        from ..csvfiles import read_joints
 
         rows, lines = read_joints(o["start_csv"], model.joint_names)
         if len(rows) != 1:

@@ -60,10 +60,10 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     from ..jobs import job_seed, run_job
     from ..metrics import format_errors
     from ..modelfile import load_model
-    from ..outputs import check_output_path, write_chunks
+    from ..resultfiles import check_output_path, write_chunks
     from ..solver import IKSolver
     from ..sources import Source
-    from ..tables import read_joints
+    from ..csvfiles import read_joints
     from ..workers import SolveWorker, solve_columns
     from ..cluster import make_pool
 

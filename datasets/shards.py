@@ -16,7 +16,8 @@ regenerated shard by shard. Training on the fly draws the same stream, which
 makes its ``--cache`` output the shards ``tinode data`` would write.
 
 This module knows no Robot: callers pass the compiled chain, the sampler and
-the metadata as plain values.
+the metadata as plain values (:func:`shard_meta` reads the metadata off any
+object with a Robot's four attributes).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import SettingError, TinodeError
-from ..fileio import atomic_path
+from ..atomic import atomic_path
 from ..kernels import fk as _fk
 
 FORMAT = "tinode-shard"
@@ -52,6 +53,12 @@ class ShardMeta:
 
     def describe(self) -> str:
         return f"robot {self.robot!r} with end effector(s) {', '.join(self.ee_links)}"
+
+
+def shard_meta(robot) -> ShardMeta:
+    """The ShardMeta of a Robot (any object with its ``fingerprint``, ``name``, ``joint_names``, ``ee_links``)."""
+    return ShardMeta(fingerprint=robot.fingerprint, robot=robot.name, joint_names=robot.joint_names,
+                     ee_links=robot.ee_links)
 
 
 def shard_name(index: int) -> str:

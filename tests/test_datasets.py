@@ -9,9 +9,9 @@ from click.testing import CliRunner
 
 from tinode import TinodeError, load_robot
 from tinode.cli.main import cli
-from tinode.datasets.shards import (FORMAT_VERSION, draw, read_dataset, read_shard, shard_name, write_dataset,
-                                    write_shard)
-from tinode.batches import FreshSamples, shard_meta
+from tinode.datasets.shards import (FORMAT_VERSION, draw, read_dataset, read_shard, shard_meta, shard_name,
+                                    write_dataset, write_shard)
+from tinode.trainingdata import FreshSamples
 from tinode.chainflow import FlowInputs
 from tinode.factors import split
 from tinode.folding import FlowSpace

@@ -15,9 +15,9 @@ import pytest
 
 from conftest import REPO, assert_one_line_error, run_cli
 from tinode.jobs import chunk_seed
-from tinode.outputs import write_chunks, write_output
+from tinode.resultfiles import write_chunks, write_output
 from tinode.sources import Source
-from tinode.tables import read_poses
+from tinode.csvfiles import read_poses
 
 PANDA_JOINTS = [f"panda_joint{k}" for k in range(1, 8)]
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tinode import TinodeError
-from tinode.path import is_continuous, joint_motion, largest_step
+from tinode.trajectory import is_continuous, joint_motion, largest_step
 from tinode.pathspec import load_spec
 
 PANDA_CIRCLE = """waypoints = 1000

@@ -17,10 +17,9 @@ from click.testing import CliRunner
 
 from tinode import TinodeError, load_robot
 from tinode.cli.main import cli
-from tinode.datasets.shards import write_dataset
+from tinode.datasets.shards import shard_meta, write_dataset
 from tinode.modelfile import export_model, read_model_file
 from tinode.pose import pose_errors
-from tinode.batches import shard_meta
 from tinode.distributed import World
 from tinode.errors import SettingError
 from tinode.settings import TrainSettings, parse_duration, parse_interval, resumed_settings

@@ -7,7 +7,7 @@ the output, written through a rename, so a part is there whole or not at
 all) together with a manifest of what the job is. Started again with
 ``resume=True``, the job checks the manifest, skips the parts that exist and
 goes on; once every chunk is done the output is written from the parts
-(:func:`tinode.outputs.write_chunks`) and the directory removed. The output
+(:func:`tinode.resultfiles.write_chunks`) and the directory removed. The output
 file therefore appears only when it is complete.
 
 Chunk ``i`` of a job seeded with ``s`` draws its latents from
@@ -30,7 +30,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from .errors import TinodeError
-from .fileio import atomic_path, write_text_atomic
+from .atomic import atomic_path, write_text_atomic
 from .progress import Progress, format_duration
 
 # Targets per chunk unless the caller says: big enough that per-call costs vanish
@@ -221,7 +221,7 @@ def run_job(source, inputs: Callable, worker: Callable[[Work], Done], output, wr
         worker: computes one chunk (also what ``pool`` runs, elsewhere).
         output: result file, or None / '-' for CSV on stdout (nothing stored, so no resume).
         write: ``write(output, chunks)`` writes the result from ``chunks``, a callable returning an
-            iterator over the chunks' arrays (e.g. :func:`tinode.outputs.write_chunks` with its columns).
+            iterator over the chunks' arrays (e.g. :func:`tinode.resultfiles.write_chunks` with its columns).
         manifest: what makes this job this job (options, model, seed); the source's fingerprint and
             ``chunk`` are added. A resumed job must match it.
         chunk: rows per chunk; resume: continue an interrupted job's parts; label: what a row is.

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import TinodeError
-from .fileio import atomic_path
+from .atomic import atomic_path
 
 FORMAT = "tinode-model"
 VERSION = 2

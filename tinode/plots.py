@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import SettingError
-from .fileio import atomic_path
+from .atomic import atomic_path
 
 
 def _pyplot():

@@ -205,7 +205,7 @@ def write_map(path, chunks, grids: list[Grid], ee_links, quats, attrs: dict) -> 
     """
     import h5py
 
-    from .fileio import atomic_path
+    from .atomic import atomic_path
 
     check_map_path(path)
     nq = len(quats)

@@ -2,7 +2,7 @@
 
 A big job never holds its whole input: a :class:`Source` yields consecutive
 chunks of rows and can start at any chunk (a resumed job). CSV columns are
-found by name (:mod:`tinode.tables`); array files hold one array, ``poses``
+found by name (:mod:`tinode.csvfiles`); array files hold one array, ``poses``
 (or ``targets``, as `tinode solve` writes it) of shape (N, n_ee, 7) or
 (N, 7 * n_ee), or ``joints`` of shape (..., dof) with the joint names in the
 file (`joint_names`: an HDF5 attribute or the JSON ``meta`` entry of an
@@ -21,7 +21,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .errors import TinodeError
-from .tables import iter_tables, joints_from_table, poses_from_table
+from .csvfiles import iter_tables, joints_from_table, poses_from_table
 
 ARRAY_FORMATS = (".npz", ".h5", ".hdf5")
 POSE_ARRAYS = ("poses", "targets")

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .batches import FreshSamples, StoredSamples
+from .trainingdata import FreshSamples, StoredSamples
 from .distributed import World
 from .errors import SettingError
 from .progress import Progress, format_duration

@@ -107,7 +107,7 @@ def _read_arrays(path: str) -> tuple[dict, dict]:
 
 
 def _from_csv(path: str, joint_names) -> Result:
-    from .tables import joints_from_table, read_table
+    from .csvfiles import joints_from_table, read_table
 
     table = read_table(path)
     names = list(joint_names)

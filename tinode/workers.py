@@ -97,7 +97,7 @@ class FKWorker:
 
 def pose_columns_of(ee_links):
     """The CSV columns of an FK chunk: x..qz, or LINK.x..LINK.qz per end effector."""
-    from .tables import pose_columns
+    from .csvfiles import pose_columns
 
     names = pose_columns(ee_links, prefixed=len(ee_links) > 1)
 

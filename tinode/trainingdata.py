@@ -30,14 +30,6 @@ def prepare(inputs, q: np.ndarray, pose: np.ndarray, device, rng: np.random.Gene
     return torch.from_numpy(qn).to(device), [torch.from_numpy(c).to(device) for c in conds]
 
 
-def shard_meta(robot):
-    """The datasets' ShardMeta of a Robot."""
-    from .datasets.shards import ShardMeta
-
-    return ShardMeta(fingerprint=robot.fingerprint, robot=robot.name, joint_names=robot.joint_names,
-                     ee_links=robot.ee_links)
-
-
 class FreshSamples:
     """Training pairs drawn on the fly, ``chunk`` at a time (one FK launch each).
 
@@ -47,6 +39,8 @@ class FreshSamples:
     """
 
     def __init__(self, robot, inputs, seed: int, chunk: int, world: World, cache: Path | None = None):
+        from .datasets.shards import shard_meta
+
         self.robot, self.inputs, self.seed, self.chunk, self.world, self.cache = robot, inputs, seed, chunk, world, cache
         if cache is not None:
             try:
@@ -90,7 +84,7 @@ class StoredSamples:
     """Training pairs from a data directory, read once; each step draws a batch with replacement."""
 
     def __init__(self, robot, inputs, directory: Path, world: World, seed: int):
-        from .datasets.shards import read_dataset
+        from .datasets.shards import read_dataset, shard_meta
 
         q, pose = read_dataset(directory, shard_meta(robot))
         # Stored samples keep one draw of frame noise each: the set is read once.

@@ -18,8 +18,8 @@ from typing import Callable, Iterable
 import numpy as np
 
 from .errors import TinodeError
-from .fileio import atomic_path
-from .tables import format_rows
+from .atomic import atomic_path
+from .csvfiles import format_rows
 
 FORMATS = (".csv", ".npz", ".h5", ".hdf5")
 

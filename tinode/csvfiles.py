@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import TinodeError
-from .fileio import atomic_path
+from .atomic import atomic_path
 
 POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 # Columns tinode writes beside joints and poses; readers skip them so one

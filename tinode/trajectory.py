@@ -1,0 +1,218 @@
+"""Cartesian paths to joint trajectories, NODE IK's way.
+
+K candidate latents, each shared by every waypoint of its candidate path, go
+through the flow in one batch; because the flow is smooth in its condition, a
+fixed latent traces a smooth joint path along a smooth Cartesian one. Each
+waypoint is then refined from its raw solution. A candidate is rejected when
+any waypoint misses the tolerances, or when any joint moves more than
+``max_step`` between consecutive waypoints (the closing segment included on
+closed paths). Among the accepted candidates the one with the least total
+joint motion (sum over segments of the Euclidean joint-space step) is chosen,
+or, with ``choose="error"``, the one with the least mean error (what NODE IK
+reports for raw paths).
+
+Joints the flow folds to one turn (:mod:`tinode.folding`) are unwrapped
+along each raw trajectory before refinement and judgement, so a joint that
+crosses its window's edge continues past it, within its limits, instead of
+jumping back by a full turn.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import TinodeError
+from .folding import unwrap
+from .pathspec import PathSpec
+from .solver import as_bounds
+
+CHOICES = ("motion", "error")
+# Spread of the candidate latents around the start's latent in the first round (doubled each round).
+START_SPREAD = 0.05
+
+
+def segments(traj: np.ndarray, closed: bool) -> np.ndarray:
+    """Joint changes between consecutive waypoints.
+
+    Args:
+        traj: (..., N, dof) trajectories.
+        closed: include the segment from waypoint N-1 back to 0.
+    Returns:
+        (..., N-1, dof), or (..., N, dof) when closed.
+    """
+    traj = np.asarray(traj)
+    if closed:
+        traj = np.concatenate([traj, traj[..., :1, :]], axis=-2)
+    return np.diff(traj, axis=-2)
+
+
+def largest_step(traj: np.ndarray, closed: bool) -> np.ndarray:
+    """(...,) the largest single-joint change between consecutive waypoints [rad or m]."""
+    return np.abs(segments(traj, closed)).max(axis=(-2, -1))
+
+
+def is_continuous(traj: np.ndarray, max_step: float, closed: bool) -> np.ndarray:
+    """(...,) True where no joint moves more than ``max_step`` between consecutive waypoints."""
+    return largest_step(traj, closed) <= max_step
+
+
+def joint_motion(traj: np.ndarray, closed: bool) -> np.ndarray:
+    """(...,) total joint motion: the sum over segments of the Euclidean joint-space step."""
+    return np.linalg.norm(segments(traj, closed), axis=-1).sum(axis=-1)
+
+
+@dataclass
+class PathResult:
+    """The outcome of :func:`plan_path`.
+
+    Attributes:
+        joints: (N, dof) the chosen trajectory, or None when no candidate passed.
+        pos_err_mm, rot_err_deg: (N,) its errors per waypoint (worst over end effectors).
+        accepted: (A, N, dof) every accepted trajectory, the chosen one first.
+        accepted_errors: (A, N) position and (A, N) rotation errors of those, as a pair.
+        candidates: candidate trajectories tried, all rounds together.
+        rejected_error: candidates with a waypoint missing the tolerances.
+        rejected_step: candidates with a step over ``max_step``.
+        rejected_both: candidates counted in both of the above.
+        raw_continuous: candidates whose raw (unrefined) trajectory is continuous.
+        largest_step: of the chosen trajectory [rad or m] (NaN when none).
+        timings: seconds: 'sample', 'refine', 'total'.
+    """
+
+    joints: np.ndarray | None
+    pos_err_mm: np.ndarray | None
+    rot_err_deg: np.ndarray | None
+    accepted: np.ndarray
+    accepted_errors: tuple
+    candidates: int
+    rejected_error: int
+    rejected_step: int
+    rejected_both: int
+    raw_continuous: int
+    largest_step: float
+    timings: dict = field(default_factory=dict)
+
+
+def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
+              latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
+              tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4,
+              choose: str = "motion", locked: dict | None = None, start=None, bounds=None) -> PathResult:
+    """Joint trajectories through every waypoint of ``spec``.
+
+    Args:
+        solver: an :class:`tinode.solver.IKSolver`.
+        spec: waypoint targets (N, n_ee, 7) and whether the path is closed.
+        candidates: K latents per round, one candidate trajectory each.
+        max_step: the continuity limit per joint between waypoints [rad, m].
+        refine: refine each waypoint from its raw solution (else keep the raw output).
+        latent_std, seed: latent spread and seed.
+        tol_pos_mm, tol_rot_deg: what every waypoint must meet.
+        max_iters: refinement iterations per waypoint.
+        rounds: while no candidate has passed, draw K fresh latents, this many times at most.
+        choose: which accepted trajectory comes first: 'motion' (least total joint
+            motion) or 'error' (least mean over waypoints of position error [mm] plus
+            rotation error [deg]); with ``start``, the one whose first waypoint is nearest it.
+        locked: {joint name: value}: joints held at that value at every waypoint
+            (see :meth:`tinode.solver.IKSolver.solve`).
+        start: (dof,) where the robot is [rad, m]: a candidate is accepted only if no
+            joint moves more than ``max_step`` from it to the first waypoint. The
+            candidates are then the latent the flow carries to ``start`` at the first
+            waypoint (the flow's inverse) and latents around it, so they start next
+            to it when ``start`` nearly reaches the first waypoint.
+        bounds: a partial pose at every waypoint (see :meth:`tinode.solver.IKSolver.solve`).
+    """
+    if choose not in CHOICES:
+        raise TinodeError(f"choose must be one of {', '.join(CHOICES)}, got {choose!r}")
+    if candidates < 1 or rounds < 1:
+        raise TinodeError(f"candidates and rounds must be at least 1, got {candidates} and {rounds}")
+    if not max_step > 0:
+        raise TinodeError(f"max step must be positive, got {max_step}")
+    t0 = time.perf_counter()
+    robot = solver.robot
+    if spec.targets.shape[1] != robot.n_ee:
+        raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
+    rng = np.random.default_rng(seed)
+    limits = solver.locked_limits(locked or {})
+    bounds = as_bounds(bounds, robot.n_ee)
+    if start is not None:
+        start = np.asarray(start, dtype=np.float64)
+        if start.shape != (robot.dof,) or not np.isfinite(start).all():
+            raise TinodeError(f"start must be {robot.dof} finite joint values, got shape {start.shape}")
+        if not robot.within_limits(start):
+            raise TinodeError("start lies outside the joint limits")
+    timings = {"sample": 0.0, "refine": 0.0}
+    if start is not None:
+        method, steps = solver.integrator(refine, n=candidates)
+        z_start = solver.sampler.latents(start[None], spec.targets[:1], steps, method)
+    parts = []
+    for r in range(rounds):
+        z = rng.standard_normal((candidates, robot.dof), dtype=np.float32)
+        if start is None:
+            z *= np.float32(latent_std)
+        else:
+            # Random latents almost never start next to a given configuration; latents around
+            # the start's own do (the flow is smooth), wider each round, the first one exact.
+            z = z_start + np.float32(START_SPREAD * 2 ** r) * z
+            if r == 0:
+                z[0] = z_start[0]
+        parts.append(_candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters,
+                                 timings, limits, start, bounds))
+        if (parts[-1]["exact"] & parts[-1]["smooth"]).any():
+            break
+    traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
+                                                 ("traj", "pos", "rot", "exact", "smooth", "raw_smooth"))
+    accepted = np.flatnonzero(exact & smooth)
+    if start is not None:
+        score = np.linalg.norm(traj[accepted, 0] - start, axis=1)
+    elif choose == "motion":
+        score = joint_motion(traj[accepted], spec.closed)
+    else:
+        score = (pos[accepted] + rot[accepted]).mean(axis=1)
+    accepted = accepted[np.argsort(score, kind="stable")]
+    timings["total"] = time.perf_counter() - t0
+    best = accepted[0] if len(accepted) else None
+    return PathResult(
+        joints=None if best is None else traj[best],
+        pos_err_mm=None if best is None else pos[best],
+        rot_err_deg=None if best is None else rot[best],
+        accepted=traj[accepted], accepted_errors=(pos[accepted], rot[accepted]),
+        candidates=len(traj), rejected_error=int((~exact).sum()), rejected_step=int((~smooth).sum()),
+        rejected_both=int((~exact & ~smooth).sum()), raw_continuous=int(raw_smooth.sum()),
+        largest_step=float("nan") if best is None else float(largest_step(traj[best], spec.closed)),
+        timings=timings)
+
+
+def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
+                start, bounds) -> dict:
+    """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``."""
+    robot = solver.robot
+    k, (n_way, dof) = len(z), (spec.waypoints, robot.dof)
+    # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
+    # once for its K candidates; trajectories are then read candidate-major.
+    ts = time.perf_counter()
+    lower, upper, hold = limits
+    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k, held=hold)
+    timings["sample"] += time.perf_counter() - ts
+    raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2)
+    if start is not None:  # folded joints take the turn nearest the start at the first waypoint
+        raw = np.concatenate([np.broadcast_to(start, (k, 1, dof)), raw], axis=1)
+    raw = unwrap(raw, robot.lower, robot.upper, solver.model.space.folded)
+    raw = (raw if start is None else raw[:, 1:]).reshape(-1, dof)
+    if refine:
+        ts = time.perf_counter()
+        res = solver.refine(raw, np.tile(spec.targets, (k, 1, 1)), tol_pos_mm, tol_rot_deg, max_iters,
+                            (lower, upper), bounds)
+        timings["refine"] += time.perf_counter() - ts
+        traj = res.q.reshape(k, n_way, dof)
+        pos, rot, ok = (a.reshape(k, n_way) for a in (res.pos_err_mm, res.rot_err_deg, res.ok))
+    else:
+        traj = raw.reshape(k, n_way, dof)
+        pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg, bounds)
+    exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
+    if start is not None:
+        smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step
+    return {"traj": traj, "pos": pos, "rot": rot, "exact": exact, "smooth": smooth,
+            "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed)}
