@@ -209,7 +209,7 @@ class Adapter:
 
 
 class TracIK(Adapter):
-    """TRAC-IK (pytracik): one call per attempt from a random seed, TRAC-IK's own restarts inside.
+    """TRAC-IK (pytracik): one call per attempt from a random start, TRAC-IK's own restarts inside.
 
     pytracik reads the limits as float32 (-2.8973 -> -2.8973000049...), a few
     nanoradians off the URDF's and some of them wider, so they are set

@@ -13,8 +13,8 @@ is near one solution without reaching its target. Rows:
   at n = 10. Every answer is judged by yourdfpy's FK (beyond the bounds where
   there are some, ``tinode.pose.bounded_errors``).
 - ``nearest``: the same targets and references, tinode ``solve(n=1, near=refs)``
-  against TRAC-IK (pytracik) in Distance mode seeded with the reference (it
-  runs its whole timeout and returns the solution nearest the seed): exact
+  against TRAC-IK (pytracik) in Distance mode started from the reference (it
+  runs its whole timeout and returns the solution nearest its start): exact
   rate by the same judge, joint distance of the answer to its reference, wall
   time and targets per second. TRAC-IK in Speed mode from the reference is
   there too, as what a one-solution solver gives from the current state.
@@ -75,7 +75,7 @@ def cost_rows(solver, checker, targets, q_true, refs, repeats: int, seed: int) -
         exact = checker.check(goal, res.joints, bounds).exact
         rows.append({"control": name, "n": n, "targets": k, "time_s": timing.median, "first_call_s": timing.first,
                      "per_target_us": 1e6 * timing.median / k, "exact_rate": float(exact.mean()),
-                     "targets_solved": float(exact.all(axis=1).mean()), "seeds": int(res.starts.sum())})
+                     "targets_solved": float(exact.all(axis=1).mean()), "starts": int(res.starts.sum())})
     for row in rows:
         base = next(r for r in rows if r["control"] == "plain" and r["n"] == row["n"])
         row["x_plain"] = row["time_s"] / base["time_s"]
@@ -100,7 +100,7 @@ def nearest_rows(solver, checker, targets, refs, seed: int, quick: bool) -> tupl
                 found, q = tracik.solve_from(targets[t], refs[t])
                 if found:
                     joints[t, 0] = q
-            answers.append(("trac-ik", f"{mode} mode, seed = reference, {1000 * TRACIK_TIMEOUT_S:g} ms timeout",
+            answers.append(("trac-ik", f"{mode} mode, start = reference, {1000 * TRACIK_TIMEOUT_S:g} ms timeout",
                             joints, time.perf_counter() - start))
     rows = []
     for solver_name, setting, joints, wall in answers:
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
                       "measured": tinode["targets_per_s"] / tracik["targets_per_s"],
                       "met": tinode["targets_per_s"] > tracik["targets_per_s"]})
     columns = ["control", "n", "targets", ("time_s", "time s"), ("per_target_us", "us / target"),
-               ("x_plain", "x plain"), ("exact_rate", "exact"), ("targets_solved", "targets solved"), "seeds"]
+               ("x_plain", "x plain"), ("exact_rate", "exact"), ("targets_solved", "targets solved"), "starts"]
     common.report("controls", args, cost, columns, title=f"Controls on {k} Panda targets, judged by yourdfpy",
                   nearest=nearest, skipped=skipped, goals=goals, ref_noise=args.ref_noise, seed=args.seed,
                   load_avg_start=load, load_avg_end=os.getloadavg()[0])

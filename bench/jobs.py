@@ -12,7 +12,7 @@ with its peak resident memory (the child's ru_maxrss). Rows:
 - ``ray-big``: the 2,000,000-target job on ``--ray local --actors 2``, against ``streamed``
   (one process at its default threads), with the actors' start-up amortized.
 - ``reach``: ``tinode reach panda --voxel 0.05 --orientations 64``, and its verdicts on
-  1000 random poses of the map rechecked with ten times the seed budget.
+  1000 random poses of the map rechecked with ten times the start budget.
 
     python bench/jobs.py                   # the figures of docs/jobs.md (about 30 minutes)
     python bench/jobs.py --quick           # small sizes, for the tests
@@ -163,7 +163,7 @@ def _same_h5(a: Path, b: Path) -> bool:
 
 
 def _recheck(path: Path, count: int) -> dict:
-    """Re-solve random poses of a map with 10x its seed budget and no position shortcut.
+    """Re-solve random poses of a map with 10x its start budget and no position shortcut.
 
     Two samples of ``count``: poses of the whole map (mostly beyond reach, easy
     verdicts) and poses of voxels with some reachable orientation (the hard ones).

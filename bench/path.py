@@ -9,7 +9,7 @@ normal (0, -1, 0), in antiphase). Rows:
   time to an accepted path sums the calls (seed, seed + 1, ...) until one
   accepts a candidate, after an untimed first call (Taichi compiles or loads
   its kernels there; reported as ``first_call_s``), median over ``--repeats``;
-- ``trac-ik`` (Panda): waypoint by waypoint, each call seeded with the previous
+- ``trac-ik`` (Panda): waypoint by waypoint, each call started from the previous
   waypoint's answer, the first from a random start; ``--tries`` runs, each
   from its own random start; the time to an accepted path sums the tries
   until one passes.
@@ -123,7 +123,7 @@ def tinode_path(solver, spec, robot_name: str, candidates: int, max_step: float,
 
 
 def tracik_path(adapter, spec, tries: int, max_step: float, seed: int, checker) -> tuple[dict, np.ndarray]:
-    """TRAC-IK waypoint by waypoint, seeded with the previous answer; ``tries`` random first starts.
+    """TRAC-IK waypoint by waypoint, each call started from the previous answer; ``tries`` random first starts.
 
     Returns:
         (row, the first accepted trajectory, else the last try's), accepted meaning
@@ -153,7 +153,7 @@ def tracik_path(adapter, spec, tries: int, max_step: float, seed: int, checker) 
         if chosen is None and outcomes[-1]["accepted"]:
             chosen = traj
     first_ok = next((i for i, o in enumerate(outcomes) if o["accepted"]), None)
-    row = {"robot": adapter.robot.name, "method": "trac-ik, seeded with the previous waypoint",
+    row = {"robot": adapter.robot.name, "method": "trac-ik, started from the previous waypoint",
            "waypoints": spec.waypoints, "candidates": tries, "attempts": len(outcomes) if first_ok is None
            else first_ok + 1, "found": first_ok is not None,
            "time_s": sum(o["time_s"] for o in outcomes[:(len(outcomes) if first_ok is None else first_ok + 1)]),

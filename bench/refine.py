@@ -5,19 +5,19 @@
 
 Prints markdown tables and writes JSON (machine, CPU, versions, date, command):
 
-- speed: microseconds per seed per iteration, Taichi kernel vs the torch
+- speed: microseconds per start per iteration, Taichi kernel vs the torch
   float64 reference (bench/refine_reference.py) as the straightforward
   alternative, Panda and TOCABI, N = 1k, 10k, 100k, on one thread each (CPU
-  time) and on all cores each (wall time). Every seed runs exactly K
+  time) and on all cores each (wall time). Every start runs exactly K
   iterations (negative tolerances), and the per-iteration figure is
   (t(K) - t(0)) / (N K): it leaves out the start-up FK and the launch. Plus
-  the time per seed to the default tolerances from the same near seeds;
-- convergence: the share of seeds within tolerance after k iterations, from
-  seeds near a solution (normal joint noise of 3 and 15 degrees) and from
-  uniform random seeds;
+  the time per start to the default tolerances from the same near starts;
+- convergence: the share of starts within tolerance after k iterations, from
+  starts near a solution (normal joint noise of 3 and 15 degrees) and from
+  uniform random starts;
 - choices: the same per variant of the rotation weight and damping schedule,
   and the kernel's speed for several worker counts;
-- first call: the kernel's first call (100 seeds) in a fresh process, with an
+- first call: the kernel's first call (100 starts) in a fresh process, with an
   empty Taichi offline cache and with the cache filled, per robot.
 """
 
@@ -44,7 +44,7 @@ from tinode.kernels import refine as kr  # noqa: E402
 from tinode.robot import load_robot  # noqa: E402
 
 NEAR_DEG = 3.0
-SEED_KINDS = (NEAR_DEG, 15.0, None)  # degrees of joint noise around a solution; None: uniform
+START_KINDS = (NEAR_DEG, 15.0, None)  # degrees of joint noise around a solution; None: uniform
 TOL_POS, TOL_ROT = 1e-4, math.radians(0.1)
 CHECKPOINTS = (1, 2, 3, 5, 10, 20, 30, 50)
 # Deltas from the defaults of kernels.refine.refine (rot_weight 0.3, lam0 1e-4,
@@ -122,7 +122,7 @@ def speed(robots, sizes, iters: int, rounds: int, rng) -> list[dict]:
                 for impl in impls:
                     per_iter = (best[(impl, iters)] - best[(impl, 0)]) / (n * iters)
                     row[f"{impl}_us_per_iter"] = 1e6 * per_iter
-                    row[f"{impl}_conv_us_per_seed"] = 1e6 * best[(impl, "conv")] / n
+                    row[f"{impl}_conv_us_per_start"] = 1e6 * best[(impl, "conv")] / n
                 row["speedup_per_iter"] = row["torch_us_per_iter"] / row["taichi_us_per_iter"]
                 rows.append(row)
                 print(f"  speed {row}", file=sys.stderr)
@@ -140,15 +140,15 @@ def convergence(robot, n: int, noise_deg, rng, max_iters: int = max(CHECKPOINTS)
     return out
 
 
-def seed_label(noise_deg) -> str:
+def start_label(noise_deg) -> str:
     return "uniform" if noise_deg is None else f"near {noise_deg:g} deg"
 
 
 def convergence_table(robots, n, rng) -> list[dict]:
     rows = []
     for robot in robots:
-        for noise in SEED_KINDS:
-            rows.append({"robot": robot.name, "seeds": seed_label(noise), "N": n,
+        for noise in START_KINDS:
+            rows.append({"robot": robot.name, "starts": start_label(noise), "N": n,
                          **convergence(robot, n, noise, rng)})
     return rows
 
@@ -157,12 +157,12 @@ def choices_table(robots, n, variants, rng) -> list[dict]:
     rows = []
     base = int(rng.integers(2**31))
     for r, robot in enumerate(robots):
-        for s, noise in enumerate(SEED_KINDS):
+        for s, noise in enumerate(START_KINDS):
             for name in variants:
                 kw = VARIANTS[name]
-                # The same problems for every variant of a robot and seed kind.
+                # The same problems for every variant of a robot and start kind.
                 sub = np.random.default_rng([base, r, s])
-                rows.append({"robot": robot.name, "seeds": seed_label(noise), "variant": name,
+                rows.append({"robot": robot.name, "starts": start_label(noise), "variant": name,
                              **convergence(robot, n, noise, sub, **kw)})
     return rows
 
@@ -175,7 +175,7 @@ def workers_table(robot, n, repeats, rng) -> list[dict]:
                                tol_pos=-1.0, tol_rot=-1.0, max_iters=10, workers=workers)
         fns[workers]()
     best = interleaved_best(fns, repeats)
-    return [{"robot": robot.name, "N": n, "workers": w, "us_per_seed_10_iters": 1e6 * t / n}
+    return [{"robot": robot.name, "N": n, "workers": w, "us_per_start_10_iters": 1e6 * t / n}
             for w, t in best.items()]
 
 
@@ -183,7 +183,7 @@ FIRST_CALL_ROBOTS = ("panda", "tocabi")
 
 
 def _probe() -> None:
-    """In a fresh process: each robot's first refine call on 100 near seeds, then its steady time."""
+    """In a fresh process: each robot's first refine call on 100 near starts, then its steady time."""
     rng = np.random.default_rng(0)
     out = {}
     for name in FIRST_CALL_ROBOTS:
@@ -212,7 +212,7 @@ def main(argv=None) -> dict:
         _probe()
         return {}
     record = {"benchmark": "refine", "quick": bool(args.quick), **common.run_info(),
-              "settings": {"near_seed_deg": NEAR_DEG, "tol_pos_m": TOL_POS, "tol_rot_rad": TOL_ROT}}
+              "settings": {"near_start_deg": NEAR_DEG, "tol_pos_m": TOL_POS, "tol_rot_rad": TOL_ROT}}
     robots = [load_robot("panda"), load_robot("tocabi")]
     rng = np.random.default_rng(2026)
     sizes = [1000] if args.quick else [1000, 10_000, 100_000]
@@ -225,20 +225,20 @@ def main(argv=None) -> dict:
     if "speed" not in args.skip:
         t0 = time.perf_counter()
         record["speed"] = speed(robots, sizes, 10, rounds, rng)
-        out += ["## Speed: us per seed per iteration (near seeds, K = 10 iterations each) "
-                "and us per seed to 0.1 mm / 0.1 deg\n",
+        out += ["## Speed: us per start per iteration (near starts, K = 10 iterations each) "
+                "and us per start to 0.1 mm / 0.1 deg\n",
                 common.markdown_table(record["speed"], [
                     "robot", "N", "threads", "clock", ("taichi_us_per_iter", "taichi us/iter"),
                     ("torch_us_per_iter", "torch us/iter"), ("speedup_per_iter", "speed-up"),
-                    ("taichi_conv_us_per_seed", "taichi us/seed to tol"),
-                    ("torch_conv_us_per_seed", "torch us/seed to tol"),
+                    ("taichi_conv_us_per_start", "taichi us/start to tol"),
+                    ("torch_conv_us_per_start", "torch us/start to tol"),
                     ("taichi_mean_iters", "mean iters"), ("taichi_conv_rate", "converged")])]
         sections["speed"] = time.perf_counter() - t0
     if "convergence" not in args.skip:
         t0 = time.perf_counter()
         record["convergence"] = convergence_table(robots, n_conv, rng)
         out += ["\n## Converged share after k iterations (0.1 mm / 0.1 deg)\n",
-                common.markdown_table(record["convergence"], ["robot", "seeds", "N"]
+                common.markdown_table(record["convergence"], ["robot", "starts", "N"]
                                       + [f"<={k}" for k in CHECKPOINTS] + ["median_iters"])]
         sections["convergence"] = time.perf_counter() - t0
     if "choices" not in args.skip:
@@ -246,17 +246,17 @@ def main(argv=None) -> dict:
         record["choices"] = choices_table(robots, n_conv, variants, rng)
         record["workers"] = workers_table(robots[0], sizes[-1], rounds, rng)
         out += ["\n## Choices: converged share after k iterations per variant\n",
-                common.markdown_table(record["choices"], ["robot", "seeds", "variant", "<=2", "<=3",
+                common.markdown_table(record["choices"], ["robot", "starts", "variant", "<=2", "<=3",
                                                           "<=5", "<=10", "<=30", "<=50",
                                                           "median_iters"]),
-                "\n## Choices: CPU workers (Panda, near seeds, 10 iterations, wall time)\n",
+                "\n## Choices: CPU workers (Panda, near starts, 10 iterations, wall time)\n",
                 common.markdown_table(record["workers"], ["robot", "N", "workers",
-                                                          "us_per_seed_10_iters"])]
+                                                          "us_per_start_10_iters"])]
         sections["choices"] = time.perf_counter() - t0
     if "first" not in args.skip:
         t0 = time.perf_counter()
         record["first_calls"] = first_calls()
-        out += ["\n## First call (fresh processes, 100 seeds; the robot's first call compiles the kernel)\n",
+        out += ["\n## First call (fresh processes, 100 starts; the robot's first call compiles the kernel)\n",
                 common.markdown_table(record["first_calls"], [
                     "robot", ("cold_ms", "cold cache ms"), ("cached_ms", "offline-cached ms"),
                     ("steady_ms", "steady ms")])]

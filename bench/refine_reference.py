@@ -230,11 +230,11 @@ def refine(chain: kfk.Chain, q0, targets, lower, upper, tol_pos=1e-4, tol_rot=ma
 
 
 def problems(robot, n: int, rng: np.random.Generator, noise_deg: float | None):
-    """(q_true, targets, q0) for n reachable targets: FK of uniform joints, seeds near them.
+    """(q_true, targets, q0) for n reachable targets: FK of uniform joints, starts near them.
 
-    Seeds are q_true plus normal noise of ``noise_deg`` degrees per joint (metres
+    Starts are q_true plus normal noise of ``noise_deg`` degrees per joint (metres
     scaled alike for prismatic joints), clipped to the limits; ``None`` draws
-    the seeds uniformly within the limits instead.
+    the starts uniformly within the limits instead.
     """
     q_true = robot.uniform(n, rng)
     targets = robot.fk(q_true)

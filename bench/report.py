@@ -3,7 +3,9 @@
 Every JSON file a benchmark script wrote becomes a section: each of its tables
 (``rows`` and every other list of records) with the machine, the date and the
 command that produced it. A ``--quick`` file is used only where no full run of
-the same benchmark exists, and is marked so. Plots: time against batch size
+the same benchmark exists, and is marked so. Files written before the
+refinement's start configurations were called starts say "seeds" for them;
+they stay as written and render as new ones do (:func:`current_names`). Plots: time against batch size
 (fk, sample) and exact rate against wall time (solve's budget rows). The NODE
 IK and IKFlow figures from DESIGN.md are shown beside ours, marked as quoted.
 
@@ -63,6 +65,31 @@ QUOTED = [
      "figures": "99.7 % solved, 0.38 ms per solve"},
     {"system": "cuRobo / pyroki", "what": "Panda, GPU, batch 1000", "figures": "26 ms / 14 ms, 100 % at 5 mm"},
 ]
+# Result files from before "seed" meant only the RNG seed: their keys for start configurations, by today's name,
+# and the same words inside setting labels. Keys that say "seed" (one) are RNG seeds and keep their name.
+OLD_KEYS = {"seeds": "starts", "seeds_per_target": "starts_per_target",
+            "taichi_conv_us_per_seed": "taichi_conv_us_per_start", "torch_conv_us_per_seed": "torch_conv_us_per_start",
+            "us_per_seed_10_iters": "us_per_start_10_iters", "near_seed_deg": "near_start_deg"}
+OLD_WORDS = (("seeds/solution", "starts/solution"), ("max seeds", "max starts"), ("seed = reference", "start = reference"),
+             ("seeded with the previous waypoint", "started from the previous waypoint"))
+
+
+def current_names(value):
+    """A result payload (or any part of one) with the old names of start configurations replaced by today's."""
+    if isinstance(value, dict):
+        return {OLD_KEYS.get(k, k): (_current_words(v) if k in ("setting", "method") else current_names(v))
+                for k, v in value.items()}
+    if isinstance(value, list):
+        return [current_names(v) for v in value]
+    return value
+
+
+def _current_words(text):
+    if not isinstance(text, str):
+        return current_names(text)
+    for old, new in OLD_WORDS:
+        text = text.replace(old, new)
+    return text
 
 
 def load_results(results: Path) -> list[tuple[Path, dict]]:
@@ -75,7 +102,7 @@ def load_results(results: Path) -> list[tuple[Path, dict]]:
             print(f"warning: skipping {path}: {exc}", file=sys.stderr)
             continue
         if isinstance(payload, dict) and "benchmark" in payload and "machine" in payload:
-            found.append((path, payload))
+            found.append((path, current_names(payload)))
     full = {p["benchmark"] for _, p in found if not p.get("quick")}
     kept = [(f, p) for f, p in found if not p.get("quick") or p["benchmark"] not in full]
     rank = {name: i for i, name in enumerate(ORDER)}
@@ -83,11 +110,13 @@ def load_results(results: Path) -> list[tuple[Path, dict]]:
 
 
 def load_evals(folder: Path = REPO / "docs") -> dict:
-    """The `tinode eval --json` records of the built-in models (docs/eval-<robot>.json), by robot."""
+    """The `tinode eval --json` records of the built-in models (docs/eval-<robot>.json), by robot, in today's keys."""
+    from tinode.evaluate import normalized
+
     found = {}
     for path in sorted(folder.glob("eval-*.json")):
         try:
-            found[path.stem[len("eval-"):]] = json.loads(path.read_text(encoding="utf-8"))
+            found[path.stem[len("eval-"):]] = normalized(json.loads(path.read_text(encoding="utf-8")))
         except (OSError, json.JSONDecodeError) as exc:
             print(f"warning: skipping {path}: {exc}", file=sys.stderr)
     return found
@@ -211,7 +240,7 @@ def plot_budget(runs: dict, img: Path) -> list[tuple[str, Path]]:
     ax.set_title("Exact rate against time budget, one solution per target")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    return [("Exact rate against time budget (tinode: seeds and iterations; TRAC-IK: timeout)",
+    return [("Exact rate against time budget (tinode: starts and iterations; TRAC-IK: timeout)",
              _save(fig, img / "solve_budget.png"))]
 
 

@@ -9,7 +9,7 @@ joints within the URDF's limits). Sections:
   100 per target (100k solutions; the yourdfpy check, ~0.4 ms a solution, runs
   on a seeded random subset whose size is reported, beside tinode's own rate
   over all of them). tinode's rows come per setting (``SETTINGS``: its
-  defaults, RK4 with 4 steps; Euler with 2; Euler with 2 and one seed per
+  defaults, RK4 with 4 steps; Euler with 2; Euler with 2 and one start per
   wanted solution in the first round).
 - ``raw``: tinode without refinement (one raw solution per target) per sampler
   backend and integrator, with the raw error percentiles from the check.
@@ -17,7 +17,7 @@ joints within the URDF's limits). Sections:
   target (``tinode.metrics.diversity``): tinode n=100 on every target; tinode
   and each alternative with 10 attempts per target (each alternative from 10
   random starts, the only way they give several) on the first 100 targets.
-- ``budget``: exact rate against wall time: tinode with fewer seeds and
+- ``budget``: exact rate against wall time: tinode with fewer starts and
   iterations per target (per integrator), TRAC-IK with shorter timeouts.
 - ``sizes``: one exact solution per target for ``SIZES`` targets (1 to 200k;
   its own seeded targets per size), tinode's defaults in-process with the
@@ -58,18 +58,18 @@ PER_TARGET, QUICK_PER_TARGET = 100, 5
 CHECK_SUBSET, QUICK_CHECK_SUBSET = 5000, 40
 DIVERSITY_TARGETS, QUICK_DIVERSITY_TARGETS = 100, 6
 DIVERSITY_ATTEMPTS, QUICK_DIVERSITY_ATTEMPTS = 10, 3
-# tinode's refined rows, (integrator, steps, seeds per solution in the first round): the solver's
+# tinode's refined rows, (integrator, steps, starts per solution in the first round): the solver's
 # defaults (None: the integrator per job, Euler-2 for n=1 and midpoint-2 for several; first round
 # sized from the model's measured exact rate), RK4-4 (the accurate raw integrator), midpoint-2, and
-# Euler-2 with one seed per wanted solution in the first round (failures are redrawn later).
+# Euler-2 with one start per wanted solution in the first round (failures are redrawn later).
 SETTINGS = [(None, None, None), ("rk4", 4, None), ("midpoint", 2, None), ("euler", 2, 1.0)]
 # (backend, method, steps) of the raw rows: None is the solver's raw default, RK4-8 (the row marked
-# "default"), then other step counts and the refined jobs' seeds (midpoint-2, Euler-2).
+# "default"), then other step counts and the refined jobs' starts (midpoint-2, Euler-2).
 RAW = [(b, m, s) for b in ("taichi-fused", "taichi-split", "torch")
        for m, s in ((None, None), ("euler", 8), ("euler", 16), ("euler", 32), ("rk4", 4), ("midpoint", 2),
                     ("euler", 2))]
 QUICK_RAW = [("auto", None, None), ("auto", "euler", 2)]
-# tinode n=1 with a smaller budget: (first-round seeds per solution, retry budget, max iterations).
+# tinode n=1 with a smaller budget: (first-round starts per solution, retry budget, max iterations).
 # The default budget (auto, 8, 30) is the n=1 row itself.
 TINODE_BUDGETS = [(1.0, 1, 5), (1.0, 1, 10), (1.0, 1, 30), (1.0, 2, 30)]
 QUICK_TINODE_BUDGETS = [(1.0, 1, 10)]
@@ -193,7 +193,7 @@ def tinode_row(solver, row_id: str, setting: str, targets, n: int, checker, chec
            "compile_s": max(first - wall, 0.0), "solutions_per_s": k * n / wall,
            "exact_rate": rate, "checked": checked, "own_rate": res.exact_rate,
            "exact_per_s": rate * k * n / wall, "targets_solved": res.targets_solved,
-           "seeds_per_target": float(res.starts.mean()),
+           "starts_per_target": float(res.starts.mean()),
            "phase_s": {key: float(v) for key, v in res.timings.items()}}
     return row, res
 
@@ -237,7 +237,7 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
     solvers = {setting_name(m, n): IKSolver(model, steps=n, method=m) for m, n, _ in SETTINGS}
     for method, steps, spp in SETTINGS:
         name = setting_name(method, steps)
-        label = name + (f", seeds/solution {spp}" if spp else "")
+        label = name + (f", starts/solution {spp}" if spp else "")
         tag = f"{name.replace('-', '')}-spp{spp or 'auto'}"
         row1, _ = tinode_row(solvers[name], f"tinode-n1-{tag}", f"n=1, refined, {label}", targets, 1, checker,
                              k, rng, reps, saved, starts_per_solution=spp, **kw)
@@ -302,7 +302,7 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
 
     for name, solver in solvers.items():
         for spp, budget, iters in (QUICK_TINODE_BUDGETS if quick else TINODE_BUDGETS):
-            setting = f"{name}, seeds/solution {spp}, max seeds {budget}, max iters {iters}"
+            setting = f"{name}, starts/solution {spp}, max starts {budget}, max iters {iters}"
             row, _ = tinode_row(solver, f"budget-tinode-{name}-{spp}-{budget}-{iters}", setting, targets, 1,
                                 checker, k, rng, reps, saved, starts_per_solution=spp, max_starts=budget,
                                 max_iters=iters, **kw)
@@ -392,7 +392,7 @@ SIZE_COLUMNS = ["solver", "targets", "calls", ("median_ms", "median ms"), ("best
                 ("us_per_target", "us / target"), ("sample_ms", "sample ms"), ("refine_ms", "refine ms"),
                 ("other_ms", "other ms"), ("exact_rate", "exact (checked)"), ("checked", "checked on")]
 BUDGET_COLUMNS = ["solver", "setting", ("wall_s", "wall s"), ("exact_rate", "exact (checked)"),
-                  ("seeds_per_target", "seeds/target"), ("exact_per_s", "exact/s")]
+                  ("starts_per_target", "starts/target"), ("exact_per_s", "exact/s")]
 
 
 def main(argv=None) -> int:

@@ -59,6 +59,6 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
     if save:
         data = read_model_file(ik.path)
         data["metrics"] = {**data.get("metrics", {}), "eval": report,
-                           "refined_exact_rate": report["refined"]["cnf_seeds"]["exact_rate"]}
+                           "refined_exact_rate": report["refined"]["flow_starts"]["exact_rate"]}
         save_model(ik.path, data)
         click.echo(f"eval: saved the summary into {ik.path}", err=True)

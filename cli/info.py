@@ -72,8 +72,10 @@ def command(model, show_all):
     else:
         click.echo("metrics   none")
     if metrics.get("eval"):
-        e = metrics["eval"]
-        p, cnf, uni = e["protocol"], e["refined"]["cnf_seeds"], e["refined"]["uniform_seeds"]
+        from ..evaluate import normalized
+
+        e = normalized(metrics["eval"])
+        p, cnf, uni = e["protocol"], e["refined"]["flow_starts"], e["refined"]["uniform_starts"]
         click.echo(f"eval      {p['targets']} x {p['samples']}, {p['method']}-{p['steps']}, latent std "
                    f"{p['latent_std']:g} ({e['machine']['date']}): raw median {e['raw']['position_mm']['median']:.1f} "
                    f"mm / {e['raw']['rotation_deg']['median']:.2f} deg; refined starts exact {100 * cnf['exact_rate']:.1f} %"

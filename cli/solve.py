@@ -21,7 +21,7 @@ from .options import (bounds_option, chunk_options, locked_joints, model_option,
 @click.option("--tol-rot-deg", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True,
               help="Success threshold on rotation error (full geodesic angle).")
 @click.option("--max-iters", type=click.IntRange(min=1), default=30, show_default=True,
-              help="Refinement iterations per seed.")
+              help="Refinement iterations per start.")
 @click.option("--near", "near_csv", type=click.Path(dir_okay=False), default=None,
               help="Joint configurations (named joint columns; one row for all targets or one per target): "
                    "each joins its target's starts, and solutions come sorted nearest first.")
@@ -46,7 +46,7 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     solution: target,solution,<joints>,pos_err_mm,rot_err_deg,success. A summary
     goes to stderr. Unreachable targets come back with success 0 and their errors.
     With --near the solutions of a target come nearest to its reference first;
-    with --distinct D they are pairwise at least D apart where the seed budget
+    with --distinct D they are pairwise at least D apart where the start budget
     finds such a set. With --bounds the errors are those beyond the bounds.
 
     Targets are solved --chunk at a time, so memory stays bounded; with -o each

@@ -186,3 +186,33 @@ def test_report_names_every_tables_machine_date_and_command(solve_run, path_run,
     else:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert "](img/solve_budget.png)" in text
+
+
+def test_report_renders_result_files_from_before_starts_like_new_ones(tmp_path):
+    """bench/results/ keeps files that say "seeds" for start configurations; they render as new files do."""
+    from bench import report
+
+    def payload(old: bool) -> dict:
+        s, spt, conv = (("seeds", "seeds_per_target", "taichi_conv_us_per_seed") if old
+                        else ("starts", "starts_per_target", "taichi_conv_us_per_start"))
+        words = "seeds/solution 1.0, max seeds 2" if old else "starts/solution 1.0, max starts 2"
+        return {"benchmark": "controls", "machine": {"cpu": "cpu"}, "date": "today", "command": "python x.py",
+                "seed": 3, "rows": [{"control": "plain", "seed": 3, s: 12, spt: 1.5, "setting": words}],
+                "convergence": [{"robot": "panda", s: "near 3 deg", "<=1": 0.5, conv: 2.0}]}
+
+    texts = []
+    for name, old in (("old", True), ("new", False)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "controls.json").write_text(json.dumps(payload(old)))
+        kept = report.load_results(tmp_path / name)
+        assert kept[0][1] == payload(False)  # RNG seeds ("seed") keep their name
+        texts.append(report.render(kept, tmp_path / name / "RESULTS.md"))
+    assert texts[0] == texts[1] and "| seeds |" not in texts[0] and "max starts 2" in texts[0]
+
+    def keys(value):
+        if isinstance(value, dict):
+            return set(value) | set().union(*map(keys, value.values()))
+        return set().union(*map(keys, value)) if isinstance(value, list) else set()
+
+    for _, stored in report.load_results(common.RESULTS):
+        assert not keys(stored) & set(report.OLD_KEYS), stored["benchmark"]

@@ -51,7 +51,7 @@ def test_refine_quick_kernel_and_reference_agree(tmp_path):
     for row in data["convergence"]:
         rates = [row[k] for k in row if k.startswith("<=")]
         assert rates == sorted(rates) and 0 <= rates[0] and rates[-1] <= 1
-    near = [r for r in data["convergence"] if r["seeds"].startswith("near 3")]
+    near = [r for r in data["convergence"] if r["starts"].startswith("near 3")]
     assert near and all(r["<=10"] >= 0.99 for r in near)
     first = {r["robot"]: r for r in data["first_calls"]}
     assert set(first) == {"panda", "tocabi"}

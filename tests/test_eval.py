@@ -10,7 +10,7 @@ import pytest
 
 from conftest import REPO, assert_one_line_error, run_cli
 from reference import pose_matrices, yourdfpy_fk
-from tinode.evaluate import evaluate
+from tinode.evaluate import evaluate, markdown, normalized
 from tinode.modelfile import load_model
 
 
@@ -57,11 +57,11 @@ def test_two_arms_are_reported_each_and_the_worse(tocabi_model):
     assert r["raw"]["position_mm"]["median"] == pytest.approx(np.median(pos.max(axis=1)), abs=1e-9)
 
 
-def test_flow_seeds_beat_uniform_seeds(report):
-    # A trained model's seeds refine far more often than uniform ones (95 % against 49 % at 1000 x 250)
-    # and are less spread out than uniform samples.
-    cnf, uniform = report["refined"]["cnf_seeds"], report["refined"]["uniform_seeds"]
-    assert cnf["seeds"] == uniform["seeds"] == 72
+def test_flow_starts_beat_uniform_starts(report):
+    # A trained model's starts refine far more often than uniform ones (95 % against 49 % at 1000 x 250)
+    # and are less spread out than uniform draws.
+    cnf, uniform = report["refined"]["flow_starts"], report["refined"]["uniform_starts"]
+    assert cnf["starts"] == uniform["starts"] == 72
     assert cnf["exact_rate"] > uniform["exact_rate"] + 0.2
     assert cnf["exact_within_10_iters"] <= cnf["exact_rate"]
     assert cnf["mean_iterations"] < uniform["mean_iterations"]
@@ -85,9 +85,38 @@ def test_cli_table_json_and_save(tmp_path):
     # --save puts the summary into the model file, where the solver and `tinode info` find it.
     saved = load_model(model).metrics
     assert saved["eval"]["raw"] == data["raw"]
-    assert saved["refined_exact_rate"] == data["refined"]["cnf_seeds"]["exact_rate"]
+    assert saved["refined_exact_rate"] == data["refined"]["flow_starts"]["exact_rate"]
     code, stdout, _ = run_cli("info", model)
     assert code == 0 and "eval      10 x 5" in stdout and f"raw median {median:.1f} mm" in stdout
+
+
+def test_reports_written_before_starts_were_starts_read_the_same(report, tmp_path):
+    """Old reports (the shipped models' metrics, docs/eval-*.json) say cnf_seeds/uniform_seeds and "seeds"."""
+    new = {k: v for k, v in report.items() if not k.startswith("_")}
+    new["refined"] = {name: {k: v for k, v in part.items() if not k.startswith("_")}
+                      for name, part in new["refined"].items()}
+    old = json.loads(json.dumps(new))
+    old["refined"] = {old_name: {("seeds" if k == "starts" else k): v for k, v in new["refined"][name].items()}
+                      for old_name, name in (("cnf_seeds", "flow_starts"), ("uniform_seeds", "uniform_starts"))}
+    assert normalized(old) == json.loads(json.dumps(new)) and normalized(new) == new
+    assert "cnf_seeds" in old["refined"]  # the old report itself is left as it was
+    assert markdown(old) == markdown(new)
+    for path in sorted((REPO / "docs").glob("eval-*.json")):
+        refined = normalized(json.loads(path.read_text()))["refined"]
+        assert set(refined) == {"flow_starts", "uniform_starts"}, path
+        assert refined["flow_starts"]["starts"] == refined["uniform_starts"]["starts"] > 0, path
+    # A model file saved by an older `tinode eval --save` (like the shipped ones) shows the same eval line.
+    from tinode.modelfile import read_model_file, save_model
+
+    lines = []
+    for name, saved in (("old", old), ("new", new)):
+        data = read_model_file(REPO / "robots" / "panda.tinode")
+        data["metrics"] = {**data.get("metrics", {}), "eval": saved}
+        save_model(tmp_path / f"{name}.tinode", data)
+        code, stdout, stderr = run_cli("info", tmp_path / f"{name}.tinode")
+        assert code == 0, stderr
+        lines.append([line for line in stdout.splitlines() if line.startswith("eval ")])
+    assert lines[0] == lines[1] and len(lines[0]) == 1 and "refined starts exact" in lines[0][0]
 
 
 def test_bad_model_is_one_line_error(tmp_path):

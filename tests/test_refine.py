@@ -65,7 +65,7 @@ def assert_same(a, b, atol=1e-9):
     ("planar3", None),                          # 6 > 3, unreachable rotations
 ])
 def test_matches_reference_for_fixed_iterations(name, ee, rng):
-    """Random seeds and targets, 8 iterations for every sample (tolerances never met)."""
+    """Random starts and targets, 8 iterations for every start (tolerances never met)."""
     robot = load_robot(name, ee=ee)
     _, targets, q0 = problems(robot, 200, rng, None)
     kw = dict(tol_pos=-1.0, tol_rot=-1.0, max_iters=8)
@@ -73,7 +73,7 @@ def test_matches_reference_for_fixed_iterations(name, ee, rng):
     want = reference_refine(robot.chain, q0, targets, robot.lower, robot.upper, **kw)
     assert np.all(got.iters == 8)
     assert_same(got, want)
-    # Uniform seeds run into limits: the held-joint re-solve was exercised.
+    # Uniform starts run into limits: the held-joint re-solve was exercised.
     on_limit = np.isclose(got.q, robot.lower, rtol=0, atol=0) | np.isclose(got.q, robot.upper,
                                                                             rtol=0, atol=0)
     assert on_limit.any()
@@ -172,12 +172,12 @@ def assert_within_limits_and_honest(robot, res, targets):
     assert np.all(pos[c] <= TOL_POS + 1e-12) and np.all(rot[c] <= TOL_ROT + 1e-9)
 
 
-def test_panda_near_seeds_converge_within_10_iterations(panda, rng):
+def test_panda_near_starts_converge_within_10_iterations(panda, rng):
     q_true, targets, q0 = problems(panda, 1000, rng, 3.0)
     res = run(panda, q0, targets, max_iters=10)
     assert res.converged.mean() >= 0.999
     assert_within_limits_and_honest(panda, res, targets)
-    # Refinement stays near its seed: the seeds were a few degrees off one solution.
+    # Refinement stays near its start: the starts were a few degrees off one solution.
     assert np.median(np.abs(res.q - q_true).max(-1)) < math.radians(10)
 
 
@@ -272,12 +272,12 @@ def test_bench_quick_run_keeps_working(tmp_path):
     record = json.loads(out.read_text())
     assert {(r["robot"], r["threads"]) for r in record["speed"]} >= {("panda", 1), ("tocabi", 1)}
     for r in record["speed"]:
-        # Same algorithm, same seeds: the same mean iteration count to 1e-12.
+        # Same algorithm, same starts: the same mean iteration count to 1e-12.
         assert r["taichi_mean_iters"] == pytest.approx(r["torch_mean_iters"], abs=1e-12)
         assert r["taichi_us_per_iter"] > 0 and r["torch_us_per_iter"] > 0
     for r in record["convergence"] + record["choices"]:
         shares = [r[f"<={k}"] for k in bench.CHECKPOINTS]
         assert shares == sorted(shares)
-    near = [r for r in record["convergence"] if r["seeds"] == f"near {bench.NEAR_DEG:g} deg"]
+    near = [r for r in record["convergence"] if r["starts"] == f"near {bench.NEAR_DEG:g} deg"]
     assert len(near) == 2 and all(r["<=10"] >= 0.99 for r in near)
     assert {r["variant"] for r in record["choices"]} == set(bench.QUICK_VARIANTS)

@@ -14,22 +14,36 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from .kernels.runtime import arch
 from .metrics import diversity, error_summary
 from .pose import pose_errors
-from .solver import IKSolver
+
+# Reports written before the refinement's start configurations were called starts (the shipped models' metrics,
+# docs/eval-*.json) name them seeds: these keys of report["refined"], and "seeds" for the count in each.
+_OLD_REFINED_KEYS = {"cnf_seeds": "flow_starts", "uniform_seeds": "uniform_starts"}
 
 
-def _refined(solver, seeds, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
-    """Refine every seed toward its target; exact rates overall and within 10 iterations."""
+def normalized(report: dict) -> dict:
+    """An evaluation report in today's keys, whenever it was written (a copy; ``report`` is left as it is).
+
+    Every reader of a stored report (``tinode info``, :func:`markdown`, bench/report.py's docs/eval-*.json)
+    goes through this, so model files and JSON written by an older `tinode eval` read the same as new ones.
+    """
+    refined = {_OLD_REFINED_KEYS.get(key, key): ({("starts" if k == "seeds" else k): v for k, v in value.items()}
+                                                 if isinstance(value, dict) else value)
+               for key, value in report.get("refined", {}).items()}
+    return {**report, "refined": refined} if "refined" in report else dict(report)
+
+
+def _refined(solver, starts, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
+    """Refine every start toward its target; exact rates overall and within 10 iterations."""
     t0 = time.perf_counter()
-    res = solver.refine(seeds, targets, tol_pos_mm, tol_rot_deg, max_iters)
+    res = solver.refine(starts, targets, tol_pos_mm, tol_rot_deg, max_iters)
     elapsed = time.perf_counter() - t0
     ok = res.ok
     return {"exact_rate": float(ok.mean()), "exact_within_10_iters": float((ok & (res.iters <= 10)).mean()),
             "mean_iterations": float(res.iters.mean()),
             "median_iterations_exact": float(np.median(res.iters[ok])) if ok.any() else float("nan"),
-            "seconds": elapsed, "seeds": int(len(ok)), "_q": res.q, "_ok": ok}
+            "seconds": elapsed, "starts": int(len(ok)), "_q": res.q, "_ok": ok}
 
 
 def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float = 0.5, steps: int | None = None,
@@ -49,6 +63,9 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         the raw errors themselves under the private keys '_pos_mm' and '_rot_deg' (targets, samples),
         the raw joints under '_raw' (targets, samples, dof) and the targets under '_targets' (targets, n_ee, 7).
     """
+    from .kernels.runtime import arch
+    from .solver import IKSolver
+
     say = progress or (lambda _msg: None)
     robot = model.robot
     solver = IKSolver(model, backend=backend, steps=steps, method=method, matmul=matmul)
@@ -66,11 +83,11 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     # Per end effector too (NODE IK reports the mean over both arms; the summary above is the worse arm).
     pos_ee, rot_ee = pose_errors(np.repeat(poses, samples, axis=0), robot.fk(raw))
 
-    seed_targets = np.repeat(poses, samples, axis=0)
-    say("refining the flow's seeds")
-    cnf = _refined(solver, raw, seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
-    say("refining uniform random seeds (reference)")
-    uniform = _refined(solver, robot.uniform(len(raw), rng), seed_targets, tol_pos_mm, tol_rot_deg, max_iters)
+    start_targets = np.repeat(poses, samples, axis=0)
+    say("refining from the flow's starts")
+    cnf = _refined(solver, raw, start_targets, tol_pos_mm, tol_rot_deg, max_iters)
+    say("refining from uniform random starts (reference)")
+    uniform = _refined(solver, robot.uniform(len(raw), rng), start_targets, tol_pos_mm, tol_rot_deg, max_iters)
 
     say("diversity")
     refined_q = cnf.pop("_q").reshape(targets, samples, -1)
@@ -101,7 +118,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
                            for e, link in enumerate(robot.ee_links)},
                 "within_1mm_1deg": float(((pos <= 1) & (rot <= 1)).mean()),
                 "within_10mm_10deg": float(((pos <= 10) & (rot <= 10)).mean())},
-        "refined": {"cnf_seeds": cnf, "uniform_seeds": uniform},
+        "refined": {"flow_starts": cnf, "uniform_starts": uniform},
         "diversity_rad": div,
         "timing_ms": {"per_1000_raw": 1000 * raw_s / len(raw) * 1000,
                       "per_1000_exact": 1000 * solved.timings["total"] / max(exact, 1) * 1000,
@@ -113,9 +130,10 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
 
 
 def markdown(report: dict) -> str:
-    """The evaluation as a markdown table (the figures a reader compares)."""
+    """The evaluation as a markdown table (the figures a reader compares); reports of any age."""
+    report = normalized(report)
     r, p = report["raw"], report["protocol"]
-    cnf, uni = report["refined"]["cnf_seeds"], report["refined"]["uniform_seeds"]
+    cnf, uni = report["refined"]["flow_starts"], report["refined"]["uniform_starts"]
     d, t = report["diversity_rad"], report["timing_ms"]
 
     def stats(s):
@@ -135,10 +153,10 @@ def markdown(report: dict) -> str:
            for link, e in r["per_ee"].items()] if len(r["per_ee"]) > 1 else []),
         ("raw within 1 mm and 1 deg", f"{100 * r['within_1mm_1deg']:.2f} %"),
         ("raw within 10 mm and 10 deg", f"{100 * r['within_10mm_10deg']:.2f} %"),
-        (f"refined CNF seeds exact ({p['tol_pos_mm']} mm / {p['tol_rot_deg']} deg, {p['max_iters']} it)",
+        (f"refined CNF starts exact ({p['tol_pos_mm']} mm / {p['tol_rot_deg']} deg, {p['max_iters']} it)",
          f"{100 * cnf['exact_rate']:.2f} % ({100 * cnf['exact_within_10_iters']:.2f} % within 10 it), "
          f"mean {cnf['mean_iterations']:.2f} it"),
-        ("refined uniform seeds exact (reference)",
+        ("refined uniform starts exact (reference)",
          f"{100 * uni['exact_rate']:.2f} % ({100 * uni['exact_within_10_iters']:.2f} % within 10 it), "
          f"mean {uni['mean_iterations']:.2f} it"),
         ("diversity, mean pairwise joint distance rad (raw / refined exact / uniform)",
