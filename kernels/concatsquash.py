@@ -60,7 +60,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import ensure_init
+from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable
 
 ACTIVATIONS = {"silu": 0, "tanh": 1}
 
@@ -365,7 +365,7 @@ def choose_tile(n: int) -> int:
     that many tiles times the tile's measured cost (:data:`TILE_COST`). On a
     GPU, where a thread is a tile and threads are plentiful, this picks 1.
     """
-    threads = _cpu_threads() if ensure_init() == "cpu" else 1 << 30
+    threads = 1 << 30 if gpu_layout() else _cpu_threads()
 
     def cost(tile):
         return math.ceil(math.ceil(n / tile) / threads) * tile * TILE_COST[tile]
@@ -380,7 +380,7 @@ def scratch_shape(net: FlatNet, n: int, tile: int) -> tuple[int, int, int]:
     Rows: state, sum, stage input (dof each), constants (P each), two hidden buffers.
     """
     n_tiles = -(-n // tile)
-    workers = max(1, min(n_tiles, _cpu_threads())) if ensure_init() == "cpu" else n_tiles
+    workers = n_tiles if gpu_layout() else max(1, min(n_tiles, _cpu_threads()))
     return workers, 3 * net.dof + 2 * net.n_cols + 2 * net.width, tile
 
 
@@ -404,7 +404,8 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, method: str, 
         tile: samples per tile, one of :data:`TILE_COST` or a multiple of 16
             (default :func:`choose_tile`).
         scratch: float32 array of :func:`scratch_shape` (or more rows), or None to allocate one.
-    All arrays contiguous (numpy arrays are the cheapest to pass on a CPU).
+    All arrays contiguous: numpy arrays, or torch tensors on the arch's device (on a
+    CPU tensors are launched as numpy views, the cheapest to pass).
     """
     ensure_init()
     if steps < 1:
@@ -416,19 +417,19 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, method: str, 
         raise ValueError(f"tile must divide {LANES} or be a multiple of it, got {tile}")
     if n == 0:
         return
-    on_cpu = ensure_init() == "cpu"
+    on_cpu = not gpu_layout()
     lanes = min(tile, LANES)
     shape = scratch_shape(net, n, tile)
-    if scratch is None and not on_cpu:
-        # In device memory: a host array would cross the bus both ways on every call.
+    if scratch is None and not on_cpu and not is_tensor(state):
+        # Host arrays on a GPU: the scratch at least stays in device memory, not crossing the bus twice a call.
         view = ti.Vector.ndarray(lanes, ti.f32, (shape[0], shape[1] * (tile // lanes)))
     else:
         if scratch is None:
-            scratch = np.empty(shape, dtype=np.float32)
+            scratch = empty(state, shape, np.float32)
         view = scratch.reshape(scratch.shape[0], -1, lanes)
     kernel = _fused_kernel(tile, ACTIVATIONS[net.activation], 1 if on_cpu else 32)
     iota_at = net.meta.size
-    kernel(state, ints, consts, net.weights, view,
+    kernel(*(launchable(a) for a in (state, ints, consts, beside(net.weights, state), view)),
            net.n_layers, stages, int(steps), net.width, iota_at, iota_at + int(net.meta[:, M_DIN].max()))
 
 
@@ -494,7 +495,8 @@ def integrate_split(net: FlatNet, consts, rows, state, steps: int, method: str, 
         return
     act = ACTIVATIONS[net.activation]
     cols = [int(c) for c in net.meta[:, M_COL]]
-    consts16 = consts.reshape(consts.shape[0], -1, LANES)
+    consts16 = launchable(consts.reshape(consts.shape[0], -1, LANES))
+    consts, rows = launchable(consts), launchable(rows)
     last_layer = net.n_layers - 1
     dt = 1.0 / steps
     for step in range(steps):
@@ -503,7 +505,7 @@ def integrate_split(net: FlatNet, consts, rows, state, steps: int, method: str, 
             h = state[2]
             for l in range(last_layer):
                 h = matmul(l, h)
-                _split_layer(h.reshape(h.shape[0], -1, LANES), rows, consts16, cols[l] // LANES, t, act)
+                _split_layer(launchable(h.reshape(h.shape[0], -1, LANES)), rows, consts16, cols[l] // LANES, t, act)
             c_next = tab[(j + 1) % len(tab)][0]
-            _split_last(matmul(last_layer, h), rows, consts, state, cols[last_layer], t, b_j, c_next * dt, dt,
-                        int(j == len(tab) - 1))
+            _split_last(launchable(matmul(last_layer, h)), rows, consts, launchable(state), cols[last_layer], t, b_j,
+                        c_next * dt, dt, int(j == len(tab) - 1))

@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import ensure_init
+from .runtime import beside, empty, ensure_init, is_tensor, launchable
 
 REVOLUTE = 1
 PRISMATIC = 2
@@ -394,17 +394,36 @@ def _fk_kernel(q: ti.types.ndarray(ndim=2), node_int: ti.types.ndarray(ndim=2),
         sample_fk(i, q, node_int, node_float, ee_node, ee_tip, scratch, pose, jac, with_jac)
 
 
-def chain_arrays(chain: Chain, dtype) -> tuple:
-    """The chain's arrays as kernel arguments in ``dtype`` (float32 or float64)."""
-    return (chain.node_int, np.ascontiguousarray(chain.node_float, dtype=dtype),
-            chain.ee_node, np.ascontiguousarray(chain.ee_tip, dtype=dtype))
+def chain_arrays(chain: Chain, dtype, like=None) -> tuple:
+    """The chain's arrays as kernel arguments in ``dtype`` (float32 or float64), where ``like`` lives
+    (numpy arrays by default; see :func:`runtime.beside`)."""
+    arrays = (chain.node_int, _as_dtype(chain.node_float, dtype), chain.ee_node, _as_dtype(chain.ee_tip, dtype))
+    return tuple(launchable(beside(a, like)) for a in arrays)
 
 
-def scratch_for(chain: Chain, n: int, dtype) -> np.ndarray:
-    """Per-sample frame slots for branching trees; a 1-element stand-in for chains."""
+def _as_dtype(arr: np.ndarray, dtype) -> np.ndarray:
+    # The same array object for the same dtype, so that device copies are cached by it.
+    return arr if arr.dtype == dtype else _converted(arr, np.dtype(dtype))
+
+
+_conversions: dict = {}
+
+
+def _converted(arr, dtype):
+    key = (id(arr), dtype)
+    hit = _conversions.get(key)
+    if hit is None or hit[0] is not arr:
+        if len(_conversions) > 256:
+            _conversions.clear()
+        hit = _conversions[key] = (arr, np.ascontiguousarray(arr, dtype=dtype))
+    return hit[1]
+
+
+def scratch_for(chain: Chain, n: int, dtype, like=None):
+    """Per-sample frame slots for branching trees; a 1-element stand-in for chains (beside ``like``)."""
     if chain.n_slots == 0:
-        return np.zeros((1, 1, 12), dtype=dtype)
-    return np.empty((n, chain.n_slots, 12), dtype=dtype)
+        return launchable(empty(like, (1, 1, 12), dtype))
+    return launchable(empty(like, (n, chain.n_slots, 12), dtype))
 
 
 def _output(given, shape: tuple, dtype, name: str) -> np.ndarray:
@@ -425,8 +444,9 @@ def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False, out: tuple
 
     Args:
         chain: the compiled tree.
-        q: (N, dof) joint values, float32 or float64 (radians, metres).
-        out: optional (poses, jacobians) arrays to write into (either may be
+        q: (N, dof) joint values, float32 or float64 (radians, metres): a numpy
+            array, or a torch tensor, whose results are tensors on its device.
+        out: optional (numpy only) (poses, jacobians) arrays to write into (either may be
             None), shaped and typed as the return values. A loop over large
             batches should pass them: a fresh output over glibc's 32 MB mmap
             threshold costs a page fault per 4 KiB page on every call (the
@@ -438,6 +458,8 @@ def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False, out: tuple
         None without ``with_jacobian``. Both in the dtype of ``q``.
     """
     ensure_init()
+    if is_tensor(q):
+        return _forward_tensor(chain, q, with_jacobian)
     q = np.ascontiguousarray(q)
     if q.dtype not in (np.float32, np.float64):
         q = q.astype(np.float64)
@@ -453,4 +475,23 @@ def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False, out: tuple
     if n == 0:
         return pose, (jac if with_jacobian else None)
     _fk_kernel(q, *chain_arrays(chain, q.dtype), scratch_for(chain, n, q.dtype), pose, jac, with_jacobian)
+    return pose, (jac if with_jacobian else None)
+
+
+def _forward_tensor(chain: Chain, q, with_jacobian: bool):
+    """:func:`forward` of a torch tensor: outputs allocated beside it, on its device."""
+    import torch
+
+    if q.dim() != 2 or q.shape[1] != chain.dof:
+        raise ValueError(f"q must have shape (N, {chain.dof}), got {tuple(q.shape)}")
+    if q.dtype not in (torch.float32, torch.float64):
+        q = q.double()
+    q = q.contiguous()
+    dtype = np.float32 if q.dtype == torch.float32 else np.float64
+    n = q.shape[0]
+    pose = empty(q, (n, chain.n_ee, 7), dtype)
+    jac = empty(q, (n, chain.n_ee, 6, chain.dof) if with_jacobian else (1, 1, 6, 1), dtype)
+    if n:
+        _fk_kernel(launchable(q), *chain_arrays(chain, dtype, q), scratch_for(chain, n, dtype, q),
+                   launchable(pose), launchable(jac), with_jacobian)
     return pose, (jac if with_jacobian else None)

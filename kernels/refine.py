@@ -42,7 +42,7 @@ import numpy as np
 import taichi as ti
 
 from . import fk as _fk
-from .runtime import ensure_init, on_gpu
+from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable
 
 # Workers per CPU launch: enough to balance two threads over samples that
 # converge at different speeds, few enough that the buffers stay in cache.
@@ -348,7 +348,7 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
     chunk = (n_samples + workers - 1) // workers
     for w in range(workers):
         for i in range(w * chunk, ti.min(n_samples, (w + 1) * chunk)):
-            # The seed is evaluated as the first trial, so FK and the residual
+            # The start is evaluated as the first trial, so FK and the residual
             # have one call site each (see _trial_step on why that matters).
             cur = w
             trial = workers + w
@@ -399,7 +399,7 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
 
     Args:
         chain: the compiled kinematic tree (kernels.fk.Chain).
-        q0: (N, dof) seeds [rad, m]; clamped to the limits first.
+        q0: (N, dof) starts [rad, m]; clamped to the limits first.
         targets: (N, n_ee, 7) target poses x, y, z [m], qw, qx, qy, qz in the
             chain's base frame; quaternions need not be unit, their sign is irrelevant.
         lower, upper: (dof,) joint limits [rad, m].
@@ -427,6 +427,9 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
         norms of what lies beyond them.
     """
     ensure_init()
+    if is_tensor(q0):
+        return _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, max_iters,
+                              (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max))
     q0 = np.ascontiguousarray(q0, dtype=np.float64)
     targets = np.array(targets, dtype=np.float64, copy=True)
     n_ee, dof = chain.n_ee, chain.dof
@@ -445,37 +448,75 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
     upper = np.ascontiguousarray(upper, dtype=np.float64)
     if lower.shape != (dof,) or upper.shape != (dof,):
         raise ValueError(f"lower and upper must have shape ({dof},)")
-    if max_iters < 0:
-        raise ValueError("max_iters must be >= 0")
-    bounds = np.zeros((n_ee, 6)) if bounds is None else np.array(
+    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), max_iters,
+                   (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max))
+
+
+_NO_BOUNDS: dict = {}
+
+
+def _bounds(bounds, n_ee: int) -> np.ndarray:
+    if bounds is None:
+        # One array per shape, so that its device copy is made once (runtime.beside).
+        return _NO_BOUNDS.setdefault(n_ee, np.zeros((n_ee, 6)))
+    bounds = np.array(
         np.broadcast_to(np.asarray(bounds, dtype=np.float64), (n_ee, 6)))
     if np.isnan(bounds).any() or (bounds < 0).any():
         raise ValueError("bounds must be non-negative (inf frees an axis)")
+    return bounds
+
+
+def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, max_iters, params) -> RefineResult:
+    """:func:`refine` of torch tensors: checked and launched where they are, results beside them.
+
+    The checks that would need the values on the host (finite, non-zero
+    quaternions) are left to the caller, which made the tensors.
+    """
+    import torch
+
+    n_ee, dof = chain.n_ee, chain.dof
+    if q0.dim() != 2 or q0.shape[1] != dof:
+        raise ValueError(f"q0 must have shape (N, {dof}), got {tuple(q0.shape)}")
+    n = q0.shape[0]
+    if tuple(targets.shape) != (n, n_ee, 7):
+        raise ValueError(f"targets must have shape ({n}, {n_ee}, 7), got {tuple(targets.shape)}")
+    q0 = q0.to(torch.float64).contiguous()
+    targets = targets.to(torch.float64)
+    targets = torch.cat([targets[..., :3], targets[..., 3:] / torch.linalg.norm(targets[..., 3:], dim=-1,
+                                                                                 keepdim=True)], -1).contiguous()
+    lower, upper = (torch.as_tensor(v, dtype=torch.float64).to(q0.device).contiguous() for v in (lower, upper))
+    if tuple(lower.shape) != (dof,) or tuple(upper.shape) != (dof,):
+        raise ValueError(f"lower and upper must have shape ({dof},)")
+    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), max_iters, params)
+
+
+def _launch(chain, q0, targets, lower, upper, workers, bounds, max_iters, params) -> RefineResult:
+    """One launch of the kernel: scratch and outputs allocated beside ``q0`` (numpy or a tensor)."""
+    n_ee, dof, n = chain.n_ee, chain.dof, int(q0.shape[0])
+    if max_iters < 0:
+        raise ValueError("max_iters must be >= 0")
     if workers is None:
-        workers = GPU_WORKERS if on_gpu() else CPU_WORKERS
+        workers = GPU_WORKERS if gpu_layout() else CPU_WORKERS
     # Kernel indices are 32-bit: the Jacobian buffer must stay below 2**31 entries.
     workers = max(1, min(int(workers), n, (2**31 - 1) // (2 * 6 * n_ee * dof)))
 
-    q_out = np.empty((n, dof))
-    pos_out = np.empty(n)
-    rot_out = np.empty(n)
-    iters_out = np.empty(n, dtype=np.int32)
-    conv_out = np.empty(n, dtype=np.int32)
+    def new(shape, dtype=np.float64):
+        return empty(q0, shape, dtype)
+
+    q_out, pos_out, rot_out = new((n, dof)), new(n), new(n)
+    iters_out, conv_out = new(n, np.int32), new(n, np.int32)
     if n == 0:
-        return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out.astype(bool))
+        return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0)
     m = 6 * n_ee
     dual = m <= dof
     k = m if dual else dof
     rows = 2 * workers
-    _refine_kernel(
-        q0, targets, lower, upper, *_fk.chain_arrays(chain, np.float64),
-        np.empty((rows, dof)), np.empty((rows, n_ee, 7)), np.empty((rows, n_ee, 6, dof)),
-        _fk.scratch_for(chain, rows, np.float64), np.empty((rows, m)),
-        np.empty((workers, k, k)), np.empty((workers, m)), np.empty((workers, m)),
-        np.empty((workers, dof), dtype=np.int32), np.empty((workers, k, m + dof - k)),
-        np.empty((workers, dof)),
-        q_out, pos_out, rot_out, iters_out, conv_out,
-        int(max_iters), float(tol_pos), float(tol_rot), float(rot_weight),
-        float(lam0), float(lam_down), float(lam_up), float(lam_cost), float(lam_min),
-        float(lam_max), bounds, dual, bool(bounds.any()))
-    return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out.astype(bool))
+    arrays = (q0, targets, lower, upper, *_fk.chain_arrays(chain, np.float64, q0),
+              new((rows, dof)), new((rows, n_ee, 7)), new((rows, n_ee, 6, dof)),
+              _fk.scratch_for(chain, rows, np.float64, q0), new((rows, m)),
+              new((workers, k, k)), new((workers, m)), new((workers, m)),
+              new((workers, dof), np.int32), new((workers, k, m + dof - k)), new((workers, dof)),
+              q_out, pos_out, rot_out, iters_out, conv_out)
+    _refine_kernel(*(launchable(a) for a in arrays), int(max_iters), *(float(p) for p in params),
+                   launchable(beside(bounds, q0)), dual, bool(bounds.any()))
+    return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0)

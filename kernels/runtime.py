@@ -1,8 +1,14 @@
-"""Taichi runtime: pick an arch once, initialize once, say which was chosen.
+"""Taichi runtime: pick an arch once, initialize once, say which was chosen; arrays for launches.
 
-``TINODE_ARCH`` selects it: ``auto`` (default: a GPU when Taichi finds one,
-else the CPU), ``cpu``, ``cuda`` or ``vulkan``. Taichi's own start-up print is
-swallowed so that CSV written to stdout stays clean; :func:`arch` tells.
+:func:`start` initializes on a named arch (tinode.device chooses it); the
+first kernel otherwise starts Taichi as ``TINODE_ARCH`` says: ``auto``
+(default: a GPU when Taichi finds one, else the CPU), ``cpu``, ``cuda`` or
+``vulkan``. Taichi's own start-up print is swallowed so that CSV written to
+stdout stays clean; :func:`arch` tells.
+
+Kernel wrappers take numpy arrays or torch tensors and answer in kind:
+tensors on the arch's device go to the launch as they are (on CUDA, no copy),
+scratch and outputs are allocated beside them (:func:`empty`).
 """
 
 from __future__ import annotations
@@ -10,6 +16,8 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+
+import numpy as np
 
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 
@@ -39,6 +47,33 @@ def _try_init(arch) -> bool:
     return ti.lang.impl.current_cfg().arch == arch
 
 
+def start(name: str, device: int = 0) -> str:
+    """Initialize Taichi on ``name`` ('cpu', 'cuda', 'vulkan'; GPU ``device``) and return it.
+
+    Raises:
+        ArchError: it does not start there, or Taichi already runs on another arch.
+    """
+    global _chosen
+    if _chosen is not None:
+        if _chosen != name:
+            raise ArchError(f"Taichi already runs on {_chosen}, not {name}")
+        return _chosen
+    if name not in _ARCHS:
+        raise ArchError(f"unknown arch {name!r}; choose one of {', '.join(_ARCHS)}")
+    if name != "cpu":
+        # Taichi's own GPU choice, counted like torch's within CUDA_VISIBLE_DEVICES.
+        os.environ["TI_VISIBLE_DEVICE"] = str(int(device))
+    if not _try_init(_ARCHS[name]):
+        raise ArchError(f"Taichi could not start on {name}")
+    _chosen = name
+    return name
+
+
+def started() -> str | None:
+    """The arch Taichi was initialized on, or None before the first kernel."""
+    return _chosen
+
+
 def ensure_init() -> str:
     """Initialize Taichi on first use and return the arch name in use."""
     global _chosen
@@ -47,7 +82,8 @@ def ensure_init() -> str:
     want = os.environ.get("TINODE_ARCH", "auto").strip().lower() or "auto"
     if want != "auto" and want not in _ARCHS:
         raise ArchError(f"TINODE_ARCH={want!r} is not one of auto, cpu, cuda, vulkan")
-    candidates = ["cuda", "vulkan", "cpu"] if want == "auto" else [want]
+    # auto: CUDA or the CPU, where torch and the kernels share one device (Vulkan only when named).
+    candidates = ["cuda", "cpu"] if want == "auto" else [want]
     for name in candidates:
         if _try_init(_ARCHS[name]):
             _chosen = name
@@ -61,4 +97,67 @@ def arch() -> str:
 
 
 def on_gpu() -> bool:
+    """Whether Taichi runs on a GPU."""
     return ensure_init() != "cpu"
+
+
+# Tests set this to lay the kernels out as on a GPU (tiles, blocks, workers,
+# device-memory scratch) while they run on the CPU, so no GPU branch goes untested.
+GPU_LAYOUT_ON_CPU = False
+
+
+def gpu_layout() -> bool:
+    """Whether launches are laid out for a GPU: on one, or forced by :data:`GPU_LAYOUT_ON_CPU`."""
+    return on_gpu() or GPU_LAYOUT_ON_CPU
+
+
+# Tensors on the CPU are launched as numpy views: Taichi's launcher handles a
+# numpy array with less Python per argument than a tensor. Tests set this to
+# launch the tensors themselves, the branch a CUDA device takes.
+PASS_TENSORS_ON_CPU = False
+
+
+def is_tensor(x) -> bool:
+    """Whether ``x`` is a torch tensor (without importing torch for numpy callers)."""
+    return type(x).__module__.startswith("torch") and hasattr(x, "data_ptr")
+
+
+def launchable(x):
+    """What a launch takes for array ``x``: a CPU tensor's numpy view (no copy), else ``x`` itself."""
+    if is_tensor(x) and x.device.type == "cpu" and not PASS_TENSORS_ON_CPU:
+        return x.numpy()
+    return x
+
+
+def empty(like, shape, dtype):
+    """An uninitialized array of ``shape`` beside ``like``: a tensor on its device, or a numpy array.
+
+    ``dtype`` is a numpy dtype (float32, float64, int32).
+    """
+    if is_tensor(like):
+        import torch
+
+        tdt = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torch.float64,
+               np.dtype(np.int32): torch.int32}[np.dtype(dtype)]
+        return torch.empty(shape, dtype=tdt, device=like.device)
+    return np.empty(shape, dtype=dtype)
+
+
+_beside: dict = {}
+
+
+def beside(arr, like):
+    """Numpy constant ``arr`` where ``like`` lives: itself beside numpy, else a tensor on ``like``'s
+    device, cached (a view on the CPU, a copy on a GPU: constants cross the bus once)."""
+    if not is_tensor(like):
+        return arr
+    import torch
+
+    key = (id(arr), str(like.device))
+    hit = _beside.get(key)
+    if hit is None or hit[0] is not arr:
+        if len(_beside) > 256:
+            _beside.clear()
+        # The array is kept with its copy so its id cannot be reused while cached.
+        hit = _beside[key] = (arr, torch.from_numpy(np.ascontiguousarray(arr)).to(like.device))
+    return hit[1]

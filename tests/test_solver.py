@@ -66,7 +66,7 @@ def test_unreachable_target_fails_loudly(solver, targets):
     assert res.success[0].all()
     assert not res.success[1].any()
     assert (res.pos_err_mm[1] > 1000).all()  # the error is reported, not hidden
-    assert res.starts[1] == 6                  # the seed budget bounds the work
+    assert res.starts[1] == 6                  # the start budget bounds the work
 
 
 def test_seed_repeats_and_quaternion_sign_is_irrelevant(solver, targets):
@@ -112,7 +112,7 @@ def test_bfloat16_products_still_give_exact_solutions(panda_model, targets):
     assert res.targets_solved >= 0.99
     pos, rot = _independent_errors(half.robot, res.joints, targets)
     assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
-    # The raw seeds move by bfloat16 rounding only [rad]: typically ~1e-3, well
+    # The raw starts move by bfloat16 rounding only [rad]: typically ~1e-3, well
     # below the flow's own error (a 40 mm median is ~0.05 rad of joint motion).
     raw16 = half.solve(targets, n=5, seed=0, refine=False).joints
     raw32 = full.solve(targets, n=5, seed=0, refine=False).joints

@@ -21,6 +21,7 @@ from torch import nn
 from . import factors as _factors
 from . import flow as _flow
 from .kernels import fk as _fk
+from .kernels.runtime import is_tensor
 from .network import Dynamics, NetworkConfig
 from .sampler import Sampler
 
@@ -91,11 +92,15 @@ class FlowInputs:
         self.frames_chain = _factors.frames_chain(robot.chain, self.factors)
         self.offsets = _factors.wrist_offsets(robot) if any(f.wrist_point for f in self.factors) else None
 
-    def frames(self, q: np.ndarray) -> np.ndarray | None:
-        """(N, n_framed, 7) FK poses of the framed factors' links for (N, dof) joints (None: no such factor)."""
+    def frames(self, q):
+        """(N, n_framed, 7) FK poses of the framed factors' links for (N, dof) joints (None: no such factor).
+
+        A tensor's frames are computed on its device and come back as a tensor there.
+        """
         if self.frames_chain is None:
             return None
-        return _fk.forward(self.frames_chain, np.ascontiguousarray(q, dtype=np.float64))[0]
+        q = q.double() if is_tensor(q) else np.ascontiguousarray(q, dtype=np.float64)
+        return _fk.forward(self.frames_chain, q)[0]
 
     def __call__(self, q: np.ndarray, poses: np.ndarray, rng: np.random.Generator | None = None
                  ) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -118,16 +123,21 @@ class ChainSampler:
         robot, space: the Robot and its FlowSpace.
         flow: the ChainFlow (its weights are copied for the Taichi backends).
         backend, matmul: as for :class:`tinode.sampler.Sampler`.
+        device: the torch device the Taichi backends' tensors live on, that of the
+            kernels (default the CPU); the torch backend runs the live networks
+            wherever they are (validation during training, on the training device).
     """
 
-    def __init__(self, robot, space, flow: ChainFlow, backend: str = "auto", matmul: str = "auto"):
+    def __init__(self, robot, space, flow: ChainFlow, backend: str = "auto", matmul: str = "auto", device=None):
         self.robot, self.space, self.flow = robot, space, flow
         self.inputs = FlowInputs(robot, space, flow.factors)
         self.stages = _factors.stages(robot.chain, flow.factors)
-        # The torch backend runs the live networks wherever they are (validation during
-        # training, on the training device); the others read a CPU snapshot of the weights.
-        self.samplers = None if backend == "torch" else [Sampler(net, backend=backend, matmul=matmul)
-                                                         for net in flow.nets]
+        if backend == "torch":
+            self.samplers = None
+            self.device = next(flow.parameters()).device
+        else:
+            self.device = torch.device(device) if device is not None else torch.device("cpu")
+            self.samplers = [Sampler(net, backend=backend, matmul=matmul, device=self.device) for net in flow.nets]
 
     @property
     def matmul(self) -> str:
@@ -137,19 +147,15 @@ class ChainSampler:
         """The backend the upstream factor uses for ``n`` samples."""
         return "torch" if self.samplers is None else self.samplers[0].choose(n)
 
-    def _integrate(self, i: int, cond: np.ndarray, z: np.ndarray, steps: int, method: str, repeats=None):
-        """Factor i's (M, d) normalized joints (float64) for float32 conditions and latents."""
-        cond, z = torch.from_numpy(np.ascontiguousarray(cond, np.float32)), torch.from_numpy(np.ascontiguousarray(z))
+    def _integrate(self, i: int, cond, z, steps: int, method: str, repeats=None):
+        """Factor i's (M, d) normalized joints, float64 tensors, for conditions and latents on the device."""
+        cond, z = cond.to(torch.float32).contiguous(), z.contiguous()
         with torch.inference_mode():
             if self.samplers is not None:
-                if repeats is not None and not np.isscalar(repeats):
-                    repeats = torch.as_tensor(np.asarray(repeats, np.int64))
-                return self.samplers[i].sample(cond, z, steps, method, repeats).double().numpy()
-            net = self.flow.nets[i]
-            device = next(net.parameters()).device
+                return self.samplers[i].sample(cond, z, steps, method, repeats).double()
             if repeats is not None:
-                cond = torch.repeat_interleave(cond, torch.as_tensor(np.broadcast_to(repeats, len(cond)).copy()), 0)
-            return _flow.sample(net, cond.to(device), z.to(device), steps, method).double().cpu().numpy()
+                cond = torch.repeat_interleave(cond, torch.as_tensor(repeats, device=cond.device), 0, output_size=len(z))
+            return _flow.sample(self.flow.nets[i], cond, z, steps, method).double()
 
     def latents(self, q: np.ndarray, targets: np.ndarray, steps: int = 8, method: str = "rk4") -> np.ndarray:
         """The inverse of :meth:`sample`: latents that the flow carries to ``q`` for ``targets``.
@@ -179,8 +185,7 @@ class ChainSampler:
                                     method).cpu().numpy()
         return z
 
-    def sample(self, targets: np.ndarray, z: np.ndarray, steps: int = 4, method: str = "rk4",
-               repeats=None, held: dict | None = None) -> np.ndarray:
+    def sample(self, targets, z, steps: int = 4, method: str = "rk4", repeats=None, held: dict | None = None):
         """Joints for latents.
 
         Args:
@@ -194,15 +199,24 @@ class ChainSampler:
                 on the frames it gives (a locked waist: the arms reach from where it is).
         Returns:
             (M, dof) float64 joints [rad, m] within the flow limits (so within the robot's),
-            held joints at their values.
+            held joints at their values. Tensors in, tensors out, on the sampler's device,
+            nothing crossing to the host between the factors; numpy in, numpy out.
         """
-        targets = np.asarray(targets, dtype=np.float64)
-        z = np.ascontiguousarray(z, dtype=np.float32)
+        if not is_tensor(z):
+            dev = self.device
+            counts = repeats if repeats is None or np.isscalar(repeats) else torch.as_tensor(
+                np.asarray(repeats, dtype=np.int64), device=dev)
+            return self.sample(torch.as_tensor(np.asarray(targets, dtype=np.float64), device=dev),
+                               torch.as_tensor(np.ascontiguousarray(z, dtype=np.float32), device=dev),
+                               steps, method, counts, held).cpu().numpy()
+        targets, z = targets.to(torch.float64), z.to(torch.float32).contiguous()
         factors = self.flow.factors
-        x = np.zeros(z.shape, dtype=np.float64)
+        x = torch.zeros(z.shape, dtype=torch.float64, device=z.device)
         held = held or {}
         cols_held = list(held)
-        x_held = self.space.normalize(np.array([[held.get(j, 0.0) for j in range(x.shape[1])]]))[0, cols_held]
+        x_held = torch.as_tensor(
+            self.space.normalize(np.array([[held.get(j, 0.0) for j in range(x.shape[1])]]))[0, cols_held],
+            device=z.device)
         per_sample = None
         for stage in self.stages:
             if stage == [0] and factors[0].ee is None:
@@ -213,7 +227,8 @@ class ChainSampler:
                 x[:, cols_held] = x_held
                 continue
             if per_sample is None:
-                per_sample = targets if repeats is None else np.repeat(targets, np.broadcast_to(repeats, len(targets)), 0)
+                per_sample = targets if repeats is None else torch.repeat_interleave(
+                    targets, torch.as_tensor(repeats, device=targets.device), 0, output_size=len(z))
             conds = _factors.conditions(factors, per_sample, self.inputs.frames(self.space.denormalize(x)), only=stage,
                                         offsets=self.inputs.offsets)
             for i in stage:
@@ -221,5 +236,5 @@ class ChainSampler:
                 x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps, method)
             x[:, cols_held] = x_held
         q = self.space.denormalize(x)
-        q[:, cols_held] = [held[j] for j in cols_held]
+        q[:, cols_held] = torch.as_tensor([held[j] for j in cols_held], dtype=q.dtype, device=q.device)
         return q

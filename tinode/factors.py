@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import cast, constant, float64, namespace
 from .errors import TinodeError
 from .kernels import fk as _fk
 from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
@@ -289,8 +290,8 @@ def wrist_offsets(robot) -> np.ndarray:
 
 def wrist_points(targets: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """(..., n_ee, 3) wrist points of (..., n_ee, 7) target poses: p_t + R_t c for :func:`wrist_offsets` c."""
-    targets = np.asarray(targets, dtype=np.float64)
-    return targets[..., :3] + np.einsum("...ij,...j->...i", quat_to_matrix(targets[..., 3:7]), offsets)
+    targets = float64(targets)
+    return targets[..., :3] + (quat_to_matrix(targets[..., 3:7]) @ constant(offsets, targets)[..., None])[..., 0]
 
 
 def base_features(factor: Factor, targets: np.ndarray, offsets: np.ndarray | None) -> np.ndarray:
@@ -298,8 +299,8 @@ def base_features(factor: Factor, targets: np.ndarray, offsets: np.ndarray | Non
     features = pose_features(targets)
     if not factor.wrist_point:
         return features
-    points = wrist_points(targets, offsets).reshape(len(targets), -1).astype(features.dtype)
-    return np.concatenate([features, points], axis=-1)
+    points = cast(wrist_points(targets, offsets).reshape(len(targets), -1), features)
+    return namespace(features).concatenate([features, points], -1)
 
 
 def relative_features(frames: np.ndarray | None, targets: np.ndarray, rotation_only: bool) -> np.ndarray:
@@ -309,16 +310,16 @@ def relative_features(frames: np.ndarray | None, targets: np.ndarray, rotation_o
         frames: (..., 7) poses of the link (None: the base frame).
         targets: (..., 7) target poses of the end effector.
     """
-    targets = np.asarray(targets, dtype=np.float64)
+    targets = float64(targets)
     R_t = quat_to_matrix(targets[..., 3:7])
     if frames is None:
         rel, pos = R_t, targets[..., :3]
     else:
-        R_f_inv = np.swapaxes(quat_to_matrix(frames[..., 3:7]), -1, -2)
+        R_f_inv = quat_to_matrix(frames[..., 3:7]).swapaxes(-1, -2)
         rel = R_f_inv @ R_t
         pos = (R_f_inv @ (targets[..., :3] - frames[..., :3])[..., None])[..., 0]
     columns = [rel[..., :, 0], rel[..., :, 1]]
-    return np.concatenate(columns if rotation_only else [pos] + columns, axis=-1)
+    return namespace(targets).concatenate(columns if rotation_only else [pos] + columns, -1)
 
 
 def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=None,
@@ -334,9 +335,10 @@ def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=Non
         offsets: :func:`wrist_offsets` of the robot, for factors with ``wrist_point``.
     Returns:
         {index: (N, cond_dim)}: pose features of every target for a factor with
-        no end effector, its own target seen from its frame otherwise.
+        no end effector, its own target seen from its frame otherwise. numpy
+        arrays, or tensors on the targets' device (:mod:`tinode.arrays`).
     """
-    targets = np.asarray(targets, dtype=np.float64)
+    targets = float64(targets)
     row = {id(f): r for r, f in enumerate(framed(factors))}
     out = {}
     for k, f in enumerate(factors):
@@ -350,7 +352,7 @@ def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=Non
             if f.wrist_point:
                 point = wrist_points(targets[:, f.ee], offsets[f.ee])
                 if frame is not None:
-                    R_f_inv = np.swapaxes(quat_to_matrix(frame[:, 3:7]), -1, -2)
+                    R_f_inv = quat_to_matrix(frame[:, 3:7]).swapaxes(-1, -2)
                     point = (R_f_inv @ (point - frame[:, :3])[..., None])[..., 0]
-                out[k] = np.concatenate([out[k], point], axis=-1)
+                out[k] = namespace(targets).concatenate([out[k], point], -1)
     return out

@@ -6,7 +6,7 @@ window of exactly one turn centred in its range, so each solution appears once
 (a 7-joint arm with four ±2 pi joints, factorized, 10 minutes of training: 109 deg
 raw unfolded, 10 deg folded; docs/training.md, "The diagnosis"). The window lies inside the limits, so a
 folded value is always a valid configuration; which turn a solution finally
-takes (q or q ± 2 pi) is chosen afterwards: refinement stays near its seed,
+takes (q or q ± 2 pi) is chosen afterwards: refinement stays near its start,
 and :func:`unwrap` makes a trajectory continuous.
 
 Folding a uniform draw over k full turns gives a uniform draw over the window,
@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from .arrays import constant, float64, namespace
 
 TURN = 2 * math.pi
 # A range counts as wider than a turn only beyond rounding (a continuous joint is exactly -pi..pi).
@@ -39,9 +41,9 @@ def flow_limits(lower: np.ndarray, upper: np.ndarray, folded: np.ndarray) -> tup
 
 def fold(q: np.ndarray, flow_lower: np.ndarray, folded: np.ndarray) -> np.ndarray:
     """(..., dof) joints with each folded joint moved by whole turns into its window (same FK)."""
-    q = np.asarray(q, dtype=np.float64)
-    wrapped = flow_lower + np.mod(q - flow_lower, TURN)
-    return np.where(folded, wrapped, q)
+    q = float64(q)
+    flow_lower, folded = constant(flow_lower, q), constant(folded, q)
+    return namespace(q).where(folded, flow_lower + (q - flow_lower) % TURN, q)
 
 
 def unwrap(traj: np.ndarray, lower: np.ndarray, upper: np.ndarray, folded: np.ndarray) -> np.ndarray:
@@ -87,10 +89,13 @@ class FlowSpace:
         return cls(robot.lower, robot.upper, folded)
 
     def normalize(self, q: np.ndarray) -> np.ndarray:
-        """(..., dof) joints [rad, m] -> folded, normalized (..., dof) float64 in [-1, 1]."""
-        return (fold(q, self.lower, self.folded) - self._mid) / self._half
+        """(..., dof) joints [rad, m] -> folded, normalized (..., dof) float64 in [-1, 1] (numpy or a tensor)."""
+        q = fold(q, self.lower, self.folded)
+        return (q - constant(self._mid, q)) / constant(self._half, q)
 
     def denormalize(self, x: np.ndarray) -> np.ndarray:
         """(..., dof) normalized values, clamped to [-1, 1], -> joints [rad, m] within the flow limits."""
         # Clipped after the affine map too, so the ends land on the limits exactly, not a rounding past them.
-        return np.clip(np.asarray(x, dtype=np.float64) * self._half + self._mid, self.lower, self.upper)
+        x = float64(x)
+        lower, upper, mid, half = (constant(a, x) for a in (self.lower, self.upper, self._mid, self._half))
+        return namespace(x).clip(x * half + mid, lower, upper)

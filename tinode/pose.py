@@ -1,4 +1,8 @@
-"""Pose maths on numpy arrays: quaternions (w, x, y, z), matrices, features, errors.
+"""Pose maths: quaternions (w, x, y, z), matrices, features, errors.
+
+The functions the solver's round loop uses (:func:`normalize_quat`,
+:func:`quat_to_matrix`, :func:`pose_features`) take numpy arrays or torch
+tensors and answer in kind (:mod:`tinode.arrays`); the rest are numpy.
 
 Every function is batched over leading dimensions. A pose is
 ``x, y, z, qw, qx, qy, qz`` (metres, unit quaternion); q and -q are the same
@@ -9,13 +13,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import cast, float64, namespace
+
 FEATURES_PER_EE = 9
 
 
 def normalize_quat(q: np.ndarray) -> np.ndarray:
     """(..., 4) quaternions scaled to unit length."""
-    q = np.asarray(q, dtype=np.float64)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = float64(q)
+    return q / namespace(q).sqrt((q * q).sum(-1))[..., None]
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -37,12 +43,14 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) quaternions (any length, normalized here) to (..., 3, 3) rotation matrices."""
-    w, x, y, z = np.moveaxis(normalize_quat(q), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], axis=-2)
+    q = normalize_quat(q)
+    xp = namespace(q)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return xp.stack([
+        xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
@@ -126,11 +134,13 @@ def pose_features(poses: np.ndarray) -> np.ndarray:
     matrix; unique for every rotation, continuous, and blind to the quaternion
     sign. Returned in the dtype of ``poses`` when it is floating.
     """
-    poses = np.asarray(poses)
+    xp = namespace(poses)
+    if xp is np:
+        poses = np.asarray(poses)
+        poses = poses if np.issubdtype(poses.dtype, np.floating) else poses.astype(np.float64)
     R = quat_to_matrix(poses[..., 3:7])
-    feats = np.concatenate([poses[..., :3], R[..., :, 0], R[..., :, 1]], axis=-1)
-    dtype = poses.dtype if np.issubdtype(poses.dtype, np.floating) else np.float64
-    return feats.reshape(*poses.shape[:-2], FEATURES_PER_EE * poses.shape[-2]).astype(dtype, copy=False)
+    feats = xp.concatenate([float64(poses[..., :3]), R[..., :, 0], R[..., :, 1]], -1)
+    return cast(feats.reshape(*poses.shape[:-2], FEATURES_PER_EE * poses.shape[-2]), poses)
 
 
 def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:

@@ -18,8 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from . import robots as _robots
+from .arrays import constant
 from .errors import SettingError, TinodeError
 from .kernels import fk as _fk
+from .kernels.runtime import is_tensor
 
 _MOVABLE = ("revolute", "continuous", "prismatic")
 _MAX_MIMIC_DEPTH = 16
@@ -163,9 +165,9 @@ class Robot:
         return self.uniform(n, rng, dtype)
 
     def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
-        """(...,) True where every joint of (..., dof) ``q`` lies within its limits (± tol)."""
-        q = np.asarray(q)
-        return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
+        """(...,) True where every joint of (..., dof) ``q`` lies within its limits (± tol); numpy or a tensor."""
+        q = q if is_tensor(q) else np.asarray(q)
+        return ((q >= constant(self.lower, q) - tol) & (q <= constant(self.upper, q) + tol)).all(-1)
 
     def describe(self) -> dict:
         """JSON-ready summary: what a model file stores to rebuild this robot.

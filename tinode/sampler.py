@@ -40,7 +40,7 @@ import torch
 from . import flow
 from .choices import BACKENDS, MATMULS
 from .kernels import concatsquash as kode
-from .kernels.runtime import arch
+from .kernels.runtime import gpu_layout
 from .network import Dynamics
 
 
@@ -54,12 +54,15 @@ def cpu_has_amx_bf16() -> bool:
         return False
 
 
-def resolve_matmul(matmul: str) -> str:
-    """'float32' or 'bfloat16' for a :data:`MATMULS` choice ('auto': bfloat16 where AMX has it)."""
+def resolve_matmul(matmul: str, device=None) -> str:
+    """'float32' or 'bfloat16' for a :data:`MATMULS` choice on the torch ``device`` that runs the
+    products (default the CPU). 'auto': bfloat16 on a CPU with AMX tiles, float32 elsewhere
+    (a GPU's bfloat16 products were never measured here)."""
     if matmul not in MATMULS:
         raise ValueError(f"matmul must be one of {', '.join(MATMULS)}, got {matmul!r}")
     if matmul == "auto":
-        return "bfloat16" if cpu_has_amx_bf16() else "float32"
+        on_cpu = device is None or torch.device(device).type == "cpu"
+        return "bfloat16" if on_cpu and cpu_has_amx_bf16() else "float32"
     return matmul
 
 # Samples per Taichi call at most: Taichi indexes arrays with 32-bit integers,
@@ -93,17 +96,21 @@ class Sampler:
         backend: one of :data:`BACKENDS`.
         matmul: one of :data:`MATMULS`, the dtype of the split backend's
             hidden-layer products (see the module docstring).
+        device: the torch device of the tensors :meth:`sample` takes and returns
+            (default: where ``net`` is); the Taichi backends' weights are copied there.
     """
 
-    def __init__(self, net: Dynamics, backend: str = "auto", matmul: str = "auto"):
+    def __init__(self, net: Dynamics, backend: str = "auto", matmul: str = "auto", device=None):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-        self.net = net
+        self.device = torch.device(device) if device is not None else next(net.parameters()).device
+        self.net = net.to(self.device)
         self.backend = backend
-        self.matmul = resolve_matmul(matmul)
+        self.matmul = resolve_matmul(matmul, self.device)
         self.config = net.config
         with torch.no_grad():
-            layers = [layer.arrays() for layer in net.layers]
+            layers = [layer.arrays() for layer in net.cpu().layers]
+            self.net.to(self.device)
             self.flat = kode.flatten([(a.weight.numpy(), a.bias.numpy(), a.gate_t.numpy(), a.shift_t.numpy())
                                       for a in layers], self.config.activation)
             # The split backend's matrices, zero-padded like the kernels' columns:
@@ -129,12 +136,19 @@ class Sampler:
                 self._gate_w[c:c + d] = a.gate_c
                 self._gate_b[c:c + d] = a.gate_b
                 self._shift_w[c:c + d] = a.shift_c
+            # Everything a launch reads, on the device once: a host array would cross the bus on every call.
+            dev = self.device
+            self._weights = [w.to(dev) for w in self._weights]
+            self._weights_bf16 = {k: w.to(dev) for k, w in self._weights_bf16.items()}
+            self._gate_w, self._gate_b, self._shift_w = (t.to(dev) for t in (self._gate_w, self._gate_b, self._shift_w))
+            self._ints_prefix = torch.from_numpy(kode.fused_ints(self.flat, np.zeros(0, np.int32))).to(dev)
+            self._static = {m: torch.from_numpy(kode.static_rows(self.flat, m)).to(dev) for m in kode.TABLEAUS}
 
     def choose(self, n: int) -> str:
         """The backend "auto" uses for a batch of ``n`` samples on this arch."""
         if self.backend != "auto":
             return self.backend
-        if arch() != "cpu":
+        if gpu_layout():
             return "taichi-fused"
         table = AUTO_CPU_BF16 if self.matmul == "bfloat16" else AUTO_CPU
         widths = sorted(table)
@@ -144,8 +158,8 @@ class Sampler:
     def constants(self, cond: torch.Tensor, method: str) -> torch.Tensor:
         """The kernels' (4 + 2k, P) constants of (k, cond_dim) conditions (kernels/concatsquash.py)."""
         k, top = len(cond), kode.STATIC_ROWS
-        consts = torch.empty(top + 2 * k, self.flat.n_cols)
-        consts[:top] = torch.from_numpy(kode.static_rows(self.flat, method))
+        consts = torch.empty(top + 2 * k, self.flat.n_cols, device=self.device)
+        consts[:top] = self._static[method]
         torch.addmm(self._gate_b, cond, self._gate_w.t(), out=consts[top:top + k])
         torch.mm(cond, self._shift_w.t(), out=consts[top + k:])
         return consts
@@ -185,17 +199,15 @@ class Sampler:
             return torch.cat(parts)
 
     def _taichi(self, backend, cond, z0, rows, steps, method, tile) -> torch.Tensor:
-        # numpy views: Taichi takes them with less overhead per launch than tensors.
-        consts = self.constants(cond, method).numpy()
+        consts = self.constants(cond, method)
         if backend == "taichi-fused":
             state = z0.clone()
-            kode.integrate_fused(self.flat, consts, kode.fused_ints(self.flat, rows.numpy()), state.numpy(),
-                                 steps, method, tile)
+            kode.integrate_fused(self.flat, consts, torch.cat([self._ints_prefix, rows]), state, steps, method, tile)
             return state
-        return self._split(consts, rows.numpy(), z0, steps, method)
+        return self._split(consts, rows, z0, steps, method)
 
     def _split(self, consts, rows, z0, steps, method) -> torch.Tensor:
-        state = torch.empty(3, *z0.shape)
+        state = torch.empty(3, *z0.shape, device=self.device)
         state[0] = z0
         state[1] = 0
         state[2] = z0
@@ -204,7 +216,7 @@ class Sampler:
 
         def buffer(key, cols, dtype=torch.float32):
             if key not in buffers:
-                buffers[key] = torch.empty(n, cols, dtype=dtype)
+                buffers[key] = torch.empty(n, cols, dtype=dtype, device=self.device)
             return buffers[key]
 
         def matmul(l, h):
@@ -214,14 +226,14 @@ class Sampler:
             if l in self._weights_bf16:
                 h16 = buffer(("in", h.shape[1]), h.shape[1], torch.bfloat16)
                 out16 = buffer(("out", w.shape[0]), w.shape[0], torch.bfloat16)
-                h16.copy_(torch.from_numpy(h))
+                h16.copy_(h)
                 torch.mm(h16, self._weights_bf16[l].t(), out=out16)
                 out.copy_(out16)
             else:
-                torch.mm(torch.from_numpy(h), w.t(), out=out)
-            return out.numpy()
+                torch.mm(h, w.t(), out=out)
+            return out
 
-        kode.integrate_split(self.flat, consts, rows, state.numpy(), steps, method, matmul)
+        kode.integrate_split(self.flat, consts, rows, state, steps, method, matmul)
         return state[0]
 
     def _check(self, cond, z0, repeats):
@@ -230,18 +242,24 @@ class Sampler:
             if not isinstance(x, torch.Tensor) or x.dtype != torch.float32 or x.dim() != 2 or x.shape[1] != width:
                 got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
                 raise ValueError(f"{name} must be a (N, {width}) float32 tensor, got {got}")
-        k, n = len(cond), len(z0)
+        for name, x in (("cond", cond), ("z0", z0)):
+            if x.device != self.device:
+                raise ValueError(f"{name} is on {x.device}, the sampler on {self.device}")
+        k, n, dev = len(cond), len(z0), self.device
         if repeats is None:
             if k != n:
                 raise ValueError(f"cond has {k} rows but z0 has {n}")
-            rows = torch.arange(n, dtype=torch.int32)
+            rows = torch.arange(n, dtype=torch.int32, device=dev)
         elif isinstance(repeats, (int, np.integer)):
             if repeats < 1 or k * repeats != n:
                 raise ValueError(f"{k} conditions x {repeats} repeats != {n} latents")
-            rows = torch.arange(k, dtype=torch.int32).repeat_interleave(int(repeats))
+            rows = torch.arange(k, dtype=torch.int32, device=dev).repeat_interleave(int(repeats))
         else:
-            counts = torch.as_tensor(repeats)
-            if counts.shape != (k,) or int(counts.sum()) != n or bool((counts < 0).any()):
+            counts = torch.as_tensor(repeats, device=dev)
+            # Counts already on a GPU are not read back to be checked: the caller made them from n.
+            checked = counts.device.type != "cpu" or (int(counts.sum()) == n and not bool((counts < 0).any()))
+            if counts.shape != (k,) or not checked:
                 raise ValueError(f"repeats must be {k} non-negative counts summing to {n}")
-            rows = torch.repeat_interleave(torch.arange(k, dtype=torch.int32), counts.long())
+            rows = torch.repeat_interleave(torch.arange(k, dtype=torch.int32, device=dev), counts.long(),
+                                           output_size=n)
         return cond.contiguous(), z0.contiguous(), rows.contiguous()

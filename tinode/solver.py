@@ -4,10 +4,16 @@
     res = solver.solve(targets, n=10)        # targets (k, 7 * n_ee): x, y, z, qw, qx, qy, qz [, ...]
     res.joints                               # (k, 10, dof)
 
-With refinement on, ``n`` asks for n exact solutions per reachable target. Seeds
+With refinement on, ``n`` asks for n exact solutions per reachable target. Starts
 that do not converge are replaced by fresh latents in further rounds, each
 round sized from the exact rate seen so far, until every target has its n or
 has used its retry budget; only those targets come back with failures.
+
+Every per-start array (latents, conditions, raw joints, refinement state,
+errors, the kept slots) is a torch tensor on the solver's device from the
+first latent to the last round; the host reads one number per round (the
+round's size) and receives the solutions at the end. On a CPU the kernels
+take those tensors as numpy views; on CUDA they take them as they are.
 """
 
 from __future__ import annotations
@@ -17,8 +23,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
+from .device import select as select_device
 from .errors import TinodeError
+from .kernels import fk as _fk
 from .kernels import refine as _refine
 from .pose import bounded_errors, pose_errors
 from .chainflow import ChainSampler
@@ -85,7 +94,7 @@ class Solutions:
 
 @dataclass
 class Refined:
-    """What :meth:`IKSolver.refine` returns, one row per start.
+    """What :meth:`IKSolver.refine` returns, one row per start: numpy arrays, or tensors on the device.
 
     Attributes:
         q: (N, dof) refined joints [rad, m], within the limits.
@@ -158,13 +167,19 @@ class IKSolver:
             'bfloat16'; see :mod:`tinode.sampler`).
         steps, method: fixed-step integration of the flow; by default chosen per job
             (see :meth:`integrator`).
+        device: 'auto', 'cpu', 'cuda' or 'cuda:N' (:func:`tinode.device.select`; default the
+            process's choice). A solve keeps every start's latents, joints, refinement state
+            and errors there, from sampling to the returned solutions, which alone come back
+            to the host.
     """
 
     def __init__(self, model, backend: str = "auto", steps: int | None = None, method: str | None = None,
-                 matmul: str = "auto"):
+                 matmul: str = "auto", device: str | None = None):
         self.model = model
         self.robot = model.robot
-        self.sampler = ChainSampler(model.robot, model.space, model.flow, backend=backend, matmul=matmul)
+        self.device = select_device(device)
+        self.sampler = ChainSampler(model.robot, model.space, model.flow.to(self.device.torch), backend=backend,
+                                    matmul=matmul, device=self.device.torch)
         self.steps = steps
         self.method = method
 
@@ -188,7 +203,7 @@ class IKSolver:
             repeats: None, an int n (each target serves n consecutive latents) or a (k,)
                 array of counts; the conditioning of a shared target is computed once.
         Returns:
-            (M, dof) float64 joints.
+            (M, dof) float64 joints: numpy for numpy latents, a tensor on the device for tensors.
         """
         return self.sampler.sample(targets, z, steps=integrator[1], method=integrator[0], repeats=repeats, held=held)
 
@@ -253,31 +268,43 @@ class IKSolver:
         t0 = time.perf_counter()
         targets = as_targets(targets, self.robot.n_ee)
         bounds = as_bounds(bounds, self.robot.n_ee)
-        k, dof = len(targets), self.robot.dof
+        k, dof, dev = len(targets), self.robot.dof, self.device.torch
         lower, upper, hold = self.locked_limits(locked or {})
         ref = None if near is None else np.clip(self.references(near, k), lower, upper)
-        rng = np.random.default_rng(seed)
+        # The inputs cross to the device once; from here to the result every per-start array stays there.
+        T = torch.as_tensor(targets, device=dev)
+        ref = None if ref is None else torch.as_tensor(ref, device=dev)
+        limits = tuple(torch.as_tensor(v, device=dev) for v in (lower, upper))
+        gen = torch.Generator(device=dev)
+        gen.manual_seed(torch_seed(seed))
         timings = {"sample": 0.0, "refine": 0.0}
         # A locked joint moves starts off the flow's distribution, where Euler-2 starts converge
         # less often (Panda, joint 1 locked at 0.3, 500 targets, solve(n=1, seed=0): 98.4 %
         # against midpoint-2's 99.8 %; 2026-12-16, 2-core AMD EPYC, first-round model).
         integrator = self.integrator(refine, max(n, 2) if hold else n)
 
+        def draw(at, counts, total):
+            z = torch.randn(total, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std
+            return self.flow(T[at], z, integrator, repeats=counts, held=hold)
+
         if not refine:
             ts = time.perf_counter()
-            q = self.sample_raw(targets, np.full(k, n), latent_std, rng, integrator, hold)
+            q = draw(slice(None), n, k * n).cpu().numpy()
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
             timings["total"] = time.perf_counter() - t0
             return Solutions(joints, pos, rot, ok, np.full(k, n), np.zeros((k, n), np.int32), timings)
 
-        found = np.zeros(k, dtype=np.int64)            # exact solutions kept per target
+        found = torch.zeros(k, dtype=torch.int64, device=dev)     # exact solutions kept per target
         # Per slot: joints, refinement iterations, errors [mm, deg] and success, as refinement
         # measured them (its FK is the one an extra check would run again).
-        slots = (np.zeros((k, n, dof)), np.zeros((k, n), dtype=np.int32), np.zeros((k, n)), np.zeros((k, n)),
-                 np.zeros((k, n), dtype=bool))
-        starts = np.zeros(k, dtype=np.int64)
+        slots = (torch.zeros((k, n, dof), dtype=torch.float64, device=dev),
+                 torch.zeros((k, n), dtype=torch.int32, device=dev),
+                 torch.zeros((k, n), dtype=torch.float64, device=dev),
+                 torch.zeros((k, n), dtype=torch.float64, device=dev),
+                 torch.zeros((k, n), dtype=torch.bool, device=dev))
+        starts = torch.zeros(k, dtype=torch.int64, device=dev)
         failures = []                                   # (target, score, slot values) per round
         rate = (1.0 / starts_per_solution if starts_per_solution
                 else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
@@ -287,77 +314,84 @@ class IKSolver:
         # 97.8 % of targets solved at 32 starts, 99.6 % at 100 with n = 3).
         scale = (2 if min_distance > 0 else 1) * (3 if hold else 1)
         budget = max(32, 4 * n) * scale if max_starts is None else int(max_starts)
+        first = True
         while True:
             deficit = n - found
             budget_left = budget - starts
             active = (deficit > 0) & (budget_left > 0)
-            if not active.any():
-                break
+            # The round's size is the one value each round reads back: it sizes the arrays.
             # Enough starts that most targets finish this round at the exact rate
             # seen so far: the mean plus one binomial deviation, rounded (n = 1
             # at 80 % takes 2 starts and 96 % finish; at 95 % one start, and the
             # 5 % left retry, which bench/solve.py measured 1.4x faster than
             # giving every target a second start up front).
-            want = np.maximum(1, np.rint((deficit + np.sqrt(deficit * (1 - rate))) / rate)).astype(np.int64)
-            counts = np.where(active, np.minimum(want, budget_left), 0)
-            idx = np.repeat(np.arange(k), counts)
+            want = torch.clamp(torch.round((deficit + torch.sqrt(deficit * (1 - rate))) / rate), min=1).long()
+            counts = torch.where(active, torch.minimum(want, budget_left), 0)
+            total = int(counts.sum())
+            if total == 0:
+                break
+            idx = torch.repeat_interleave(torch.arange(k, device=dev), counts, output_size=total)
+            at = torch.nonzero(active).squeeze(1)
 
             ts = time.perf_counter()
-            q0 = self.sample_raw(targets[active], counts[active], latent_std, rng, integrator, hold)
+            q0 = draw(at, counts[at], total)
             timings["sample"] += time.perf_counter() - ts
-            if ref is not None and not starts.any():
+            if ref is not None and first:
                 # The references join the first round, each as its target's first start.
-                q0 = np.concatenate([ref, q0])
-                idx = np.concatenate([np.arange(k), idx])
-                order = np.argsort(idx, kind="stable")
+                q0 = torch.cat([ref, q0])
+                idx = torch.cat([torch.arange(k, device=dev), idx])
+                order = torch.argsort(idx, stable=True)
                 q0, idx = q0[order], idx[order]
                 counts = counts + 1
+            first = False
             ts = time.perf_counter()
-            res = self.refine(q0, targets[idx], tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds)
+            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds)
             timings["refine"] += time.perf_counter() - ts
             starts += counts
             ok = res.ok
-            rate = min(max(float(ok.mean()), MIN_RATE), 1.0)
+            rate = min(max(float(ok.double().mean()), MIN_RATE), 1.0)
             values = (res.q, res.iters, res.pos_err_mm, res.rot_err_deg, ok)
             # Exact starts fill free slots in draw order, so the kept set is as
             # random, hence as diverse, as the latents; nearest first with a reference.
             t_ok, v_ok = idx[ok], [v[ok] for v in values]
             if ref is not None:
-                order = np.lexsort((np.linalg.norm(v_ok[0] - ref[t_ok], axis=1), t_ok))
+                order = _grouped(t_ok, torch.linalg.norm(v_ok[0] - ref[t_ok], dim=1))
                 t_ok, v_ok = t_ok[order], [v[order] for v in v_ok]
             if min_distance > 0:
                 _keep_distinct(slots, found, t_ok, v_ok, n, min_distance)
             else:
                 found += _fill(slots, found, t_ok, v_ok, deficit)
-            score = np.maximum(res.pos_err_mm / tol_pos_mm, res.rot_err_deg / tol_rot_deg)
+            score = torch.maximum(res.pos_err_mm / tol_pos_mm, res.rot_err_deg / tol_rot_deg)
             failures.append((idx[~ok], score[~ok], [v[~ok] for v in values]))
 
         # Targets that used up their budget get their least wrong starts in the free slots.
-        if (found < n).any() and failures:
-            t_f, score = np.concatenate([f[0] for f in failures]), np.concatenate([f[1] for f in failures])
-            v_f = [np.concatenate([f[2][i] for f in failures]) for i in range(len(slots))]
-            order = np.lexsort((score, t_f))
+        if failures and bool((found < n).any()):
+            t_f, score = torch.cat([f[0] for f in failures]), torch.cat([f[1] for f in failures])
+            v_f = [torch.cat([f[2][i] for f in failures]) for i in range(len(slots))]
+            order = _grouped(t_f, score)
             _fill(slots, found, t_f[order], [v[order] for v in v_f], n - found)
 
         joints, iters, pos, rot, ok = slots
         if ref is not None:
             # Later rounds and fallbacks filled slots after nearer ones: sort each target's n.
-            order = np.argsort(np.linalg.norm(joints - ref[:, None], axis=2), axis=1, kind="stable")
-            joints, iters, pos, rot, ok = (np.take_along_axis(a, order[..., None] if a.ndim == 3 else order, 1)
+            order = torch.argsort(torch.linalg.norm(joints - ref[:, None], dim=2), dim=1, stable=True)
+            joints, iters, pos, rot, ok = (torch.take_along_dim(a, order[..., None] if a.dim() == 3 else order, 1)
                                            for a in slots)
             ts = time.perf_counter()
-            self._toward(ref, targets, (joints, iters, pos, rot, ok), (lower, upper), bounds,
-                         (tol_pos_mm, tol_rot_deg, max_iters))
+            self._toward(ref, T, (joints, iters, pos, rot, ok), limits, bounds, (tol_pos_mm, tol_rot_deg, max_iters))
             timings["refine"] += time.perf_counter() - ts
+        # The one transfer of per-start data: the solutions themselves.
+        joints, iters, pos, rot, ok = (a.cpu().numpy() for a in (joints, iters, pos, rot, ok))
         timings["total"] = time.perf_counter() - t0
-        return Solutions(joints, pos, rot, ok, starts, iters, timings)
+        return Solutions(joints, pos, rot, ok, starts.cpu().numpy(), iters, timings)
 
     def refine(self, q0: np.ndarray, targets: np.ndarray, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
                max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None) -> Refined:
-        """Seeds refined towards their targets, judged by the one success rule (:class:`Refined`).
+        """Starts refined towards their targets, judged by the one success rule (:class:`Refined`).
 
         Args:
-            q0: (N, dof) starts [rad, m]; targets: (N, n_ee, 7) poses.
+            q0: (N, dof) starts [rad, m]; targets: (N, n_ee, 7) poses. numpy arrays, or
+                tensors on the solver's device (the result is then tensors there too).
             tol_pos_mm, tol_rot_deg: the tolerances; max_iters: iterations per start.
             limits: (lower, upper) (dof,) arrays, e.g. from :meth:`locked_limits` (default: the robot's).
             bounds: None or (n_ee, 6) per-axis bounds (:func:`as_bounds`).
@@ -365,7 +399,7 @@ class IKSolver:
         lower, upper = limits if limits is not None else (self.robot.lower, self.robot.upper)
         res = _refine.refine(self.robot.chain, q0, targets, lower, upper, tol_pos=tol_pos_mm / 1000.0,
                              tol_rot=math.radians(tol_rot_deg), max_iters=max_iters, bounds=bounds)
-        pos, rot = 1000.0 * res.pos_err, np.degrees(res.rot_err)
+        pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
         return Refined(res.q, pos, rot, res.iters, self.exact(res.q, pos, rot, tol_pos_mm, tol_rot_deg))
 
     def _toward(self, ref, targets, slots, limits, bounds, tolerances) -> None:
@@ -379,19 +413,19 @@ class IKSolver:
         solution: mean distance 0.686 -> 0.678 rad in two rounds, about 10 ms).
         """
         joints, iters, pos, rot, ok = slots
-        rows = np.flatnonzero(ok[:, 0])
+        rows = torch.nonzero(ok[:, 0]).squeeze(1)
         if len(rows) == 0:
             return
-        q, goal, dof = joints[rows, 0], ref[rows], self.robot.dof
+        q, goal = joints[rows, 0], ref[rows]
         lower, upper = limits
-        free = (upper > lower).astype(np.float64)
+        free = (upper > lower).double()
         for _ in range(NEAR_ROUNDS):
-            J = self.robot.jacobian(q).reshape(len(q), -1, dof) * free
+            J = _fk.forward(self.robot.chain, q, with_jacobian=True)[1].reshape(len(q), -1, len(free)) * free
             step = (goal - q) * free
-            null = step - (np.linalg.pinv(J) @ (J @ step[..., None]))[..., 0]
-            res = self.refine(np.clip(q + null, lower, upper), targets[rows], *tolerances, limits, bounds)
-            better = res.ok & (np.linalg.norm(res.q - goal, axis=1) < np.linalg.norm(q - goal, axis=1))
-            q = np.where(better[:, None], res.q, q)
+            null = step - (torch.linalg.pinv(J) @ (J @ step[..., None]))[..., 0]
+            res = self.refine(torch.clamp(q + null, lower, upper), targets[rows], *tolerances, limits, bounds)
+            better = res.ok & (torch.linalg.norm(res.q - goal, dim=1) < torch.linalg.norm(q - goal, dim=1))
+            q = torch.where(better[:, None], res.q, q)
             at = rows[better]
             joints[at, 0], iters[at, 0] = res.q[better], res.iters[better]
             pos[at, 0], rot[at, 0] = res.pos_err_mm[better], res.rot_err_deg[better]
@@ -469,10 +503,15 @@ def _renamed(renamed: dict, max_starts, starts_per_solution):
             else starts_per_solution)
 
 
-def _fill(slots, found, t, values, room) -> np.ndarray:
+def torch_seed(seed) -> int:
+    """A torch generator's seed from what numpy's default_rng accepts (an int, a list of ints, None: fresh)."""
+    return int(np.random.SeedSequence(seed).generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def _fill(slots, found, t, values, room):
     """Write candidates (grouped by target ``t``) into each target's free slots after ``found``, at most ``room[t]``.
 
-    ``slots`` and ``values`` are parallel sequences: (k, n, ...) arrays and their
+    ``slots`` and ``values`` are parallel sequences: (k, n, ...) tensors and their
     candidates' (m, ...) values. Returns how many each of the k targets took.
     """
     rank = _rank_within(t)
@@ -480,7 +519,7 @@ def _fill(slots, found, t, values, room) -> np.ndarray:
     t, slot = t[keep], found[t[keep]] + rank[keep]
     for array, value in zip(slots, values):
         array[t, slot] = value[keep]
-    return np.bincount(t, minlength=len(found))
+    return torch.bincount(t, minlength=len(found))
 
 
 def _keep_distinct(slots, found, t, values, n: int, min_distance: float) -> None:
@@ -493,22 +532,30 @@ def _keep_distinct(slots, found, t, values, n: int, min_distance: float) -> None
     joints = slots[0]
     rank = _rank_within(t)
     for r in range(int(rank.max()) + 1 if len(rank) else 0):
-        at = np.flatnonzero(rank == r)
+        at = torch.nonzero(rank == r).squeeze(1)
         ta, qa = t[at], values[0][at]
         free = found[ta] < n
-        dist = np.linalg.norm(joints[ta] - qa[:, None], axis=2)              # (m, n)
-        dist[np.arange(n)[None] >= found[ta][:, None]] = np.inf              # empty slots do not count
-        take = free & (dist.min(axis=1) >= min_distance)
+        dist = torch.linalg.norm(joints[ta] - qa[:, None], dim=2)                       # (m, n)
+        dist[torch.arange(n, device=dist.device)[None] >= found[ta][:, None]] = math.inf  # empty slots do not count
+        take = free & (dist.min(dim=1).values >= min_distance)
         ta, slot = ta[take], found[ta[take]]
         for array, value in zip(slots, values):
             array[ta, slot] = value[at][take]
         found[ta] += 1
 
 
-def _rank_within(groups: np.ndarray) -> np.ndarray:
-    """Position of each element within its run of equal values in a sorted array: [0, 0, 1, 2, 2] -> [0, 1, 0, 0, 1]."""
-    if len(groups) == 0:
-        return np.zeros(0, dtype=np.int64)
-    starts = np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
-    run_start = np.repeat(starts, np.diff(np.r_[starts, len(groups)]))
-    return np.arange(len(groups)) - run_start
+def _rank_within(groups):
+    """Position of each element within its run of equal values in a sorted tensor: [0, 0, 1, 2, 2] -> [0, 1, 0, 0, 1]."""
+    n = len(groups)
+    index = torch.arange(n, device=groups.device)
+    if n == 0:
+        return index
+    new_run = torch.ones(n, dtype=torch.bool, device=groups.device)
+    new_run[1:] = groups[1:] != groups[:-1]
+    return index - torch.cummax(torch.where(new_run, index, 0), dim=0).values
+
+
+def _grouped(groups, key):
+    """The order that sorts by ``groups``, then by ``key`` within a group (numpy's lexsort((key, groups)))."""
+    by_key = torch.argsort(key, stable=True)
+    return by_key[torch.argsort(groups[by_key], stable=True)]

@@ -1,0 +1,43 @@
+"""numpy arrays or torch tensors through one implementation: the pose maths, the flow's conditions
+and the solver's bookkeeping run on whichever they are given, tensors on their device.
+
+Functions written with :func:`namespace` use only what numpy and torch spell
+the same way (indexing, arithmetic, ``@``, ``stack``/``concatenate``/``where``/
+``sqrt``/``einsum`` with positional axes, ``x.sum(-1)``), so a tensor never
+leaves its device and a numpy caller sees numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .kernels.runtime import beside, is_tensor
+
+
+def namespace(*xs):
+    """torch if any of ``xs`` is a tensor, else numpy."""
+    if any(is_tensor(x) for x in xs):
+        import torch
+
+        return torch
+    return np
+
+
+def constant(arr: np.ndarray, like):
+    """The numpy constant ``arr`` beside ``like``: itself for numpy, a tensor on ``like``'s device
+    otherwise (cached per device, so a robot's limits cross to a GPU once)."""
+    return beside(arr, like)
+
+
+def float64(x):
+    """``x`` as float64: a numpy array (from anything array-like) or a tensor on its device."""
+    if is_tensor(x):
+        import torch
+
+        return x.to(torch.float64)
+    return np.asarray(x, dtype=np.float64)
+
+
+def cast(x, like):
+    """``x`` in the dtype of ``like`` (both numpy or both tensors); ``x`` itself when it already is."""
+    return x.to(like.dtype) if is_tensor(x) else x.astype(like.dtype, copy=False)
