@@ -164,3 +164,13 @@ def test_kernels_answer_tensors_in_kind(gpu_branches, panda_model):
     ref = krefine.refine(robot.chain, start, ref_poses, robot.lower, robot.upper)
     assert isinstance(got.q, torch.Tensor) and bool(got.converged.all()) == bool(ref.converged.all())
     assert np.abs(got.q.numpy() - ref.q).max() < 1e-9
+
+
+def test_auto_products_are_chosen_by_the_device_that_runs_them(monkeypatch):
+    from tinode import sampler
+
+    for amx in (True, False):
+        monkeypatch.setattr(sampler, "cpu_has_amx_bf16", lambda: amx)
+        assert sampler.resolve_matmul("auto", "cpu") == ("bfloat16" if amx else "float32")
+        assert sampler.resolve_matmul("auto", "cuda:0") == "float32"   # a GPU's bfloat16 was never measured
+        assert sampler.resolve_matmul("bfloat16", "cuda") == "bfloat16"
