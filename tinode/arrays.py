@@ -13,6 +13,10 @@ import numpy as np
 
 from .kernels.runtime import beside, is_tensor
 
+# beside(arr, like): a numpy constant (a robot's limits, an offset) where ``like`` lives,
+# cached per device so it crosses to a GPU once; re-exported for the modules here.
+__all__ = ["beside", "cast", "float64", "is_tensor", "namespace"]
+
 
 def namespace(*xs):
     """torch if any of ``xs`` is a tensor, else numpy."""
@@ -21,12 +25,6 @@ def namespace(*xs):
 
         return torch
     return np
-
-
-def constant(arr: np.ndarray, like):
-    """The numpy constant ``arr`` beside ``like``: itself for numpy, a tensor on ``like``'s device
-    otherwise (cached per device, so a robot's limits cross to a GPU once)."""
-    return beside(arr, like)
 
 
 def float64(x):

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arrays import cast, constant, float64, namespace
+from .arrays import beside, cast, float64, namespace
 from .errors import TinodeError
 from .kernels import fk as _fk
 from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
@@ -291,7 +291,7 @@ def wrist_offsets(robot) -> np.ndarray:
 def wrist_points(targets: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """(..., n_ee, 3) wrist points of (..., n_ee, 7) target poses: p_t + R_t c for :func:`wrist_offsets` c."""
     targets = float64(targets)
-    return targets[..., :3] + (quat_to_matrix(targets[..., 3:7]) @ constant(offsets, targets)[..., None])[..., 0]
+    return targets[..., :3] + (quat_to_matrix(targets[..., 3:7]) @ beside(offsets, targets)[..., None])[..., 0]
 
 
 def base_features(factor: Factor, targets: np.ndarray, offsets: np.ndarray | None) -> np.ndarray:
@@ -350,7 +350,7 @@ def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=Non
             frame = frames[:, row[id(f)]] if f.frame_node >= 0 else None
             out[k] = relative_features(frame, targets[:, f.ee], f.rotation_only)
             if f.wrist_point:
-                point = wrist_points(targets[:, f.ee], offsets[f.ee])
+                point = wrist_points(targets, offsets)[:, f.ee]
                 if frame is not None:
                     R_f_inv = quat_to_matrix(frame[:, 3:7]).swapaxes(-1, -2)
                     point = (R_f_inv @ (point - frame[:, :3])[..., None])[..., 0]

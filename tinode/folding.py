@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .arrays import constant, float64, namespace
+from .arrays import beside, float64, namespace
 
 TURN = 2 * math.pi
 # A range counts as wider than a turn only beyond rounding (a continuous joint is exactly -pi..pi).
@@ -42,7 +42,7 @@ def flow_limits(lower: np.ndarray, upper: np.ndarray, folded: np.ndarray) -> tup
 def fold(q: np.ndarray, flow_lower: np.ndarray, folded: np.ndarray) -> np.ndarray:
     """(..., dof) joints with each folded joint moved by whole turns into its window (same FK)."""
     q = float64(q)
-    flow_lower, folded = constant(flow_lower, q), constant(folded, q)
+    flow_lower, folded = beside(flow_lower, q), beside(folded, q)
     return namespace(q).where(folded, flow_lower + (q - flow_lower) % TURN, q)
 
 
@@ -91,11 +91,11 @@ class FlowSpace:
     def normalize(self, q: np.ndarray) -> np.ndarray:
         """(..., dof) joints [rad, m] -> folded, normalized (..., dof) float64 in [-1, 1] (numpy or a tensor)."""
         q = fold(q, self.lower, self.folded)
-        return (q - constant(self._mid, q)) / constant(self._half, q)
+        return (q - beside(self._mid, q)) / beside(self._half, q)
 
     def denormalize(self, x: np.ndarray) -> np.ndarray:
         """(..., dof) normalized values, clamped to [-1, 1], -> joints [rad, m] within the flow limits."""
         # Clipped after the affine map too, so the ends land on the limits exactly, not a rounding past them.
         x = float64(x)
-        lower, upper, mid, half = (constant(a, x) for a in (self.lower, self.upper, self._mid, self._half))
+        lower, upper, mid, half = (beside(a, x) for a in (self.lower, self.upper, self._mid, self._half))
         return namespace(x).clip(x * half + mid, lower, upper)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import robots as _robots
-from .arrays import constant
+from .arrays import beside
 from .errors import SettingError, TinodeError
 from .kernels import fk as _fk
 from .kernels.runtime import is_tensor
@@ -167,7 +167,7 @@ class Robot:
     def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
         """(...,) True where every joint of (..., dof) ``q`` lies within its limits (± tol); numpy or a tensor."""
         q = q if is_tensor(q) else np.asarray(q)
-        return ((q >= constant(self.lower, q) - tol) & (q <= constant(self.upper, q) + tol)).all(-1)
+        return ((q >= beside(self.lower, q) - tol) & (q <= beside(self.upper, q) + tol)).all(-1)
 
     def describe(self) -> dict:
         """JSON-ready summary: what a model file stores to rebuild this robot.
