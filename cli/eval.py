@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from ..choices import METHODS
-from .options import backend_option, matmul_option, model_option
+from .options import backend_option, device_option, matmul_option, model_option, use_device
 
 
 @click.command("eval")
@@ -27,7 +27,8 @@ from .options import backend_option, matmul_option, model_option
 @click.option("--save", is_flag=True,
               help="Store the summary in the model file's metrics (the solver sizes its first "
                    "round of refinement starts from the measured exact rate).")
-def command(model, targets, samples, latent_std, steps, method, backend, matmul, seed, json_path, plot, save):
+@device_option
+def command(model, targets, samples, latent_std, steps, method, backend, matmul, seed, json_path, plot, save, device):
     """Raw errors, refinement, diversity and speed of a model, as a markdown table.
 
     Reports raw (unrefined) position and rotation errors (mean, median, p90,
@@ -43,9 +44,11 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
     from ..atomic import write_text_atomic
     from ..modelfile import load_model, read_model_file, save_model
 
+    dev = use_device(device)
     ik = load_model(model)
     report = evaluate(ik, targets=targets, samples=samples, latent_std=latent_std, steps=steps, method=method,
-                      seed=seed, backend=backend, matmul=matmul, progress=lambda msg: click.echo(f"eval: {msg}", err=True))
+                      seed=seed, backend=backend, matmul=matmul, device=dev.arch,
+                      progress=lambda msg: click.echo(f"eval: {msg}", err=True))
     pos, rot = report.pop("_pos_mm"), report.pop("_rot_deg")
     for private in ("_raw", "_targets"):
         del report[private]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 import numpy as np
 
-from .options import base_option, ee_option
+from .options import base_option, device_option, ee_option, use_device
 
 
 @click.command("fk")
@@ -19,7 +19,8 @@ from .options import base_option, ee_option
               help="Configurations computed at a time: memory stays bounded whatever the input's size.")
 @click.option("--resume", is_flag=True,
               help="Continue a killed run of the same command from its last finished chunk (needs -o).")
-def command(robot, joints, ee, base, output, chunk, resume):
+@device_option
+def command(robot, joints, ee, base, output, chunk, resume, device):
     """Forward kinematics: poses of the configurations in JOINTS (.csv, .npz or .h5).
 
     A JOINTS CSV has a header of joint names (any order, see `tinode robots
@@ -30,13 +31,14 @@ def command(robot, joints, ee, base, output, chunk, resume):
     effector when there are several (arrays: `poses`, (N, n_ee, 7)). Joint
     values outside their limits are computed anyway, with a warning on stderr.
     """
-    from ..jobs import run_job
+    from ..jobs import job_device, run_job
     from ..resultfiles import check_output_path, write_chunks
     from ..robot import load_robot
     from ..sources import Source
     from ..workers import FKWorker, pose_columns_of
 
     check_output_path(output)
+    dev = use_device(device)
     bot = load_robot(robot, ee=ee or None, base=base)
     source = Source(joints, "joints", bot.joint_names)
     outside = OutsideLimits(bot)
@@ -45,9 +47,9 @@ def command(robot, joints, ee, base, output, chunk, resume):
         outside.check(c)
         return {"joints": c.values}
 
-    worker = FKWorker(bot)
+    worker = FKWorker(bot, dev)
     attrs = {"joint_names": list(bot.joint_names), "ee_links": list(bot.ee_links)}
-    manifest = {"command": "fk", "robot": robot, "ee": list(ee), "base": base}
+    manifest = {"command": "fk", "robot": robot, "ee": list(ee), "base": base, "device": job_device(dev)}
     columns = pose_columns_of(bot.ee_links)
     run_job(source, inputs, worker, output, lambda out, chunks: write_chunks(out, chunks, attrs, columns),
             manifest, chunk=chunk,

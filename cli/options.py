@@ -1,5 +1,7 @@
 """Options shared by several commands."""
 
+import contextlib
+
 import click
 
 from ..choices import BACKENDS, MATMULS, METHODS
@@ -23,6 +25,42 @@ matmul_option = click.option("--matmul", type=click.Choice(MATMULS), default="au
                              show_default=True,
                              help="Dtype of the split sampler's hidden-layer products; auto: bfloat16 on "
                                   "CPUs with AMX bfloat16 tiles, else float32.")
+
+
+device_option = click.option(
+    "--device", default=None, metavar="auto|cpu|cuda[:N]",
+    help="Where the flow and the Taichi kernels run: auto (a CUDA GPU when torch sees one and Taichi starts on "
+         "it, else the CPU), cpu, cuda or cuda:N [default: the TINODE_ARCH environment variable, else auto]. "
+         "GPU numbers count within CUDA_VISIBLE_DEVICES.")
+
+
+def use_device(spec: str | None):
+    """The process's :class:`tinode.device.Device` for a --device value, chosen before anything starts Taichi.
+
+    Raises:
+        SettingError: ("device", which the CLI prints as ``error: --device: ...``) an unknown choice, or
+            CUDA asked for where there is none.
+    """
+    from ..device import select
+
+    with device_errors(spec):
+        return select(spec)
+
+
+@contextlib.contextmanager
+def device_errors(spec: str | None):
+    """Device errors of a run without --device say that the choice came from TINODE_ARCH."""
+    import os
+
+    from ..errors import SettingError
+
+    try:
+        yield
+    except SettingError as exc:
+        env = os.environ.get("TINODE_ARCH", "").strip()
+        if exc.setting != "device" or spec is not None or not env:
+            raise
+        raise SettingError("device", f"{exc.message} (the default, from TINODE_ARCH={env})") from None
 
 
 def model_option(f):
@@ -106,7 +144,8 @@ def chunk_options(f):
                      help="Solve chunks on Ray actors: 'local' (the default value) starts Ray here, an address "
                           "joins a cluster (needs the [ray] extra)."),
         click.option("--actors", type=click.IntRange(min=1), default=None,
-                     help="Ray actors [default: the CPUs Ray sees, divided by --threads]."),
+                     help="Ray actors [default: the CPUs Ray sees, divided by --threads; on a CUDA --device, "
+                          "one per GPU Ray sees]."),
         click.option("--threads", type=click.IntRange(min=1), default=None,
                      help="CPU threads of each process (this one, or each Ray actor) [default: all cores here, "
                           "1 per actor]. torch's products of small batches round differently with different "

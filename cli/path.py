@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from .options import (bounds_option, check_view, locked_joints, model_option, open_view, parse_bounds,
-                      sampling_options, view_option)
+from .options import (bounds_option, check_view, device_option, locked_joints, model_option, open_view, parse_bounds,
+                      sampling_options, use_device, view_option)
 
 
 def _path_options(f):
@@ -41,6 +41,7 @@ def _path_options(f):
         click.option("--plot", type=click.Path(dir_okay=False), help="Draw the path to this PNG."),
         view_option,
         sampling_options,
+        device_option,
     ]):
         f = option(f)
     return f
@@ -116,7 +117,9 @@ def _run(model, spec, o):
 
     check_output_path(o["output"])
     check_view(o["view"], o["output"])
-    solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"])
+    dev = use_device(o["device"])
+    solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"],
+                      device=dev.arch)
     locked = locked_joints(o["locks"], solver)
     bounds = parse_bounds(o["bounds_text"], model.robot.n_ee)
     start = None
@@ -168,7 +171,7 @@ def _run(model, spec, o):
                f"{' (closed)' if spec.closed else ''}", err=True)
     click.echo(format_errors("position", "mm", res.pos_err_mm), err=True)
     click.echo(format_errors("rotation", "deg", res.rot_err_deg), err=True)
-    click.echo(f"time {t['total']:.3f} s (sample {t['sample']:.3f} s, refine {t['refine']:.3f} s)", err=True)
+    click.echo(f"time {t['total']:.3f} s (sample {t['sample']:.3f} s, refine {t['refine']:.3f} s), on {dev}", err=True)
     if o["plot"]:
         from ..plots import plot_path
         reached = model.robot.fk(res.joints)

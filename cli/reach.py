@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import chunk_options, use_threads
+from .options import chunk_options, device_option, use_device, use_threads
 
 
 def _extent(text):
@@ -42,8 +42,9 @@ def _extent(text):
 @click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs).")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Horizontal slices of the reachability index (PNG).")
 @chunk_options
+@device_option
 def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_pos_mm, tol_rot_deg, seed, plot,
-            chunk, resume, ray, actors, threads):
+            chunk, resume, ray, actors, threads, device):
     """Which poses of the workspace have exact IK solutions: a voxel grid x orientations.
 
     Each voxel centre is tried at --orientations orientations; a voxel whose
@@ -58,12 +59,13 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_
 
     from ..cluster import make_pool
     from ..errors import TinodeError
-    from ..jobs import job_seed, run_job
+    from ..jobs import job_device, job_seed, run_job
     from ..modelfile import load_model
     from ..reach import Grid, ReachWorker, VoxelSource, check_map_path, orientations, workspace_box, write_map
 
     check_map_path(output)
     use_threads(threads)
+    dev = use_device(device)
     ik = load_model(model)
     robot = ik.robot
     links = list(robot.ee_links)
@@ -80,7 +82,8 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_
     seed = job_seed(seed, output, resume)
     options = {"tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_starts": max_starts}
     ee_index = [links.index(link) for link in chosen]
-    worker = ReachWorker(ik.path, {}, quats, neutral, n, options, seed)
+    # Each Ray actor selects the arch in its own process ('cuda': the GPU Ray gave it).
+    worker = ReachWorker(ik.path, {"device": dev.arch}, quats, neutral, n, options, seed)
     description = {"model": str(ik.path), "grids": [{"origin": g.origin.tolist(), "shape": list(g.shape),
                                                       "voxel": g.voxel} for g in grids], "ee": chosen}
     source = VoxelSource(grids, description)
@@ -95,14 +98,15 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_
         return {"voxels": voxels}
 
     job = run_job(source, inputs, worker, output, lambda out, chunks: write_map(out, chunks, grids, chosen, quats, attrs),
-                  {"command": "reach", "num": n, "options": options, "seed": seed, "orientations": n_orient},
+                  {"command": "reach", "num": n, "options": options, "seed": seed, "orientations": n_orient,
+                   "device": job_device(dev)},
                   chunk=per_chunk, resume=resume, label="voxels", keep=("index",),
-                  pool=make_pool(worker, ray, actors, threads))
+                  pool=make_pool(worker, ray, actors, threads, gpus=dev.arch == "cuda"))
     st = job.stats
     click.echo(f"{source.count()} voxels x {n_orient} orientations = {int(st['poses'])} poses: "
                f"{int(st['reachable'])} reachable ({100 * st['reachable'] / max(st['poses'], 1):.2f} %); "
                f"{int(st['positions_reachable'])} voxels reachable in position; {int(st['starts'])} starts, "
-               f"{st['total_s']:.1f} s solving"
+               f"{st['total_s']:.1f} s solving on {dev}"
                + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)
     if plot:
         import h5py

@@ -6,8 +6,8 @@ import os
 
 import click
 
-from .options import (bounds_option, chunk_options, locked_joints, model_option, parse_bounds, sampling_options,
-                      use_threads, view_option, check_view, open_view)
+from .options import (bounds_option, chunk_options, device_option, locked_joints, model_option, parse_bounds,
+                      sampling_options, use_device, use_threads, view_option, check_view, open_view)
 
 
 @click.command("solve")
@@ -34,9 +34,11 @@ from .options import (bounds_option, chunk_options, locked_joints, model_option,
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
 @chunk_options
+@device_option
 @view_option
 def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
-            bounds_text, latent_std, steps, method, backend, matmul, seed, output, chunk, resume, ray, actors, threads, view):
+            bounds_text, latent_std, steps, method, backend, matmul, seed, output, chunk, resume, ray, actors, threads,
+            device, view):
     """Solve IK for every target pose in POSES (.csv, .npz or .h5).
 
     A POSES CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
@@ -51,13 +53,13 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
 
     Targets are solved --chunk at a time, so memory stays bounded; with -o each
     finished chunk is kept until the output is complete, and a killed run
-    continues with the same command and --resume. The result depends on --seed
-    and --chunk only (not on interruptions or --ray).
+    continues with the same command and --resume. The result depends on --seed,
+    --chunk and whether --device is the CPU or a GPU (not on interruptions or --ray).
     """
     import numpy as np
 
     from ..errors import TinodeError
-    from ..jobs import job_seed, run_job
+    from ..jobs import job_device, job_seed, run_job
     from ..metrics import format_errors
     from ..modelfile import load_model
     from ..resultfiles import check_output_path, write_chunks
@@ -70,6 +72,7 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     check_output_path(output)
     check_view(view, output)
     use_threads(threads)
+    dev = use_device(device)
     ik = load_model(model)
     source = Source(poses, "poses", ik.ee_links)
     bounds = parse_bounds(bounds_text, len(ik.ee_links))
@@ -81,7 +84,9 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
             raise TinodeError(f"--near {near_csv}:{lines[-1] if lines else 1}: {len(near)} configurations for "
                               f"{rows} targets; give one row for all or one per target")
     solver_options = {"backend": backend, "steps": steps, "method": method, "matmul": matmul}
-    locked = locked_joints(locks, IKSolver(ik, **solver_options))
+    # Each Ray actor selects the arch in its own process ('cuda': the GPU Ray gave it).
+    worker_solver = {**solver_options, "device": dev.arch}
+    locked = locked_joints(locks, IKSolver(ik, **worker_solver))
     options = {"n": n, "latent_std": latent_std, "refine": not no_refine, "tol_pos_mm": tol_pos_mm,
                "tol_rot_deg": tol_rot_deg, "max_iters": max_iters, "min_distance": distinct or 0.0,
                "locked": locked, "bounds": None if bounds is None else bounds.tolist()}
@@ -94,16 +99,17 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
         return {"targets": chunk.values, "near": rows_near}
 
     seed = job_seed(seed, output, resume)
-    worker = SolveWorker(ik.path, solver_options, options, seed)
+    worker = SolveWorker(ik.path, worker_solver, options, seed)
     manifest = {"command": "solve", "model": str(ik.path), "options": options, "solver": solver_options,
-                "seed": seed, "near": None if near_csv is None else os.path.realpath(near_csv)}
+                "seed": seed, "near": None if near_csv is None else os.path.realpath(near_csv),
+                "device": job_device(dev)}
     attrs = {"joint_names": list(ik.joint_names), "ee_links": list(ik.ee_links), "model": str(ik.path),
              "refined": not no_refine, "latent_std": latent_std, "seed": seed, "chunk": chunk}
     columns = solve_columns(ik.joint_names)
     job = run_job(source, inputs, worker, output, lambda out, chunks: write_chunks(out, chunks, attrs, columns),
                   manifest, chunk=chunk,
                   resume=resume, label="targets", keep=("pos_err_mm", "rot_err_deg"),
-                  pool=make_pool(worker, ray, actors, threads))
+                  pool=make_pool(worker, ray, actors, threads, gpus=dev.arch == "cuda"))
     st, k = job.stats, rows
     beyond = "" if bounds is None else f" beyond --bounds {bounds_text}"
     click.echo(f"{k} targets, {int(st['solutions'])} solutions ({'refined' if not no_refine else 'raw'}), "
@@ -112,6 +118,6 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     click.echo(format_errors("position", "mm", job.values["pos_err_mm"]), err=True)
     click.echo(format_errors("rotation", "deg", job.values["rot_err_deg"]), err=True)
     click.echo(f"time {st['total_s']:.3f} s (sample {st['sample_s']:.3f} s, refine {st['refine_s']:.3f} s), "
-               f"{int(st['starts'])} starts"
+               f"{int(st['starts'])} starts, on {dev}"
                + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)
     open_view(view, output, ik)

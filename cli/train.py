@@ -9,7 +9,7 @@ import click
 
 from ..choices import METHODS
 from ..settings import TrainSettings
-from .options import base_option, ee_option
+from .options import base_option, device_errors, device_option, ee_option
 
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainSettings)}
 
@@ -75,8 +75,7 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
               help="With fresh samples: also write them as shards into this directory.")
 @click.option("--resume", type=click.Path(dir_okay=False), default=None,
               help="Continue the run saved in this model file (a larger --steps/--time extends it).")
-@click.option("--device", default="auto", show_default=True, metavar="auto|cpu|cuda",
-              help="Where to train; auto takes a CUDA GPU when torch sees one.")
+@device_option
 @click.option("--threads", type=int, default=None, help="CPU threads for torch.")
 def command(robot, ee, base, output, time_text, data, cache, resume, device, threads, **options):
     """Train a conditional CNF for ROBOT and save it as a .tinode model file.
@@ -86,7 +85,9 @@ def command(robot, ee, base, output, time_text, data, cache, resume, device, thr
     at intervals: median raw IK error (mm, full-angle degrees) on held-out
     targets at latent std 1.0 and 0.5. Checkpoints are written atomically at
     intervals, at the end, and on Ctrl-C (exit 130). For data-parallel
-    training run `torchrun --nproc_per_node K -m tinode.cli train ...`.
+    training run `torchrun --nproc_per_node K -m tinode.cli train ...`: with
+    --device cuda or auto each rank trains on its own GPU (rank i on GPU i of
+    its node), and a node with fewer GPUs than ranks is an error.
     """
     import torch
 
@@ -114,7 +115,8 @@ def command(robot, ee, base, output, time_text, data, cache, resume, device, thr
     stored = read_model_file(resume) if resume is not None else None
     settings = settings_for_run(given, stored)
     bot = load_robot(robot, ee=ee or None, base=base)
-    world = World(device)
+    with device_errors(device):
+        world = World(device)
     try:
         Trainer(bot, settings, out, world, data=data, cache=cache, resume=stored).run()
     finally:

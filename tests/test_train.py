@@ -241,7 +241,7 @@ def bad_inputs(tmp_path_factory, planar):
     (["--resume", "{d}/panda.tinode"], "trained for robot 'panda'"),
     (["--resume", "{d}/planar.tinode", "--width", "64"], "--width: 64 differs from the resumed run's 8"),
     (["-o", "{d}/no/such/dir/m.tinode"], "does not exist"),
-    (["--device", "tpu"], "--device: unknown device 'tpu'"),
+    (["--device", "tpu"], "--device: 'tpu' is not one of auto, cpu, cuda, cuda:N"),
     (["--wrist-condition", "position"], "--wrist-condition: unknown value 'position'; choose one of rotation, pose"),
     (["--frame-noise", "-0.1"], "--frame-noise: must not be negative"),
 ])
@@ -268,7 +268,7 @@ def test_library_errors_name_the_setting_and_the_cli_the_option():
         with pytest.raises(SettingError) as info:
             TrainSettings(**kwargs).validate()
         assert info.value.setting == setting and str(info.value).startswith(text) and "--" not in str(info.value)
-    with pytest.raises(SettingError, match="^device: unknown device 'tpu'"):
+    with pytest.raises(SettingError, match="^device: 'tpu' is not one of"):
         World("tpu")
     with pytest.raises(TinodeError, match="no training budget: set steps and/or time_s"):
         TrainSettings().validate()

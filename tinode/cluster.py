@@ -9,6 +9,7 @@ exactly as a single-process run writes it.
 from __future__ import annotations
 
 import collections
+import math
 import os
 from typing import Iterable, Iterator
 
@@ -20,11 +21,25 @@ from .jobs import Done, Work
 IN_FLIGHT = 2
 
 
-def make_pool(worker, address: str | None, actors: int | None = None, threads: int | None = None):
-    """A :class:`RayPool` for ``address`` ('local' or a cluster address), or None when ``address`` is None."""
+def make_pool(worker, address: str | None, actors: int | None = None, threads: int | None = None,
+              gpus: bool = False):
+    """A :class:`RayPool` for ``address`` ('local' or a cluster address), or None when ``address`` is None;
+    ``gpus``: the job runs on CUDA, so each actor is given a share of a GPU."""
     if address is None:
         return None
-    return RayPool(worker, address, actors, threads or 1)
+    return RayPool(worker, address, actors, threads or 1, gpus)
+
+
+def gpu_share(gpus: float, actors: int) -> float:
+    """The GPUs each of ``actors`` actors asks Ray for when a cluster has ``gpus``: a whole GPU while there are
+    enough, else an equal fraction (rounded down to Ray's 1e-4 granularity, so every actor fits).
+
+    Ray gives an actor that asks for no GPU an empty CUDA_VISIBLE_DEVICES, and one that asks for a share
+    the GPU it took it from, which the actor's torch and Taichi then see as GPU 0.
+    """
+    if gpus <= 0:
+        return 0.0
+    return min(1.0, math.floor(gpus / actors * 1e4) / 1e4)
 
 
 def thread_env(threads: int) -> dict:
@@ -44,11 +59,14 @@ class RayPool:
         address: 'local' starts Ray on this machine; anything else is passed to ``ray.init(address=...)``.
         actors: how many actors (default: the cluster's CPUs divided by ``threads``).
         threads: CPU threads (and CPUs reserved) per actor.
+        gpus: the worker runs on CUDA: each actor asks for a GPU, or a share of one
+            (:func:`gpu_share`); by default there is one actor per GPU.
     Raises:
-        TinodeError: Ray is not installed, or the cluster cannot be reached.
+        TinodeError: Ray is not installed, the cluster cannot be reached, or it has no GPU for ``gpus``.
     """
 
-    def __init__(self, worker, address: str = "local", actors: int | None = None, threads: int = 1):
+    def __init__(self, worker, address: str = "local", actors: int | None = None, threads: int = 1,
+                 gpus: bool = False):
         try:
             import ray
         except ImportError:
@@ -62,8 +80,18 @@ class RayPool:
                          log_to_driver=False, configure_logging=False, runtime_env={"env_vars": env})
         except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError for a bad address
             raise TinodeError(f"--ray {address}: cannot start or join Ray: {exc}") from None
-        count = actors or max(1, int(ray.cluster_resources().get("CPU", 1)) // threads)
-        host = ray.remote(num_cpus=threads)(_Host)
+        resources = ray.cluster_resources()
+        share = 0.0
+        if gpus:
+            have = resources.get("GPU", 0)
+            if have < 1:
+                raise TinodeError(f"--ray {address}: the Ray cluster has no GPU for a CUDA --device "
+                                  "(use --device cpu, or start Ray's nodes with their GPUs)")
+            count = actors or int(have)
+            share = gpu_share(have, count)
+        else:
+            count = actors or max(1, int(resources.get("CPU", 1)) // threads)
+        host = ray.remote(num_cpus=threads, num_gpus=share)(_Host)
         self.actors = [host.remote(worker) for _ in range(count)]
 
     def map(self, work: Iterable[Work]) -> Iterator[Done]:

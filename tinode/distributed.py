@@ -13,23 +13,55 @@ from __future__ import annotations
 
 import os
 
+from .device import parse, select
 from .errors import SettingError
 
 
-def resolve_device(name: str, local_rank: int = 0):
-    """torch.device for 'auto' (CUDA when torch sees one), 'cpu' or 'cuda' (rank's GPU)."""
-    import torch
+def rank_device(spec: str | None, local_rank: int, local_ranks: int, gpus: int) -> str | None:
+    """The device choice (a :func:`tinode.device.select` value) of one rank of a node.
 
-    name = str(name).lower()
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cpu":
-        return torch.device("cpu")
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise SettingError("device", "cuda: torch sees no CUDA GPU (use cpu or auto)")
-        return torch.device("cuda", local_rank % torch.cuda.device_count())
-    raise SettingError("device", f"unknown device {name!r}; choose auto, cpu or cuda")
+    One process (``local_ranks`` 1) keeps ``spec`` (None: ``TINODE_ARCH``, else auto). Several ranks on a
+    node each take their own GPU, rank i GPU i (torch's numbering, within CUDA_VISIBLE_DEVICES), when the
+    choice is cuda or auto and the node has a GPU; auto without one is the CPU for every rank.
+
+    Args:
+        spec: the --device value; local_rank, local_ranks: this rank and the ranks on its node
+            (torchrun's LOCAL_RANK, LOCAL_WORLD_SIZE); gpus: the CUDA GPUs torch sees here.
+    Raises:
+        SettingError: ("device") an unknown choice; one GPU (cuda:N) named for several ranks; fewer GPUs
+            than ranks on the node (NCCL refuses two ranks on one GPU).
+    """
+    if local_ranks <= 1:
+        return spec
+    text = spec if spec is not None else os.environ.get("TINODE_ARCH", "auto") or "auto"
+    kind, index = parse(text)
+    if kind in ("cpu", "vulkan") or (kind == "auto" and gpus == 0):
+        return "cpu" if kind == "auto" else kind
+    if index is not None:
+        raise SettingError("device", f"{text} puts all {local_ranks} ranks of this node on one GPU; give cuda "
+                                     "(rank i on GPU i) or cpu")
+    if gpus == 0:
+        return "cuda"  # tinode.device.select says that there is no CUDA GPU
+    if gpus < local_ranks:
+        raise SettingError("device", f"{text}: {local_ranks} ranks on this node, but torch sees {gpus} CUDA GPU(s)"
+                                     f"{_visible()}; each rank needs a GPU of its own: start at most {gpus} per "
+                                     f"node (torchrun --nproc_per_node {gpus}), or train with --device cpu")
+    return f"cuda:{local_rank}"
+
+
+def _visible() -> str:
+    visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+    return "" if visible is None else f" (CUDA_VISIBLE_DEVICES={visible})"
+
+
+def gpu_count() -> int:
+    """CUDA GPUs torch sees (within CUDA_VISIBLE_DEVICES); 0 without CUDA."""
+    try:
+        import torch
+
+        return torch.cuda.device_count() if torch.cuda.is_available() else 0
+    except Exception:  # a broken CUDA install reads as no GPU  # noqa: BLE001
+        return 0
 
 
 class World:
@@ -37,13 +69,25 @@ class World:
 
     With WORLD_SIZE > 1 in the environment the process group is joined (gloo
     on the CPU, nccl on CUDA); otherwise every collective is a no-op.
+
+    Args:
+        device_name: 'auto', 'cpu', 'cuda' or 'cuda:N' (None: ``TINODE_ARCH``, else auto); under
+            torchrun each rank takes its node's GPU number LOCAL_RANK (:func:`rank_device`).
+    Attributes:
+        selected: the process's :class:`tinode.device.Device` (Taichi's dataset FK runs there too);
+        device: its torch.device, where the networks and batches live.
+    Raises:
+        SettingError: ("device") see :func:`rank_device` and :func:`tinode.device.select`.
     """
 
-    def __init__(self, device_name: str = "auto"):
+    def __init__(self, device_name: str | None = None):
         self.size = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
         local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-        self.device = resolve_device(device_name, local_rank)
+        local_ranks = max(local_rank + 1, int(os.environ.get("LOCAL_WORLD_SIZE", "1"))) if self.size > 1 else 1
+        spec = rank_device(device_name, local_rank, local_ranks, gpu_count() if local_ranks > 1 else 0)
+        self.selected = select(spec)
+        self.device = self.selected.torch
         if self.size > 1:
             import torch
             import torch.distributed as dist

@@ -48,7 +48,8 @@ def _refined(solver, starts, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dic
 
 def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float = 0.5, steps: int | None = None,
              method: str | None = None, seed: int = 0, backend: str = "auto", matmul: str = "auto",
-             tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None) -> dict:
+             tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None,
+             device: str | None = None) -> dict:
     """Measure a model on ``targets`` x ``samples`` raw solutions.
 
     Args:
@@ -58,6 +59,8 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         seed: seeds the targets and the latents.
         tol_pos_mm, tol_rot_deg, max_iters: the refinement's success rule and budget.
         progress: optional callable(str) told about each phase.
+        device: where it runs ('auto', 'cpu', 'cuda', 'cuda:N'; default the process's choice,
+            :func:`tinode.device.select`), named in the report's ``machine``.
     Returns:
         a JSON-ready dict of every figure (errors in mm and degrees, times in ms);
         the raw errors themselves under the private keys '_pos_mm' and '_rot_deg' (targets, samples),
@@ -68,14 +71,14 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
 
     say = progress or (lambda _msg: None)
     robot = model.robot
-    solver = IKSolver(model, backend=backend, steps=steps, method=method, matmul=matmul)
+    solver = IKSolver(model, backend=backend, steps=steps, method=method, matmul=matmul, device=device)
     rng = np.random.default_rng(seed)
     poses = robot.fk(robot.uniform(targets, rng))
     counts = np.full(targets, samples)
 
     integrator = solver.integrator(refine=False)
     solver.sample_raw(poses[:2], np.full(2, 2), latent_std, rng, integrator)  # compile outside the timings
-    say(f"raw sampling {targets} x {samples}")
+    say(f"raw sampling {targets} x {samples} on {solver.device}")
     t0 = time.perf_counter()
     raw = solver.sample_raw(poses, counts, latent_std, rng, integrator)
     raw_s = time.perf_counter() - t0
@@ -123,7 +126,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         "timing_ms": {"per_1000_raw": 1000 * raw_s / len(raw) * 1000,
                       "per_1000_exact": 1000 * solved.timings["total"] / max(exact, 1) * 1000,
                       "solve_targets_fully_solved": solved.targets_solved},
-        "machine": {"arch": arch(), "processor": platform.processor() or platform.machine(),
+        "machine": {"arch": arch(), "device": str(solver.device), "processor": platform.processor() or platform.machine(),
                     "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")},
         "_pos_mm": pos, "_rot_deg": rot, "_raw": raw.reshape(targets, samples, -1), "_targets": poses,
     }
@@ -135,6 +138,8 @@ def markdown(report: dict) -> str:
     r, p = report["raw"], report["protocol"]
     cnf, uni = report["refined"]["flow_starts"], report["refined"]["uniform_starts"]
     d, t = report["diversity_rad"], report["timing_ms"]
+    on = (report.get("machine") or {}).get("device")
+    on = f" on {on}" if on else ""  # reports from before the device was a choice ran on the CPU
 
     def stats(s):
         return f"{s['mean']:.2f} / {s['median']:.2f} / {s['p90']:.2f} / {s['p98']:.2f}"
@@ -161,7 +166,7 @@ def markdown(report: dict) -> str:
          f"mean {uni['mean_iterations']:.2f} it"),
         ("diversity, mean pairwise joint distance rad (raw / refined exact / uniform)",
          f"{d['raw']:.3f} / {d['refined_exact']:.3f} / {d['uniform']:.3f}"),
-        ("time per 1000 raw solutions", f"{t['per_1000_raw']:.1f} ms"),
-        ("time per 1000 exact solutions (solve, n = 1)", f"{t['per_1000_exact']:.1f} ms"),
+        ("time per 1000 raw solutions", f"{t['per_1000_raw']:.1f} ms{on}"),
+        ("time per 1000 exact solutions (solve, n = 1)", f"{t['per_1000_exact']:.1f} ms{on}"),
     ]
     return "| metric | value |\n| --- | --- |\n" + "".join(f"| {a} | {b} |\n" for a, b in rows)

@@ -53,6 +53,13 @@ def new_seed() -> int:
     return secrets.randbelow(2**31)
 
 
+def job_device(device) -> str | None:
+    """What a job's manifest records of its :class:`tinode.device.Device`: None on the CPU (as manifests
+    written before the device was a choice), else the arch. Torch draws other latents on a GPU and its
+    kernels round differently, so a job resumes only on the kind of device it started on."""
+    return None if device.arch == "cpu" else device.arch
+
+
 @dataclass
 class Work:
     """One chunk for a worker: its number and input arrays (name -> (rows, ...) array)."""

@@ -296,7 +296,7 @@ class Trainer:
                f"{', '.join(self.robot.ee_links)}): factors {split_text}"
                f"{f', {folded} joint(s) folded to one turn' if folded else ''}; width {s.width} x {s.depth} {s.activation}, "
                f"{self.net.n_parameters():,} parameters, batch {s.batch}"
-               f"{f' x {self.world.size} ranks' if self.world.size > 1 else ''}, {device}"
+               f"{f' x {self.world.size} ranks' if self.world.size > 1 else ''}, on {self.world.selected}"
                f"{f', resuming at step {self.step}' if self.step else ''}")
         with deferred_interrupt() as interrupted:
             while True:

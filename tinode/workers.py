@@ -85,14 +85,24 @@ class FKWorker:
 
     Args:
         robot: a loaded :class:`tinode.Robot`.
+        device: the process's :class:`tinode.device.Device` (None: host arrays, Taichi's arch). Where kernels
+            take tensors (CUDA), a chunk crosses to it once as a tensor and its poses come back once.
     Work inputs: ``joints`` (rows, dof). Done arrays: ``poses`` (rows, n_ee, 7).
     """
 
-    def __init__(self, robot):
-        self.robot = robot
+    def __init__(self, robot, device=None):
+        self.robot, self.device = robot, device
 
     def __call__(self, work: Work) -> Done:
-        return Done(work.index, {"poses": self.robot.fk(work.inputs["joints"])})
+        q = work.inputs["joints"]
+        if self.device is None or not self.device.resident:
+            return Done(work.index, {"poses": self.robot.fk(q)})
+        import torch
+
+        from .kernels import fk as _fk
+
+        q = torch.as_tensor(np.asarray(q), device=self.device.torch)   # in its dtype, as robot.fk computes it
+        return Done(work.index, {"poses": _fk.forward(self.robot.chain, q)[0].cpu().numpy()})
 
 
 def pose_columns_of(ee_links):
