@@ -32,13 +32,13 @@ def test_device_choices_parse_and_bad_ones_name_the_setting():
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
-def test_cuda_without_a_gpu_is_a_one_line_error(tmp_path):
+def test_cuda_without_a_gpu_is_a_one_line_error(tmp_path, monkeypatch):
+    # As in a fresh process: nothing chosen and Taichi not started (earlier tests of a run start it).
+    monkeypatch.setattr(device, "_selected", None)
+    monkeypatch.setattr(runtime, "started", lambda: None)
     with pytest.raises(SettingError, match="no CUDA GPU"):
-        device._selected, saved = None, device._selected
-        try:
-            device.select("cuda")
-        finally:
-            device._selected = saved
+        device.select("cuda")
+    monkeypatch.undo()
     poses = tmp_path / "poses.csv"
     poses.write_text("x,y,z,qw,qx,qy,qz\n0.4,0,0.5,0,1,0,0\n")
     examples = REPO / "examples"
