@@ -39,3 +39,42 @@ def float64(x):
 def cast(x, like):
     """``x`` in the dtype of ``like`` (both numpy or both tensors); ``x`` itself when it already is."""
     return x.to(like.dtype) if is_tensor(x) else x.astype(like.dtype, copy=False)
+
+
+def numpy_on_cpu(fn):
+    """Run ``fn`` on numpy views of its CPU-tensor arguments and hand its arrays back as tensors.
+
+    numpy's small-array operations cost about a microsecond, torch's several
+    (and a tiny product on two threads of a busy CPU far more), so on a CPU the
+    pose maths of a round run in numpy on the very same memory; tensors on a
+    GPU go through ``fn`` as they are. The test switch that runs the GPU
+    branches on the CPU (``runtime.PASS_TENSORS_ON_CPU``) sends CPU tensors
+    through as tensors too.
+    """
+    import functools
+
+    from .kernels import runtime
+
+    def host(x):
+        return x.numpy() if is_tensor(x) and x.device.type == "cpu" else x
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        if runtime.PASS_TENSORS_ON_CPU or not any(is_tensor(a) and a.device.type == "cpu"
+                                                  for a in (*args, *kwargs.values())):
+            return fn(*args, **kwargs)
+        out = fn(*map(host, args), **{k: host(v) for k, v in kwargs.items()})
+        return _tensors(out)
+    return wrapper
+
+
+def _tensors(out):
+    import torch
+
+    if isinstance(out, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(out))
+    if isinstance(out, dict):
+        return {k: _tensors(v) for k, v in out.items()}
+    if isinstance(out, (list, tuple)):
+        return type(out)(_tensors(v) for v in out)
+    return out

@@ -214,17 +214,20 @@ class ChainSampler:
         x = torch.zeros(z.shape, dtype=torch.float64, device=z.device)
         held = held or {}
         cols_held = list(held)
-        x_held = torch.as_tensor(
-            self.space.normalize(np.array([[held.get(j, 0.0) for j in range(x.shape[1])]]))[0, cols_held],
-            device=z.device)
+
+        def hold(x):
+            if held:
+                x[:, cols_held] = torch.as_tensor(self.space.normalize(np.array(
+                    [[held.get(j, 0.0) for j in range(x.shape[1])]]))[0, cols_held], device=x.device)
+
         per_sample = None
         for stage in self.stages:
             if stage == [0] and factors[0].ee is None:
                 # Conditioned on the targets alone: a shared target's conditioning is computed once.
-                cols = list(factors[0].joints)
+                cols = _columns(factors[0])
                 cond = _factors.base_features(factors[0], targets, self.inputs.offsets)
                 x[:, cols] = self._integrate(0, cond, z[:, cols], steps, method, repeats)
-                x[:, cols_held] = x_held
+                hold(x)
                 continue
             if per_sample is None:
                 per_sample = targets if repeats is None else torch.repeat_interleave(
@@ -232,9 +235,16 @@ class ChainSampler:
             conds = _factors.conditions(factors, per_sample, self.inputs.frames(self.space.denormalize(x)), only=stage,
                                         offsets=self.inputs.offsets)
             for i in stage:
-                cols = list(factors[i].joints)
+                cols = _columns(factors[i])
                 x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps, method)
-            x[:, cols_held] = x_held
+            hold(x)
         q = self.space.denormalize(x)
-        q[:, cols_held] = torch.as_tensor([held[j] for j in cols_held], dtype=q.dtype, device=q.device)
+        if held:
+            q[:, cols_held] = torch.as_tensor([held[j] for j in cols_held], dtype=q.dtype, device=q.device)
         return q
+
+
+def _columns(factor) -> slice | list:
+    """A factor's joint columns: a slice when they are consecutive (a view, not a gather), else their list."""
+    j = factor.joints
+    return slice(j[0], j[-1] + 1) if list(j) == list(range(j[0], j[-1] + 1)) else list(j)

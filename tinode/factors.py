@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arrays import beside, cast, float64, namespace
+from .arrays import beside, cast, float64, namespace, numpy_on_cpu
 from .errors import TinodeError
 from .kernels import fk as _fk
 from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
@@ -294,6 +294,7 @@ def wrist_points(targets: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return targets[..., :3] + (quat_to_matrix(targets[..., 3:7]) @ beside(offsets, targets)[..., None])[..., 0]
 
 
+@numpy_on_cpu
 def base_features(factor: Factor, targets: np.ndarray, offsets: np.ndarray | None) -> np.ndarray:
     """(k, cond_dim) condition of a factor seen from the base: every target's pose features, then their wrist points."""
     features = pose_features(targets)
@@ -322,6 +323,7 @@ def relative_features(frames: np.ndarray | None, targets: np.ndarray, rotation_o
     return namespace(targets).concatenate(columns if rotation_only else [pos] + columns, -1)
 
 
+@numpy_on_cpu
 def conditions(factors, targets: np.ndarray, frames: np.ndarray | None, only=None,
                offsets: np.ndarray | None = None) -> dict[int, np.ndarray]:
     """Factors' condition features (float64), by factor index.

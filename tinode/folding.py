@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .arrays import beside, float64, namespace
+from .arrays import beside, float64, namespace, numpy_on_cpu
 
 TURN = 2 * math.pi
 # A range counts as wider than a turn only beyond rounding (a continuous joint is exactly -pi..pi).
@@ -88,11 +88,13 @@ class FlowSpace:
         folded = folded_joints(robot.lower, robot.upper, robot.joint_types) if fold else np.zeros(robot.dof, bool)
         return cls(robot.lower, robot.upper, folded)
 
+    @numpy_on_cpu
     def normalize(self, q: np.ndarray) -> np.ndarray:
         """(..., dof) joints [rad, m] -> folded, normalized (..., dof) float64 in [-1, 1] (numpy or a tensor)."""
         q = fold(q, self.lower, self.folded)
         return (q - beside(self._mid, q)) / beside(self._half, q)
 
+    @numpy_on_cpu
     def denormalize(self, x: np.ndarray) -> np.ndarray:
         """(..., dof) normalized values, clamped to [-1, 1], -> joints [rad, m] within the flow limits."""
         # Clipped after the affine map too, so the ends land on the limits exactly, not a rounding past them.

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .arrays import cast, float64, namespace
+from .arrays import beside, cast, float64, namespace
 
 FEATURES_PER_EE = 9
 
@@ -41,16 +41,33 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ], axis=-1)
 
 
+def _quadratic_form() -> np.ndarray:
+    # R of a unit quaternion is quadratic in it: R_ij = sum_ab M[ab, ij] q_a q_b, e.g.
+    # R_00 = w² + x² - y² - z², R_01 = 2 (xy - wz). One outer product and one
+    # product then replace some thirty elementwise operations (each a launch for a tensor).
+    M = np.zeros((4, 4, 3, 3))
+    w, x, y, z = range(4)
+    for (i, j), terms in {
+        (0, 0): ((w, w, 1), (x, x, 1), (y, y, -1), (z, z, -1)),
+        (1, 1): ((w, w, 1), (x, x, -1), (y, y, 1), (z, z, -1)),
+        (2, 2): ((w, w, 1), (x, x, -1), (y, y, -1), (z, z, 1)),
+        (0, 1): ((x, y, 2), (w, z, -2)), (1, 0): ((x, y, 2), (w, z, 2)),
+        (0, 2): ((x, z, 2), (w, y, 2)), (2, 0): ((x, z, 2), (w, y, -2)),
+        (1, 2): ((y, z, 2), (w, x, -2)), (2, 1): ((y, z, 2), (w, x, 2)),
+    }.items():
+        for a, b, c in terms:
+            M[a, b, i, j] = c
+    return M.reshape(16, 9)
+
+
+_QUAT_TO_R = _quadratic_form()
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) quaternions (any length, normalized here) to (..., 3, 3) rotation matrices."""
     q = normalize_quat(q)
-    xp = namespace(q)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return xp.stack([
-        xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    outer = (q[..., :, None] * q[..., None, :]).reshape(*q.shape[:-1], 16)
+    return (outer @ beside(_QUAT_TO_R, q)).reshape(*q.shape[:-1], 3, 3)
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:

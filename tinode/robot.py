@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import robots as _robots
-from .arrays import beside
+from .arrays import beside, numpy_on_cpu
 from .errors import SettingError, TinodeError
 from .kernels import fk as _fk
 from .kernels.runtime import is_tensor
@@ -164,6 +164,7 @@ class Robot:
         warnings.warn("Robot.sample is now Robot.uniform", DeprecationWarning, stacklevel=2)
         return self.uniform(n, rng, dtype)
 
+    @numpy_on_cpu
     def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
         """(...,) True where every joint of (..., dof) ``q`` lies within its limits (± tol); numpy or a tensor."""
         q = q if is_tensor(q) else np.asarray(q)
