@@ -28,9 +28,14 @@ def _verify(model, spec_path, header, values, closed=True):
     q = values[:, 1:1 + robot.dof]
     assert len(q) == spec.waypoints
     np.testing.assert_array_equal(values[:, 0], np.arange(spec.waypoints))
-    T = yourdfpy_fk(REPO / "robots" / f"{robot.name}.urdf", names, robot.ee_links, robot.base, q)
+    _verify_joints(robot, spec.targets, q, closed)
+
+
+def _verify_joints(robot, targets, q, closed):
+    """(N, dof) joints: exact at each of the (N, n_ee, 7) targets by yourdfpy, within limits, steps <= 0.1."""
+    T = yourdfpy_fk(REPO / "robots" / f"{robot.name}.urdf", list(robot.joint_names), robot.ee_links, robot.base, q)
     reached = np.concatenate([T[..., :3, 3], matrix_to_quat(T[..., :3, :3])], -1)
-    pos, rot = pose_errors(spec.targets, reached)
+    pos, rot = pose_errors(targets, reached)
     assert pos.max() <= 0.1 and rot.max() <= 0.1
     assert robot.within_limits(q).all()
     loop = np.vstack([q, q[:1]]) if closed else q
@@ -137,11 +142,92 @@ def test_a_path_from_a_start_configuration_starts_next_to_it(panda_model, tmp_pa
         header, values = _read_trajectory(out)
         _verify(panda_model, EXAMPLES / "panda_circle.toml", header, values)
         assert np.abs(values[0, 1:8] - start).max() <= 0.1
-    assert passed >= 3
+    assert passed == len(first)  # before 2026-12-17: 3 of 4 (2 with the 65-minute lr 1e-2 model)
     bad = tmp_path / "bad.csv"
     bad.write_text(",".join(names) + "\n" + ",".join(["0"] * 7) + "\n" + ",".join(["0"] * 7) + "\n")
     code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--start", bad)
     assert_one_line_error(code, stderr, "--start", "exactly one configuration")
+
+
+def _start_on(robot, solver, target, seed):
+    """An exact solution of one target from uniform seeds (no flow involved): a start configuration."""
+    rng = np.random.default_rng(seed)
+    while True:
+        res = solver.refine(robot.uniform(64, rng), np.repeat(target[None], 64, axis=0), 0.1, 0.1, 100)
+        if res.ok.any():
+            return res.q[np.flatnonzero(res.ok)[0]]
+
+
+def _paths_from_starts(model, spec_name, n_starts, waypoints=None):
+    """plan_path(start=q) from n fixed starts along a paper circle (rolled to begin at each), checked by yourdfpy."""
+    from tinode.pathspec import PathSpec
+    from tinode.solver import IKSolver
+    from tinode.trajectory import plan_path
+
+    robot, solver = model.robot, IKSolver(model)
+    spec = load_spec(EXAMPLES / spec_name, model.ee_links, waypoints)
+    results = []
+    for i in range(n_starts):
+        rolled = PathSpec(targets=np.roll(spec.targets, -(i * spec.waypoints // n_starts), axis=0), closed=True)
+        start = _start_on(robot, solver, rolled.targets[0], i)
+        res = plan_path(solver, rolled, start=start, seed=0)
+        if res.joints is not None:
+            assert np.abs(res.joints[0] - start).max() <= 0.1
+            _verify_joints(robot, rolled.targets, res.joints, closed=True)
+        results.append(res)
+    return results
+
+
+def test_panda_paths_from_starts_along_the_circle(panda_model):
+    """Eight fixed starts along the paper circle: each gets a path from its first round of candidates.
+
+    Before 2026-12-17 (candidates neither moved to the start nor followed from it) 4 of
+    these 8 starts needed 2-4 rounds, with either model (the 3h40m one and the 65-minute
+    lr 1e-2 one), and with the latter one of them found no path; now every candidate of the
+    first round passes (bench/startpath.py: 24 of 24 starts along the circle and 24 of 24
+    on a line, either model, all in the first round).
+    """
+    results = _paths_from_starts(panda_model, "panda_circle.toml", 8)
+    assert [len(r.tries) for r in results] == [1] * 8, [r.tries for r in results]
+    assert all(r.joints is not None for r in results)
+
+
+def test_tocabi_paths_from_starts_along_the_circles(tocabi_model):
+    """Four fixed starts along the dual circles (250 waypoints): paths from two of them.
+
+    Before 2026-12-17 none of these four (and none of 12 in bench/startpath.py) got a
+    path: midpoint-2 carried the start's latent 1-6 rad away from it. Now start 0 gets
+    one by the continuation and start 3 from the flow; starts 1 and 2 (joints at their
+    limits, from LM on uniform seeds) get none: the continuation runs into joint limits
+    on the way and no round of candidates passes either.
+    """
+    results = _paths_from_starts(tocabi_model, "tocabi_circles.toml", 4, waypoints=250)
+    assert results[0].joints is not None and results[3].joints is not None, [r.tries for r in results]
+    assert results[0].chosen_from == "continuation"
+
+
+def test_the_continuation_from_a_start_holds_locked_joints_and_closes(panda_model):
+    """plan_path's fallback on its own: waypoint by waypoint from the start, a locked joint held, a circle closed."""
+    from tinode.pathspec import PathSpec
+    from tinode.solver import IKSolver
+    from tinode.trajectory import _follow
+
+    robot, solver = panda_model.robot, IKSolver(panda_model)
+    spec = load_spec(EXAMPLES / "panda_circle.toml", panda_model.ee_links, 200)
+    timings = {"sample": 0.0, "refine": 0.0}
+    limits = solver.locked_limits({})
+    start = _start_on(robot, solver, spec.targets[0], 0)
+    out = _follow(solver, spec, start, 0.1, 0.1, 0.1, 30, timings, limits, None)
+    assert out["exact"].all() and out["smooth"].all() and timings["refine"] > 0
+    _verify_joints(robot, spec.targets, out["traj"][0], closed=True)
+    assert np.abs(out["traj"][0, 0] - start).max() <= 1e-9  # an exact start stays the first waypoint
+    # Joint 1 locked where the start has it: held at every waypoint of a stretch of the circle.
+    line = PathSpec(targets=spec.targets[:40], closed=False)
+    locked = solver.locked_limits({"panda_joint1": float(start[0])})
+    out = _follow(solver, line, start, 0.1, 0.1, 0.1, 30, timings, locked, None)
+    assert out["exact"].all() and out["smooth"].all()
+    assert (out["traj"][0, :, 0] == start[0]).all()
+    _verify_joints(robot, line.targets, out["traj"][0], closed=False)
 
 
 def test_line_with_free_tool_rotation(panda_model, tmp_path):

@@ -15,6 +15,22 @@ Joints the flow folds to one turn (:mod:`tinode.folding`) are unwrapped
 along each raw trajectory before refinement and judgement, so a joint that
 crosses its window's edge continues past it, within its limits, instead of
 jumping back by a full turn.
+
+A path from a given configuration (``start``, ``tinode path --start``) must
+begin within ``max_step`` of it. Its candidates are the latent the flow's
+inverse gives the start at the first waypoint and latents around it. Refined
+jobs integrate with midpoint-2, and there and back that misses the start: by
+0.3-0.4 rad at the median (a joint's largest difference) on the Panda circle
+and 3.8 rad on TOCABI's dual circles, where RK4-8 misses by 0.03 (12-36
+starts each, 2026-12-17). Candidates that began that far from the start refined to
+a first waypoint farther than ``max_step`` from it, or jumped on the way,
+unless a wider round happened to land nearer; so 18-19 of 24 Panda starts
+along the circle passed (either model) and none of 12 on TOCABI. Now each raw
+candidate is moved by a constant to begin at the start (an exact start then
+stays the first waypoint); if the first round still finds nothing, the path is
+followed from the start waypoint by waypoint (:func:`_follow`), then further
+rounds integrate with RK4-8 and RK4-16 (:data:`START_INTEGRATORS`).
+``bench/startpath.py`` measures each part and docs/models.md has its table.
 """
 
 from __future__ import annotations
@@ -32,6 +48,15 @@ from .solver import as_bounds
 CHOICES = ("motion", "error")
 # Spread of the candidate latents around the start's latent in the first round (doubled each round).
 START_SPREAD = 0.05
+# With a start, the rounds after the first integrate their candidates with these, in turn (the
+# last one for the rounds beyond): the first round uses the job's own (midpoint-2 when refining).
+START_INTEGRATORS = (("rk4", 8), ("rk4", 16))
+# With a start, each raw candidate is moved by a constant so that it begins at the start
+# (before refinement), and the path is followed from the start when no candidate of the first
+# round passes. bench/startpath.py turns these and START_INTEGRATORS off to measure each part;
+# all three off is the behaviour before 2026-12-17.
+START_SHIFT = True
+START_FOLLOW = True
 
 
 def segments(traj: np.ndarray, closed: bool) -> np.ndarray:
@@ -80,6 +105,12 @@ class PathResult:
         raw_continuous: candidates whose raw (unrefined) trajectory is continuous.
         largest_step: of the chosen trajectory [rad or m] (NaN when none).
         timings: seconds: 'sample', 'refine', 'total'.
+        tries: one dict per round, in order: 'source' (the integrator as 'midpoint-2',
+            'rk4-8', ..., or 'continuation'), 'candidates', 'accepted', and with ``start``
+            'start_miss': how far the flow carried the start's own latent from the start
+            at the first waypoint, before the shift (the largest joint difference [rad, m];
+            NaN for the continuation and for rounds that reuse an earlier round's latent).
+        chosen_from: the 'source' of the chosen trajectory ('' when none passed).
     """
 
     joints: np.ndarray | None
@@ -94,6 +125,8 @@ class PathResult:
     raw_continuous: int
     largest_step: float
     timings: dict = field(default_factory=dict)
+    tries: list = field(default_factory=list)
+    chosen_from: str = ""
 
 
 def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
@@ -114,14 +147,23 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         rounds: while no candidate has passed, draw K fresh latents, this many times at most.
         choose: which accepted trajectory comes first: 'motion' (least total joint
             motion) or 'error' (least mean over waypoints of position error [mm] plus
-            rotation error [deg]); with ``start``, the one whose first waypoint is nearest it.
+            rotation error [deg]); with ``start``, the one whose first waypoint is nearest
+            it, ties broken by this.
         locked: {joint name: value}: joints held at that value at every waypoint
             (see :meth:`tinode.solver.IKSolver.solve`).
         start: (dof,) where the robot is [rad, m]: a candidate is accepted only if no
             joint moves more than ``max_step`` from it to the first waypoint. The
-            candidates are then the latent the flow carries to ``start`` at the first
-            waypoint (the flow's inverse) and latents around it, so they start next
-            to it when ``start`` nearly reaches the first waypoint.
+            candidates are then the latent the flow's inverse gives ``start`` at the
+            first waypoint and latents around it (wider each round), each raw trajectory
+            moved by a constant so that it begins at ``start`` (coarse integrators do not
+            carry the latent back to the start: midpoint-2 misses it by 0.3 rad at the
+            median on the Panda circle, 3.8 rad on TOCABI's), then refined. If none of the
+            first round passes, the path is followed from ``start`` itself, each waypoint
+            refined from the one before and pulled back towards ``start`` along the
+            Jacobian's null space (so a closed path closes); after that, the remaining
+            rounds integrate with :data:`START_INTEGRATORS` (unless the solver was given an
+            integrator). Of the accepted, the one whose first waypoint is nearest ``start``
+            comes first, ties broken by ``choose``. The module's docstring has the figures.
         bounds: a partial pose at every waypoint (see :meth:`tinode.solver.IKSolver.solve`).
     """
     if choose not in CHOICES:
@@ -144,34 +186,57 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         if not robot.within_limits(start):
             raise TinodeError("start lies outside the joint limits")
     timings = {"sample": 0.0, "refine": 0.0}
-    if start is not None:
-        method, steps = solver.integrator(refine, n=candidates)
-        z_start = solver.sampler.latents(start[None], spec.targets[:1], steps, method)
-    parts = []
+    own = solver.integrator(refine, n=candidates)
+    if start is None or solver.method or solver.steps:
+        ladder = [own]
+    else:
+        ladder = [own, *[i for i in START_INTEGRATORS if i != own]]
+    parts, tries, z_start = [], [], None
     for r in range(rounds):
+        integrator = ladder[min(r, len(ladder) - 1)]
         z = rng.standard_normal((candidates, robot.dof), dtype=np.float32)
         if start is None:
             z *= np.float32(latent_std)
         else:
             # Random latents almost never start next to a given configuration; latents around
-            # the start's own do (the flow is smooth), wider each round, the first one exact.
+            # the start's own do (the flow is smooth), wider each round, the start's own first
+            # whenever the integrator changes.
+            fresh = r == 0 or integrator != ladder[min(r - 1, len(ladder) - 1)]
+            if fresh:
+                ts = time.perf_counter()
+                z_start = solver.sampler.latents(start[None], spec.targets[:1], integrator[1], integrator[0])
+                timings["sample"] += time.perf_counter() - ts
             z = z_start + np.float32(START_SPREAD * 2 ** r) * z
-            if r == 0:
+            if fresh:
                 z[0] = z_start[0]
-        parts.append(_candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters,
-                                 timings, limits, start, bounds))
-        if (parts[-1]["exact"] & parts[-1]["smooth"]).any():
+        parts.append(_candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg,
+                                 max_iters, timings, limits, start, bounds))
+        tries.append({"source": "{}-{}".format(*integrator), "candidates": candidates,
+                      "accepted": int((parts[-1]["exact"] & parts[-1]["smooth"]).sum()),
+                      **({} if start is None else {"start_miss": parts[-1]["start_miss"] if fresh else float("nan")})})
+        if tries[-1]["accepted"]:
             break
+        if r == 0 and start is not None and refine and START_FOLLOW:
+            parts.append(_follow(solver, spec, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings,
+                                 limits, bounds))
+            tries.append({"source": "continuation", "candidates": 1,
+                          "accepted": int((parts[-1]["exact"] & parts[-1]["smooth"]).sum()),
+                          "start_miss": float("nan")})
+            if tries[-1]["accepted"]:
+                break
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
                                                  ("traj", "pos", "rot", "exact", "smooth", "raw_smooth"))
+    source = [t["source"] for t in tries for _ in range(t["candidates"])]
     accepted = np.flatnonzero(exact & smooth)
-    if start is not None:
-        score = np.linalg.norm(traj[accepted, 0] - start, axis=1)
-    elif choose == "motion":
+    if choose == "motion":
         score = joint_motion(traj[accepted], spec.closed)
     else:
         score = (pos[accepted] + rot[accepted]).mean(axis=1)
-    accepted = accepted[np.argsort(score, kind="stable")]
+    if start is not None:  # nearest first waypoint first (shifted candidates tie at the start itself)
+        order = np.lexsort((score, np.linalg.norm(traj[accepted, 0] - start, axis=1)))
+    else:
+        order = np.argsort(score, kind="stable")
+    accepted = accepted[order]
     timings["total"] = time.perf_counter() - t0
     best = accepted[0] if len(accepted) else None
     return PathResult(
@@ -182,25 +247,37 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         candidates=len(traj), rejected_error=int((~exact).sum()), rejected_step=int((~smooth).sum()),
         rejected_both=int((~exact & ~smooth).sum()), raw_continuous=int(raw_smooth.sum()),
         largest_step=float("nan") if best is None else float(largest_step(traj[best], spec.closed)),
-        timings=timings)
+        timings=timings, tries=tries, chosen_from="" if best is None else source[best])
 
 
-def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
-                start, bounds) -> dict:
-    """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``."""
+def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings,
+                limits, start, bounds) -> dict:
+    """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``.
+
+    With a start, each raw trajectory is first moved by a constant (the same at every
+    waypoint, so its steps and closing segment are unchanged) to begin at the start,
+    within the limits, when refining: the refinement then leaves the first waypoint
+    where the robot is whenever the start reaches it.
+    """
     robot = solver.robot
     k, (n_way, dof) = len(z), (spec.waypoints, robot.dof)
     # Waypoint-major rows (w*K + c), so each waypoint's conditioning is computed
     # once for its K candidates; trajectories are then read candidate-major.
     ts = time.perf_counter()
     lower, upper, hold = limits
-    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), solver.integrator(refine, n=k), repeats=k, held=hold)
+    raw = solver.flow(spec.targets, np.tile(z, (n_way, 1)), integrator, repeats=k, held=hold)
     timings["sample"] += time.perf_counter() - ts
     raw = raw.reshape(n_way, k, dof).transpose(1, 0, 2)
     if start is not None:  # folded joints take the turn nearest the start at the first waypoint
         raw = np.concatenate([np.broadcast_to(start, (k, 1, dof)), raw], axis=1)
     raw = unwrap(raw, robot.lower, robot.upper, solver.model.space.folded)
-    raw = (raw if start is None else raw[:, 1:]).reshape(-1, dof)
+    miss = float("nan")
+    if start is not None:
+        raw = raw[:, 1:]
+        miss = float(np.abs(raw[0, 0] - start).max())
+        if refine and START_SHIFT:
+            raw = np.clip(raw + (start - raw[:, :1]), lower, upper)
+    raw = raw.reshape(-1, dof)
     if refine:
         ts = time.perf_counter()
         res = solver.refine(raw, np.tile(spec.targets, (k, 1, 1)), tol_pos_mm, tol_rot_deg, max_iters,
@@ -215,4 +292,52 @@ def _candidates(solver, spec, z, max_step, refine, tol_pos_mm, tol_rot_deg, max_
     if start is not None:
         smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step
     return {"traj": traj, "pos": pos, "rot": rot, "exact": exact, "smooth": smooth,
-            "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed)}
+            "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed), "start_miss": miss}
+
+
+def _follow(solver, spec, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings, limits, bounds) -> dict:
+    """One candidate by continuation from ``start``: waypoint by waypoint, in the format of :func:`_candidates`.
+
+    Each waypoint is refined from the previous one's solution (the first from the
+    start), then moved along the Jacobian's null space towards the start, by at most
+    half of ``max_step`` per joint, and refined again; the move is kept when it stays
+    exact and comes nearer the start. Without that pull a redundant robot drifts
+    along its self-motion and a closed path does not close (Panda circle: closing
+    steps of 0.05-0.11 rad; TOCABI's: 0.27-1.24 rad, 2026-12-17); with it the
+    solution follows the one nearest the start locally, which comes back round.
+    The walk stops at the first waypoint that does not refine to the tolerances
+    (the rest repeat it, marked not exact).
+    """
+    robot = solver.robot
+    n_way, dof = spec.waypoints, robot.dof
+    lower, upper, _ = limits
+    free = (upper > lower).astype(np.float64)
+    traj = np.repeat(start[None], n_way, axis=0)
+    pos, rot = np.full(n_way, np.inf), np.full(n_way, np.inf)
+    ok = np.zeros(n_way, dtype=bool)
+    ts = time.perf_counter()
+    q = np.clip(start, lower, upper)
+    for w in range(n_way):
+        target = spec.targets[w:w + 1]
+        res = solver.refine(q[None], target, tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds)
+        if not res.ok[0]:
+            traj[w:], pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
+            break
+        q, pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
+        J = robot.jacobian(q[None]).reshape(-1, dof) * free
+        step = (start - q) * free
+        null = step - np.linalg.pinv(J) @ (J @ step)
+        largest = np.abs(null).max()
+        if largest > 1e-9:
+            null *= min(1.0, 0.5 * max_step / largest)
+            res = solver.refine(np.clip(q + null, lower, upper)[None], target, tol_pos_mm, tol_rot_deg, max_iters,
+                                (lower, upper), bounds)
+            if res.ok[0] and np.linalg.norm(res.q[0] - start) < np.linalg.norm(q - start):
+                q, pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
+        traj[w], ok[w] = q, True
+    timings["refine"] += time.perf_counter() - ts
+    traj = traj[None]
+    exact = ok.all(keepdims=True)
+    smooth = is_continuous(traj, max_step, spec.closed) & (np.abs(traj[:, 0] - start).max(axis=1) <= max_step)
+    return {"traj": traj, "pos": pos[None], "rot": rot[None], "exact": exact, "smooth": smooth,
+            "raw_smooth": np.zeros(1, dtype=bool), "start_miss": float("nan")}
