@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -150,13 +151,11 @@ def test_gpu_check_cpu_mode_runs_every_part_and_names_the_fields(tmp_path):
 
 
 def test_gpu_check_without_cuda_says_so_in_one_line(tmp_path):
-    import torch
-
-    if torch.cuda.is_available():
-        pytest.skip("needs a machine without CUDA")
     out = tmp_path / "gpu.json"
+    # CUDA hidden, so the check runs the same on a machine with a GPU.
     proc = subprocess.run([sys.executable, str(REPO / "bench" / "gpu_check.py"), "--json", str(out)],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
     assert proc.returncode == 1 and proc.stdout == ""
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "no CUDA GPU is present" in lines[0] and "--cpu" in lines[0]

@@ -31,9 +31,9 @@ def test_device_choices_parse_and_bad_ones_name_the_setting():
             device.parse(bad)
 
 
-@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
 def test_cuda_without_a_gpu_is_a_one_line_error(tmp_path, monkeypatch):
-    # As in a fresh process: nothing chosen and Taichi not started (earlier tests of a run start it).
+    # As in a fresh process on a machine without CUDA: nothing chosen, Taichi not started, no GPU seen.
+    monkeypatch.setattr(device, "_cuda_count", lambda: 0)
     monkeypatch.setattr(device, "_selected", None)
     monkeypatch.setattr(runtime, "started", lambda: None)
     with pytest.raises(SettingError, match="no CUDA GPU"):
