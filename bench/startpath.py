@@ -74,8 +74,8 @@ def set_variant(name: str) -> None:
     import tinode.trajectory as trajectory
 
     shift, follow, ladder = VARIANTS[name]
-    trajectory.START_SHIFT, trajectory.START_FOLLOW = shift, follow
-    trajectory.START_INTEGRATORS = (("rk4", 8), ("rk4", 16)) if ladder else ()
+    trajectory.START_SHIFT, trajectory.FOLLOW = shift, follow
+    trajectory.LATER_INTEGRATORS = (("rk4", 8), ("rk4", 16)) if ladder else ()
 
 
 def try_starts(model, kind: str, spec, n_starts: int, variant: str, seed: int) -> dict:

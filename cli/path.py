@@ -16,7 +16,9 @@ def _path_options(f):
         click.option("--candidates", type=click.IntRange(min=1), default=8, show_default=True,
                      help="Candidate latents per round, one candidate trajectory each."),
         click.option("--rounds", type=click.IntRange(min=1), default=4, show_default=True,
-                     help="While no candidate passes, draw this many rounds of fresh candidates at most."),
+                     help="While no candidate passes, draw this many rounds of fresh candidates at most "
+                          "(the later ones integrated with rk4, 8 then 16 steps, unless --method or --steps "
+                          "is given)."),
         click.option("--max-step", type=click.FloatRange(min=0, min_open=True), default=0.1,
                      show_default=True, help="Largest joint change between waypoints [rad, m]."),
         click.option("--no-refine", is_flag=True, help="Keep the raw flow output (then raise the "
@@ -55,7 +57,7 @@ def command():
     batch; each waypoint is refined; a candidate is rejected when a waypoint
     misses the tolerances or a joint moves more than --max-step between
     consecutive waypoints (closing segment included for circles). While none
-    passes, fresh rounds of K are drawn (--rounds). Of the accepted, the one with
+    passes, fresh rounds of K are drawn (--rounds), integrated more finely. Of the accepted, the one with
     the least total joint motion (sum of joint-space steps) is written, or with
     --choose error the one with the least mean error.
     """
@@ -136,7 +138,10 @@ def _run(model, spec, o):
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
                     rounds=o["rounds"], choose=o["choose"], locked=locked, start=start, bounds=bounds)
-    counts = (f"{res.candidates} candidates: {len(res.accepted)} accepted, {res.rejected_step} rejected "
+    follows = sum(t["candidates"] for t in res.tries if t["source"] == "continuation")
+    tried = f"{res.candidates - follows} candidates" + (
+        f" and {follows} continuation{'s' if follows > 1 else ''}" if follows else "")
+    counts = (f"{tried}: {len(res.accepted)} accepted, {res.rejected_step} rejected "
               f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
               f"{o['tol_rot_deg']} deg{'' if bounds is None else ' beyond --bounds'} ({res.rejected_both} for both); "
               f"{res.raw_continuous} continuous raw")

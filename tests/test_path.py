@@ -98,8 +98,8 @@ def test_no_candidate_passes_gives_counts_and_hint(tmp_path, panda_model):
     out = tmp_path / "traj.csv"
     code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--max-step", "1e-5",
                               "--candidates", "4", "--rounds", "2", "-o", out)
-    assert_one_line_error(code, stderr, "no candidate passed", "8 candidates", "rejected for a step",
-                          "--candidates", "--max-step")
+    assert_one_line_error(code, stderr, "no candidate passed", "8 candidates and 4 continuations",
+                          "rejected for a step", "--candidates", "--max-step")
     assert not out.exists()
 
 
@@ -217,17 +217,65 @@ def test_the_continuation_from_a_start_holds_locked_joints_and_closes(panda_mode
     timings = {"sample": 0.0, "refine": 0.0}
     limits = solver.locked_limits({})
     start = _start_on(robot, solver, spec.targets[0], 0)
-    out = _follow(solver, spec, start, 0.1, 0.1, 0.1, 30, timings, limits, None)
+    out = _follow(solver, spec, start, start, 0.1, 0.1, 0.1, 30, timings, limits, None)
     assert out["exact"].all() and out["smooth"].all() and timings["refine"] > 0
     _verify_joints(robot, spec.targets, out["traj"][0], closed=True)
     assert np.abs(out["traj"][0, 0] - start).max() <= 1e-9  # an exact start stays the first waypoint
     # Joint 1 locked where the start has it: held at every waypoint of a stretch of the circle.
     line = PathSpec(targets=spec.targets[:40], closed=False)
     locked = solver.locked_limits({"panda_joint1": float(start[0])})
-    out = _follow(solver, line, start, 0.1, 0.1, 0.1, 30, timings, locked, None)
+    out = _follow(solver, line, start, start, 0.1, 0.1, 0.1, 30, timings, locked, None)
     assert out["exact"].all() and out["smooth"].all()
     assert (out["traj"][0, :, 0] == start[0]).all()
     _verify_joints(robot, line.targets, out["traj"][0], closed=False)
+
+
+def test_without_a_start_a_failed_first_round_is_followed_by_continuation(panda_model, monkeypatch):
+    """No flow candidate passes (all marked broken): the continuation from the roomiest first waypoint does."""
+    import tinode.trajectory as trajectory
+    from tinode.solver import IKSolver
+
+    real = trajectory._candidates
+
+    def broken(*args):
+        part = real(*args)
+        return {**part, "smooth": np.zeros_like(part["smooth"])}
+
+    monkeypatch.setattr(trajectory, "_candidates", broken)
+    robot, solver = panda_model.robot, IKSolver(panda_model)
+    spec = load_spec(EXAMPLES / "panda_circle.toml", panda_model.ee_links, 200)
+    res = trajectory.plan_path(solver, spec, seed=0)
+    assert res.chosen_from == "continuation"
+    assert [t["source"] for t in res.tries][:2] == ["midpoint-2", "continuation"]
+    _verify_joints(robot, spec.targets, res.joints, closed=True)
+
+
+def test_roomiest_first_waypoints_leave_out_inexact_and_locked_joints():
+    from tinode.trajectory import _roomiest_first
+
+    lower, upper = np.array([-1.0, -1.0, 0.5]), np.array([1.0, 1.0, 0.5])  # joint 2 locked
+    first = np.array([[0.9, 0.0, 0.5], [0.5, -0.4, 0.5], [0.0, 0.0, 0.5], [0.2, 0.3, 0.5]])
+    traj = np.repeat(first[:, None], 3, axis=1)
+    ok = np.ones((4, 3), dtype=bool)
+    ok[2, 0] = False  # the middle of the box, but not exact at the first waypoint
+    got = _roomiest_first({"traj": traj, "ok": ok}, (lower, upper, {2: 0.5}), 2)
+    np.testing.assert_array_equal(got, first[[3, 1]])  # margins 0.35, 0.25 (then 0.05)
+    ok[:, 0] = False
+    assert _roomiest_first({"traj": traj, "ok": ok}, (lower, upper, {2: 0.5}), 2).shape == (0, 3)
+
+
+def test_later_rounds_integrate_more_finely_unless_an_integrator_is_given(panda_model):
+    import tinode.trajectory as trajectory
+    from tinode.pathspec import PathSpec
+    from tinode.solver import IKSolver
+
+    spec = load_spec(EXAMPLES / "panda_circle.toml", panda_model.ee_links, 20)
+    line = PathSpec(targets=spec.targets[:10], closed=False)
+    res = trajectory.plan_path(IKSolver(panda_model), line, candidates=2, rounds=3, max_step=1e-6, seed=0)
+    assert [t["source"] for t in res.tries] == ["midpoint-2", *["continuation"] * 2, "rk4-8", "rk4-16"]
+    res = trajectory.plan_path(IKSolver(panda_model, method="euler", steps=3), line, candidates=2, rounds=2,
+                               max_step=1e-6, seed=0, refine=False, tol_pos_mm=1e3, tol_rot_deg=180)
+    assert [t["source"] for t in res.tries] == ["euler-3", "euler-3"]
 
 
 def test_line_with_free_tool_rotation(panda_model, tmp_path):

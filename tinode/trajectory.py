@@ -28,9 +28,19 @@ unless a wider round happened to land nearer; so 18-19 of 24 Panda starts
 along the circle passed (either model) and none of 12 on TOCABI. Now each raw
 candidate is moved by a constant to begin at the start (an exact start then
 stays the first waypoint); if the first round still finds nothing, the path is
-followed from the start waypoint by waypoint (:func:`_follow`), then further
-rounds integrate with RK4-8 and RK4-16 (:data:`START_INTEGRATORS`).
+followed from the start waypoint by waypoint (:func:`_follow`).
 ``bench/startpath.py`` measures each part and docs/models.md has its table.
+
+A sharper flow gives fewer continuous candidates: with the TOCABI model of
+2026-12-17 none of 32 midpoint-2 candidates on the dual circles was
+continuous, raw or refined (the model before: some in the first round), while
+RK4-8 gives 8 of 64 raw; with the waist locked none of 128 was, with any
+integrator. So a refined path whose first round finds nothing is followed by
+continuation without a start too, from the round's exact first waypoints
+farthest from the joint limits (:func:`_roomiest_first`, up to
+:data:`FOLLOW_ANCHORS`), each with the pull towards itself; and every path's
+later rounds integrate with RK4-8, then RK4-16 (:data:`LATER_INTEGRATORS`),
+unless the solver was given an integrator.
 """
 
 from __future__ import annotations
@@ -48,15 +58,18 @@ from .solver import as_bounds
 CHOICES = ("motion", "error")
 # Spread of the candidate latents around the start's latent in the first round (doubled each round).
 START_SPREAD = 0.05
-# With a start, the rounds after the first integrate their candidates with these, in turn (the
-# last one for the rounds beyond): the first round uses the job's own (midpoint-2 when refining).
-START_INTEGRATORS = (("rk4", 8), ("rk4", 16))
+# The rounds after the first integrate their candidates with these, in turn (the last one for
+# the rounds beyond): the first round uses the job's own (midpoint-2 when refining).
+LATER_INTEGRATORS = (("rk4", 8), ("rk4", 16))
 # With a start, each raw candidate is moved by a constant so that it begins at the start
-# (before refinement), and the path is followed from the start when no candidate of the first
-# round passes. bench/startpath.py turns these and START_INTEGRATORS off to measure each part;
-# all three off is the behaviour before 2026-12-17.
+# (before refinement). When no candidate of a refined path's first round passes, the path is
+# followed by continuation (from the start, or from the first round's roomiest first waypoints).
+# bench/startpath.py turns these and LATER_INTEGRATORS off to measure each part; all three off
+# is the behaviour before 2026-12-17.
 START_SHIFT = True
-START_FOLLOW = True
+FOLLOW = True
+# Without a start, continuations from at most this many of the first round's exact first waypoints.
+FOLLOW_ANCHORS = 4
 
 
 def segments(traj: np.ndarray, closed: bool) -> np.ndarray:
@@ -98,7 +111,7 @@ class PathResult:
         pos_err_mm, rot_err_deg: (N,) its errors per waypoint (worst over end effectors).
         accepted: (A, N, dof) every accepted trajectory, the chosen one first.
         accepted_errors: (A, N) position and (A, N) rotation errors of those, as a pair.
-        candidates: candidate trajectories tried, all rounds together.
+        candidates: candidate trajectories tried, all rounds and continuations together.
         rejected_error: candidates with a waypoint missing the tolerances.
         rejected_step: candidates with a step over ``max_step``.
         rejected_both: candidates counted in both of the above.
@@ -144,7 +157,9 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         latent_std, seed: latent spread and seed.
         tol_pos_mm, tol_rot_deg: what every waypoint must meet.
         max_iters: refinement iterations per waypoint.
-        rounds: while no candidate has passed, draw K fresh latents, this many times at most.
+        rounds: while no candidate has passed, draw K fresh latents, this many times at most;
+            the rounds after the first integrate with :data:`LATER_INTEGRATORS` (unless the
+            solver was given an integrator).
         choose: which accepted trajectory comes first: 'motion' (least total joint
             motion) or 'error' (least mean over waypoints of position error [mm] plus
             rotation error [deg]); with ``start``, the one whose first waypoint is nearest
@@ -160,9 +175,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             median on the Panda circle, 3.8 rad on TOCABI's), then refined. If none of the
             first round passes, the path is followed from ``start`` itself, each waypoint
             refined from the one before and pulled back towards ``start`` along the
-            Jacobian's null space (so a closed path closes); after that, the remaining
-            rounds integrate with :data:`START_INTEGRATORS` (unless the solver was given an
-            integrator). Of the accepted, the one whose first waypoint is nearest ``start``
+            Jacobian's null space (so a closed path closes). Of the accepted, the one whose first waypoint is nearest ``start``
             comes first, ties broken by ``choose``. The module's docstring has the figures.
         bounds: a partial pose at every waypoint (see :meth:`tinode.solver.IKSolver.solve`).
     """
@@ -187,10 +200,10 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             raise TinodeError("start lies outside the joint limits")
     timings = {"sample": 0.0, "refine": 0.0}
     own = solver.integrator(refine, n=candidates)
-    if start is None or solver.method or solver.steps:
+    if solver.method or solver.steps:
         ladder = [own]
     else:
-        ladder = [own, *[i for i in START_INTEGRATORS if i != own]]
+        ladder = [own, *[i for i in LATER_INTEGRATORS if i != own]]
     parts, tries, z_start = [], [], None
     for r in range(rounds):
         integrator = ladder[min(r, len(ladder) - 1)]
@@ -216,12 +229,16 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
                       **({} if start is None else {"start_miss": parts[-1]["start_miss"] if fresh else float("nan")})})
         if tries[-1]["accepted"]:
             break
-        if r == 0 and start is not None and refine and START_FOLLOW:
-            parts.append(_follow(solver, spec, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings,
-                                 limits, bounds))
-            tries.append({"source": "continuation", "candidates": 1,
-                          "accepted": int((parts[-1]["exact"] & parts[-1]["smooth"]).sum()),
-                          "start_miss": float("nan")})
+        if r == 0 and refine and FOLLOW:
+            anchors = [start] if start is not None else _roomiest_first(parts[0], limits, FOLLOW_ANCHORS)
+            for anchor in anchors:
+                parts.append(_follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters,
+                                     timings, limits, bounds))
+                tries.append({"source": "continuation", "candidates": 1,
+                              "accepted": int((parts[-1]["exact"] & parts[-1]["smooth"]).sum()),
+                              **({} if start is None else {"start_miss": float("nan")})})
+                if tries[-1]["accepted"]:
+                    break
             if tries[-1]["accepted"]:
                 break
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
@@ -291,53 +308,79 @@ def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_r
     exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
     if start is not None:
         smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step
-    return {"traj": traj, "pos": pos, "rot": rot, "exact": exact, "smooth": smooth,
+    return {"traj": traj, "pos": pos, "rot": rot, "ok": ok, "exact": exact, "smooth": smooth,
             "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed), "start_miss": miss}
 
 
-def _follow(solver, spec, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings, limits, bounds) -> dict:
-    """One candidate by continuation from ``start``: waypoint by waypoint, in the format of :func:`_candidates`.
+def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
+            bounds) -> dict:
+    """One candidate by continuation from ``anchor``: waypoint by waypoint, in the format of :func:`_candidates`.
 
-    Each waypoint is refined from the previous one's solution (the first from the
-    start), then moved along the Jacobian's null space towards the start, by at most
-    half of ``max_step`` per joint, and refined again; the move is kept when it stays
-    exact and comes nearer the start. Without that pull a redundant robot drifts
-    along its self-motion and a closed path does not close (Panda circle: closing
-    steps of 0.05-0.11 rad; TOCABI's: 0.27-1.24 rad, 2026-12-17); with it the
-    solution follows the one nearest the start locally, which comes back round.
-    The walk stops at the first waypoint that does not refine to the tolerances
-    (the rest repeat it, marked not exact).
+    The first waypoint is refined from ``anchor``, each later one from the previous
+    one's solution; each is then moved along the Jacobian's null space towards
+    ``anchor``, by at most half of ``max_step`` per joint, and refined again; the
+    move is kept when it stays exact, comes nearer and stays within ``max_step`` of
+    the waypoint before. Without that pull a redundant robot drifts along its
+    self-motion and a closed path does not close (Panda circle: closing steps of
+    0.05-0.11 rad; TOCABI's: 0.27-1.24 rad, 2026-12-17); with it the solution
+    follows the one nearest the anchor locally, which comes back round. The walk
+    stops at the first waypoint that does not refine to the tolerances (the rest
+    repeat it, marked not exact).
+
+    Args:
+        anchor: (dof,) where to begin and what to stay near [rad, m]: the start, or a
+            first-waypoint solution away from the joint limits (:func:`_roomiest_first`).
+        start: (dof,) or None: the first waypoint must then be within ``max_step`` of it.
     """
     robot = solver.robot
     n_way, dof = spec.waypoints, robot.dof
     lower, upper, _ = limits
     free = (upper > lower).astype(np.float64)
-    traj = np.repeat(start[None], n_way, axis=0)
+    traj = np.repeat(anchor[None], n_way, axis=0)
     pos, rot = np.full(n_way, np.inf), np.full(n_way, np.inf)
     ok = np.zeros(n_way, dtype=bool)
     ts = time.perf_counter()
-    q = np.clip(start, lower, upper)
+    q = np.clip(anchor, lower, upper)
     for w in range(n_way):
-        target = spec.targets[w:w + 1]
+        target, prev = spec.targets[w:w + 1], q
         res = solver.refine(q[None], target, tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds)
         if not res.ok[0]:
             traj[w:], pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
             break
         q, pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
         J = robot.jacobian(q[None]).reshape(-1, dof) * free
-        step = (start - q) * free
+        step = (anchor - q) * free
         null = step - np.linalg.pinv(J) @ (J @ step)
         largest = np.abs(null).max()
         if largest > 1e-9:
             null *= min(1.0, 0.5 * max_step / largest)
             res = solver.refine(np.clip(q + null, lower, upper)[None], target, tol_pos_mm, tol_rot_deg, max_iters,
                                 (lower, upper), bounds)
-            if res.ok[0] and np.linalg.norm(res.q[0] - start) < np.linalg.norm(q - start):
+            if (res.ok[0] and np.linalg.norm(res.q[0] - anchor) < np.linalg.norm(q - anchor)
+                    and (w == 0 or np.abs(res.q[0] - prev).max() <= max_step)):
                 q, pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
         traj[w], ok[w] = q, True
     timings["refine"] += time.perf_counter() - ts
     traj = traj[None]
     exact = ok.all(keepdims=True)
-    smooth = is_continuous(traj, max_step, spec.closed) & (np.abs(traj[:, 0] - start).max(axis=1) <= max_step)
+    smooth = is_continuous(traj, max_step, spec.closed)
+    if start is not None:
+        smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step
     return {"traj": traj, "pos": pos[None], "rot": rot[None], "exact": exact, "smooth": smooth,
             "raw_smooth": np.zeros(1, dtype=bool), "start_miss": float("nan")}
+
+
+def _roomiest_first(part: dict, limits, k: int) -> np.ndarray:
+    """(<= k, dof) a round's exact first waypoints farthest from the joint limits, farthest first.
+
+    A joint's margin is its distance to the nearer limit over its range (locked joints
+    left out); a configuration's is its smallest. Near a limit the continuation cannot
+    follow where the path would take a joint past it (TOCABI's dual circles with the waist
+    locked: continuations from the 2 of 7 exact first waypoints with a margin under 0.01
+    stopped at a limit within 200 waypoints; 3 of the other 5 closed the circle, 2026-12-17).
+    """
+    lower, upper, _ = limits
+    free = upper > lower
+    q = part["traj"][part["ok"][:, 0], 0]
+    margin = (np.minimum(q - lower, upper - q)[:, free] / (upper - lower)[free]).min(axis=1, initial=np.inf)
+    return q[np.argsort(-margin, kind="stable")[:k]]
