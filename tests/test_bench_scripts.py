@@ -175,3 +175,20 @@ def test_gpu_check_reads_pytest_output_whole_or_cut_short():
                          "==== 1 failed, 1 passed, 1 skipped, 1 error in 3.2s ====\n")
     assert whole["counts"] == {"passed": 1, "failed": 1, "skipped": 1, "errors": 1}
     assert whole["failed"] == ["tests/test_fk.py::test_b[panda-float32]", "tests/test_fk.py::test_d"]
+
+
+def test_trees_quick_times_both_checkouts_and_cleans_up(tmp_path):
+    if subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True).returncode != 0:
+        pytest.skip("not a git checkout: bench/trees.py compares commits")
+    out = tmp_path / "trees.json"
+    proc = subprocess.run([sys.executable, str(REPO / "bench" / "trees.py"), "HEAD", "--quick", "--runs", "1",
+                           "--json", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads(out.read_text())
+    assert [r["job"] for r in data["rows"]] == ["1 x 1", "10 x 1", "10 x 10"]
+    for r in data["rows"]:
+        assert r["before_ms"] > 0 and r["after_ms"] > 0
+        assert r["after_over_before"] == pytest.approx(r["after_ms"] / r["before_ms"])
+        assert r["before_ms"] == pytest.approx(1e3 * data["runs"]["before"][0][r["job"]])
+    worktrees = subprocess.run(["git", "-C", str(REPO), "worktree", "list"], capture_output=True, text=True).stdout
+    assert "tinode-trees-" not in worktrees
