@@ -197,7 +197,8 @@ def test_tocabi_paths_from_starts_along_the_circles(tocabi_model):
 
     Before 2026-12-17 none of these four (and none of 12 in bench/startpath.py) got a
     path: midpoint-2 carried the start's latent 1-6 rad away from it. Now start 0 gets
-    one by the continuation and start 3 from the flow; starts 1 and 2 (joints at their
+    one by the continuation and start 3 from the flow (the 1h35m model) or by the
+    continuation too (the 2h20m model shipped since 2026-12-17); starts 1 and 2 (joints at their
     limits, from LM on uniform seeds) get none: the continuation runs into joint limits
     on the way and no round of candidates passes either.
     """
