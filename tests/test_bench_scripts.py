@@ -178,8 +178,6 @@ def test_gpu_check_reads_pytest_output_whole_or_cut_short():
 
 
 def test_trees_quick_times_both_checkouts_and_cleans_up(tmp_path):
-    if subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True).returncode != 0:
-        pytest.skip("not a git checkout: bench/trees.py compares commits")
     out = tmp_path / "trees.json"
     proc = subprocess.run([sys.executable, str(REPO / "bench" / "trees.py"), "HEAD", "--quick", "--runs", "1",
                            "--json", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)

@@ -175,8 +175,8 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             median on the Panda circle, 3.8 rad on TOCABI's), then refined. If none of the
             first round passes, the path is followed from ``start`` itself, each waypoint
             refined from the one before and pulled back towards ``start`` along the
-            Jacobian's null space (so a closed path closes). Of the accepted, the one whose first waypoint is nearest ``start``
-            comes first, ties broken by ``choose``. The module's docstring has the figures.
+            Jacobian's null space (so a closed path closes). Of the accepted, the one
+            whose first waypoint is nearest ``start`` comes first, ties broken by ``choose``. The module's docstring has the figures.
         bounds: a partial pose at every waypoint (see :meth:`tinode.solver.IKSolver.solve`).
     """
     if choose not in CHOICES:
@@ -207,6 +207,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
     parts, tries, z_start = [], [], None
     for r in range(rounds):
         integrator = ladder[min(r, len(ladder) - 1)]
+        fresh = r == 0 or integrator != ladder[min(r - 1, len(ladder) - 1)]
         z = rng.standard_normal((candidates, robot.dof), dtype=np.float32)
         if start is None:
             z *= np.float32(latent_std)
@@ -214,7 +215,6 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             # Random latents almost never start next to a given configuration; latents around
             # the start's own do (the flow is smooth), wider each round, the start's own first
             # whenever the integrator changes.
-            fresh = r == 0 or integrator != ladder[min(r - 1, len(ladder) - 1)]
             if fresh:
                 ts = time.perf_counter()
                 z_start = solver.sampler.latents(start[None], spec.targets[:1], integrator[1], integrator[0])
@@ -224,23 +224,17 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
                 z[0] = z_start[0]
         parts.append(_candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg,
                                  max_iters, timings, limits, start, bounds))
-        tries.append({"source": "{}-{}".format(*integrator), "candidates": candidates,
-                      "accepted": int((parts[-1]["exact"] & parts[-1]["smooth"]).sum()),
-                      **({} if start is None else {"start_miss": parts[-1]["start_miss"] if fresh else float("nan")})})
-        if tries[-1]["accepted"]:
-            break
-        if r == 0 and refine and FOLLOW:
+        passed = _tried(tries, "{}-{}".format(*integrator), parts[-1], start, fresh)
+        if not passed and r == 0 and refine and FOLLOW:
             anchors = [start] if start is not None else _roomiest_first(parts[0], limits, FOLLOW_ANCHORS)
             for anchor in anchors:
                 parts.append(_follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters,
                                      timings, limits, bounds))
-                tries.append({"source": "continuation", "candidates": 1,
-                              "accepted": int((parts[-1]["exact"] & parts[-1]["smooth"]).sum()),
-                              **({} if start is None else {"start_miss": float("nan")})})
-                if tries[-1]["accepted"]:
+                passed = _tried(tries, "continuation", parts[-1], start)
+                if passed:
                     break
-            if tries[-1]["accepted"]:
-                break
+        if passed:
+            break
     traj, pos, rot, exact, smooth, raw_smooth = (np.concatenate([p[k] for p in parts]) for k in
                                                  ("traj", "pos", "rot", "exact", "smooth", "raw_smooth"))
     source = [t["source"] for t in tries for _ in range(t["candidates"])]
@@ -265,6 +259,14 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         rejected_both=int((~exact & ~smooth).sum()), raw_continuous=int(raw_smooth.sum()),
         largest_step=float("nan") if best is None else float(largest_step(traj[best], spec.closed)),
         timings=timings, tries=tries, chosen_from="" if best is None else source[best])
+
+
+def _tried(tries: list, source: str, part: dict, start, fresh: bool = False) -> bool:
+    """Record a round or a continuation in ``tries`` (see :class:`PathResult`); True when one of it passed."""
+    accepted = int((part["exact"] & part["smooth"]).sum())
+    tries.append({"source": source, "candidates": len(part["traj"]), "accepted": accepted,
+                  **({} if start is None else {"start_miss": part["start_miss"] if fresh else float("nan")})})
+    return accepted > 0
 
 
 def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings,
