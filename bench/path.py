@@ -84,6 +84,7 @@ def verify(checker, spec, traj: np.ndarray | None, max_step: float) -> dict:
 def tinode_path(solver, spec, robot_name: str, candidates: int, max_step: float, seed: int, repeats: int,
                 max_attempts: int, latent_std: float) -> tuple[dict, object]:
     """Time plan_path to an accepted path; returns (row, the accepted PathResult or the last one)."""
+    from tinode.integration import name as integrator_name
     from tinode.trajectory import plan_path
 
     def run(s):
@@ -106,7 +107,7 @@ def tinode_path(solver, spec, robot_name: str, candidates: int, max_step: float,
     res = results[-1]
     phases = {key: sum(r.timings[key] for r in results) for key in ("sample", "refine", "total")}
     phases["other"] = phases["total"] - phases["sample"] - phases["refine"]
-    row = {"robot": robot_name, "method": "tinode plan_path", "integrator": "{}-{}".format(*solver.integrator(True, candidates)),
+    row = {"robot": robot_name, "method": "tinode plan_path", "integrator": integrator_name(solver.integrator(True, candidates)),
            "waypoints": spec.waypoints, "candidates": res.candidates, "candidates_per_round": candidates,
            "attempts": len(results),
            "found": res.joints is not None,

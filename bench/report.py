@@ -273,6 +273,8 @@ def _save(fig, path: Path) -> Path:
 def side_by_side(runs: dict, evals: dict | None = None) -> list[dict]:
     """Our measured figures next to the quoted ones they compare with; ``evals`` is
     :func:`load_evals`' `tinode eval` JSON of the built-in models, by robot."""
+    from tinode.integration import name as integrator_name
+
     rows = []
     for robot, name, quoted in (
             ("panda", "Panda", "NODE IK 4.39 mm / 0.32 deg half angle (0.64 deg full); IKFlow 6.8 mm / 2.3 deg"),
@@ -284,7 +286,7 @@ def side_by_side(runs: dict, evals: dict | None = None) -> list[dict]:
                          "quoted": quoted,
                          "tinode": f"median {pos['median']:.3g} mm / {rot['median']:.3g} deg, mean {pos['mean']:.3g} "
                                    f"mm / {rot['mean']:.3g} deg full angle ({p['targets']} x {p['samples']}, latent "
-                                   f"std {p['latent_std']}, {p['method']}-{p['steps']}, {e['machine']['date']}; "
+                                   f"std {p['latent_std']}, {integrator_name((p['method'], p['steps']))}, {e['machine']['date']}; "
                                    f"docs/eval-{robot}.json)"})
     solve = runs.get("solve")
     if solve:
@@ -295,10 +297,10 @@ def side_by_side(runs: dict, evals: dict | None = None) -> list[dict]:
                          "quoted": "NODE IK 4.39 mm / 0.32 deg half angle (0.64 deg full); IKFlow 6.8 mm / 2.3 deg",
                          "tinode": f"{raw['pos_mm_median']:.3g} mm / {raw['rot_deg_median']:.3g} deg full angle "
                                    f"({raw['solutions']} targets, one latent each at std {raw['latent_std']}, "
-                                   f"{raw['method']}-{raw['steps']})"})
+                                   f"{integrator_name((raw['method'], raw['steps']))})"})
             rows.append({"figure": "Panda raw sampling, per 1000 solutions",
                          "quoted": "NODE IK 85.9 ms (RTX 2080 Ti); IKFlow about 100 ms (10 ms per 100)",
-                         "tinode": f"{raw['wall_ms'] * 1000 / raw['solutions']:.3g} ms ({raw['used']}, {raw['method']} {raw['steps']} steps, "
+                         "tinode": f"{raw['wall_ms'] * 1000 / raw['solutions']:.3g} ms ({raw['used']}, {integrator_name((raw['method'], raw['steps']))}, "
                                    f"{raw['solutions']} solutions timed, this CPU)"})
         n1 = [r for r in solve["rows"] if r["solver"] == "tinode" and r["per_target"] == 1]
         trac = next((r for r in solve["rows"] if r["solver"] == "trac-ik"), None)

@@ -58,13 +58,16 @@ PER_TARGET, QUICK_PER_TARGET = 100, 5
 CHECK_SUBSET, QUICK_CHECK_SUBSET = 5000, 40
 DIVERSITY_TARGETS, QUICK_DIVERSITY_TARGETS = 100, 6
 DIVERSITY_ATTEMPTS, QUICK_DIVERSITY_ATTEMPTS = 10, 3
-# tinode's refined rows, (integrator, steps, starts per solution in the first round): the solver's
-# defaults (None: the integrator per job, Euler-2 for n=1 and midpoint-2 for several; first round
-# sized from the model's measured exact rate), RK4-4 (the accurate raw integrator), midpoint-2, and
-# Euler-2 with one start per wanted solution in the first round (failures are redrawn later).
-SETTINGS = [(None, None, None), ("rk4", 4, None), ("midpoint", 2, None), ("euler", 2, 1.0)]
-# (backend, method, steps) of the raw rows: None is the solver's raw default, RK4-8 (the row marked
-# "default"), then other step counts and the refined jobs' starts (midpoint-2, Euler-2).
+# tinode's refined rows, (integrator, steps, starts per solution in the first round, start flow): the
+# solver's defaults (None: the integrator per job, Euler-2 for n=1 and midpoint-2 for several; first
+# round sized from the model's measured exact rate; starts from the model's start flow where it has
+# one), the same with starts from the model's own flow (only for a model with a start flow), RK4-4,
+# midpoint-2, and Euler-2 with one start per wanted solution in the first round (failures are redrawn later).
+SETTINGS = [(None, None, None, None), (None, None, None, False), ("rk4", 4, None, None), ("midpoint", 2, None, None),
+            ("euler", 2, 1.0, None)]
+# (backend, method, steps) of the raw rows: None is the solver's raw default, the model's integrator
+# per factor (`tinode tune`; RK4-8 if it has none; the row marked "default"), then other step counts
+# and the refined jobs' starts (midpoint-2, Euler-2).
 RAW = [(b, m, s) for b in ("taichi-fused", "taichi-split", "torch")
        for m, s in ((None, None), ("euler", 8), ("euler", 16), ("euler", 32), ("rk4", 4), ("midpoint", 2),
                     ("euler", 2))]
@@ -182,12 +185,14 @@ def check_subset(checker, targets, joints, size: int, rng, saved: Saved | None, 
 def tinode_row(solver, row_id: str, setting: str, targets, n: int, checker, check_size: int, rng,
                repeats: int, saved: Saved | None, **solve_kw) -> tuple[dict, object]:
     """Time ``solver.solve`` and check its answers; returns (row, Solutions)."""
+    from tinode.integration import name as integrator_name
+
     t = common.time_call(lambda: solver.solve(targets, n=n, **solve_kw), repeats)
     res, first, wall, times = t.result, t.first, t.median, t.times
     verdict, checked, _ = check_subset(checker, targets, res.joints, check_size, rng, saved, row_id)
     k = len(targets)
     rate = verdict.exact_rate
-    row = {"id": row_id, "solver": "tinode", "setting": setting, "integrator": "{}-{}".format(*solver.integrator(solve_kw.get("refine", True), n)),
+    row = {"id": row_id, "solver": "tinode", "setting": setting, "integrator": integrator_name(solver.integrator(solve_kw.get("refine", True), n)),
            "targets": k, "per_target": n,
            "solutions": k * n, "wall_s": wall, "times_s": times, "first_call_s": first,
            "compile_s": max(first - wall, 0.0), "solutions_per_s": k * n / wall,
@@ -219,6 +224,7 @@ def _setting(options: dict) -> str:
 
 def measure(model, targets, args, saved: Saved | None) -> dict:
     """Every section of the benchmark (see the module docstring)."""
+    from tinode.integration import name as integrator_name
     from tinode.metrics import diversity, error_summary
     from tinode.solver import IKSolver
 
@@ -231,14 +237,16 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
     kw = {"latent_std": args.latent_std, "seed": args.seed}
     rows, raw_rows, div_rows, budget_rows, skipped = [], [], [], [], []
 
-    def setting_name(method, steps):
-        return "default" if method is None else f"{method}-{steps}"
+    def setting_name(method, steps, start_flow):
+        return ("default" if method is None else f"{method}-{steps}") + (", model-flow starts" if start_flow is False
+                                                                          else "")
 
-    solvers = {setting_name(m, n): IKSolver(model, steps=n, method=m) for m, n, _ in SETTINGS}
-    for method, steps, spp in SETTINGS:
-        name = setting_name(method, steps)
+    settings = [c for c in SETTINGS if c[3] is None or model.start_flow is not None]
+    solvers = {setting_name(m, n, f): IKSolver(model, steps=n, method=m, start_flow=f) for m, n, _, f in settings}
+    for method, steps, spp, start_flow in settings:
+        name = setting_name(method, steps, start_flow)
         label = name + (f", starts/solution {spp}" if spp else "")
-        tag = f"{name.replace('-', '')}-spp{spp or 'auto'}"
+        tag = f"{name.replace('-', '').replace(', ', '-').replace(' ', '')}-spp{spp or 'auto'}"
         row1, _ = tinode_row(solvers[name], f"tinode-n1-{tag}", f"n=1, refined, {label}", targets, 1, checker,
                              k, rng, reps, saved, starts_per_solution=spp, **kw)
         row_many, res_many = tinode_row(solvers[name], f"tinode-n{n_many}-{tag}", f"n={n_many}, refined, {label}",
@@ -269,7 +277,7 @@ def measure(model, targets, args, saved: Saved | None) -> dict:
         method, steps = raw_solver.integrator(refine=False)
         t = common.time_call(lambda: raw_solver.solve(targets, n=1, refine=False, **kw), reps)
         res, first, wall = t.result, t.first, t.median
-        row_id = f"raw-{backend}-{method}{steps}"
+        row_id = f"raw-{backend}-{integrator_name((method, steps)).replace('-', '')}"
         verdict, checked, _ = check_subset(checker, targets, res.joints, k, rng, saved, row_id)
         pos, rot = error_summary(verdict.pos_mm), error_summary(verdict.rot_deg)
         raw_rows.append({"id": row_id, "backend": backend, "used": raw_solver.sampler.choose(k),
@@ -323,19 +331,24 @@ def sizes(model, checker, adapters, args, rng) -> list[dict]:
     """The ``sizes`` section: tinode's defaults at each job size, the alternatives beside it where affordable."""
     from tinode.solver import IKSolver
 
-    solver, rows = IKSolver(model), []
+    # The defaults, and beside them, for a model with a start flow, starts from the model's own flow.
+    solvers = {"tinode": IKSolver(model)}
+    if model.start_flow is not None:
+        solvers["tinode, model-flow starts"] = IKSolver(model, start_flow=False)
+    rows = []
     for size in (QUICK_SIZES if args.quick else SIZES):
         targets, _ = alt.make_targets(model.robot, size, args.seed + 1000 + size)
         repeats = 1 if args.quick else SIZE_REPEATS.get(size, 1)
-        t = common.time_call(lambda: solver.solve(targets, n=1, seed=args.seed), repeats)
-        verdict, checked, _ = check_subset(checker, targets, t.result.joints, min(size, args.check_subset), rng,
-                                           None, f"size-{size}")
-        phases = t.result.timings
-        rows.append({"solver": "tinode", "targets": size, "calls": t.repeats, "median_ms": 1e3 * t.median,
-                     "best_ms": 1e3 * t.best, "us_per_target": 1e6 * t.median / size,
-                     "sample_ms": 1e3 * phases["sample"], "refine_ms": 1e3 * phases["refine"],
-                     "other_ms": 1e3 * (phases["total"] - phases["sample"] - phases["refine"]),
-                     "exact_rate": verdict.exact_rate, "checked": checked})
+        for label, solver in solvers.items():
+            t = common.time_call(lambda: solver.solve(targets, n=1, seed=args.seed), repeats)
+            verdict, checked, _ = check_subset(checker, targets, t.result.joints, min(size, args.check_subset), rng,
+                                               None, f"size-{size}")
+            phases = t.result.timings
+            rows.append({"solver": label, "targets": size, "calls": t.repeats, "median_ms": 1e3 * t.median,
+                         "best_ms": 1e3 * t.best, "us_per_target": 1e6 * t.median / size,
+                         "sample_ms": 1e3 * phases["sample"], "refine_ms": 1e3 * phases["refine"],
+                         "other_ms": 1e3 * (phases["total"] - phases["sample"] - phases["refine"]),
+                         "exact_rate": verdict.exact_rate, "checked": checked})
         for adapter in adapters:
             if adapter.name not in ("trac-ik", "klampt") or size > ALTERNATIVE_SIZES:
                 continue

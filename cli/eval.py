@@ -16,9 +16,10 @@ from .options import backend_option, device_option, matmul_option, model_option,
               help="Raw solutions per target.")
 @click.option("--latent-std", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
               help="Latent spread of the raw solutions.")
-@click.option("--steps", type=click.IntRange(min=1), default=None, help="Integration steps [default: 8].")
+@click.option("--steps", type=click.IntRange(min=1), default=None,
+              help="Integration steps of every factor [default: the model's own per factor, `tinode tune`; 8 if it has none].")
 @click.option("--method", type=click.Choice(METHODS), default=None,
-              help="Integration method [default: rk4]; RK4-8 unless set.")
+              help="Integration method of every factor [default: the model's own per factor; rk4 if it has none].")
 @backend_option
 @matmul_option
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the targets and latents.")

@@ -44,6 +44,14 @@ def command(model, show_all):
                     f"{r.joint_names[f.joints[0]]}")
         click.echo(f"  {len(f.joints):2d} joints {', '.join(r.joint_names[j] for j in f.joints)}")
         click.echo(f"           given {seen}; width {c.width} x depth {c.depth}, {c.activation}")
+    if m.start_flow is not None:
+        st = m.start_training or {}
+        c = m.start_flow.configs[0]
+        click.echo(f"starts    a start flow draws refinement starts: width {c.width} x depth {c.depth}, "
+                   f"{m.start_flow.n_parameters():,} parameters, {st.get('step') or 0:,} steps in "
+                   f"{format_duration(st.get('elapsed_s') or 0.0)}")
+    else:
+        click.echo("starts    from the flow above (no start flow)")
     folded = [r.joint_names[j] for j in range(r.dof) if m.space.folded[j]]
     if folded:
         click.echo(f"folded    {', '.join(folded)} (to one turn for the flow)")
@@ -71,12 +79,21 @@ def command(model, show_all):
                            f"p90 {s['p90']:9.3f}  p98 {s['p98']:9.3f}")
     else:
         click.echo("metrics   none")
+    tuned = metrics.get("raw_integrator")
+    if tuned:
+        c, s0 = tuned["chosen"], tuned["untuned"]
+        click.echo(f"raw       integrator {c['integrator']} per factor (`tinode tune`, {tuned['targets']} targets, "
+                   f"latent std {tuned['latent_std']:g}): median {c['position_mm']:.2f} mm {c['rotation_deg']:.2f} deg "
+                   f"(with {s0['integrator']}: {s0['position_mm']:.2f} mm {s0['rotation_deg']:.2f} deg)")
+    else:
+        click.echo("raw       integrator rk4-8 (not measured for this model: `tinode tune`)")
     if metrics.get("eval"):
         from ..evaluate import normalized
+        from ..integration import name
 
         e = normalized(metrics["eval"])
         p, cnf, uni = e["protocol"], e["refined"]["flow_starts"], e["refined"]["uniform_starts"]
-        click.echo(f"eval      {p['targets']} x {p['samples']}, {p['method']}-{p['steps']}, latent std "
+        click.echo(f"eval      {p['targets']} x {p['samples']}, {name((p['method'], p['steps']))}, latent std "
                    f"{p['latent_std']:g} ({e['machine']['date']}): raw median {e['raw']['position_mm']['median']:.1f} "
                    f"mm / {e['raw']['rotation_deg']['median']:.2f} deg; refined starts exact {100 * cnf['exact_rate']:.1f} %"
                    f" (uniform starts {100 * uni['exact_rate']:.1f} %)")

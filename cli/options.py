@@ -77,7 +77,7 @@ def sampling_options(f):
         click.option("--steps", type=click.IntRange(min=1), default=None,
                      help="Integration steps of the flow [default: per job, see --method]."),
         click.option("--method", type=click.Choice(METHODS), default=None,
-                     help="Integration method of the flow [default: per job: rk4 with 8 steps for raw output, midpoint with 2 for several refined solutions, euler with 2 for one]."),
+                     help="Integration method of the flow [default: per job: for raw output the model's own per factor (`tinode tune`; rk4 with 8 steps if it has none), midpoint with 2 for several refined solutions, euler with 2 for one]."),
         backend_option,
         matmul_option,
         click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs)."),
@@ -111,9 +111,10 @@ def parse_bounds(text: str | None, n_ee: int):
         raise TinodeError(f"--bounds: {str(exc).removeprefix('bounds: ')}; got {len(values)} values") from None
 
 
-def locked_joints(items, solver) -> dict:
-    """{name: value} of --lock NAME=VALUE options, checked against the solver's robot (one-line errors naming --lock)."""
+def locked_joints(items, robot) -> dict:
+    """{name: value} of --lock NAME=VALUE options, checked against the robot (one-line errors naming --lock)."""
     from ..errors import TinodeError
+    from ..solver import locked_limits
 
     locked = {}
     for item in items:
@@ -125,7 +126,7 @@ def locked_joints(items, solver) -> dict:
         if not sep or not name.strip():
             raise TinodeError(f"--lock: write NAME=VALUE (radians or metres), got {item!r}")
     try:
-        solver.locked_limits(locked)
+        locked_limits(robot, locked)
     except TinodeError as exc:
         raise TinodeError(f"--lock: {str(exc).removeprefix('locked: ')}") from None
     return locked

@@ -122,7 +122,7 @@ def _run(model, spec, o):
     dev = use_device(o["device"])
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"],
                       device=dev.arch)
-    locked = locked_joints(o["locks"], solver)
+    locked = locked_joints(o["locks"], solver.robot)
     bounds = parse_bounds(o["bounds_text"], model.robot.n_ee)
     start = None
     if o["start_csv"] is not None:

@@ -31,14 +31,17 @@ from .options import (bounds_option, chunk_options, device_option, locked_joints
               help="Hold a joint at this value [rad, m] in every solution (repeatable).")
 @bounds_option
 @sampling_options
+@click.option("--start-flow/--no-start-flow", default=None,
+              help="Draw refinement starts from the model's start flow, a cheaper network "
+                   "(`tinode export --start-flow`) [default: when the model carries one].")
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
 @chunk_options
 @device_option
 @view_option
 def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
-            bounds_text, latent_std, steps, method, backend, matmul, seed, output, chunk, resume, ray, actors, threads,
-            device, view):
+            bounds_text, latent_std, steps, method, backend, matmul, seed, start_flow, output, chunk, resume, ray, actors,
+            threads, device, view):
     """Solve IK for every target pose in POSES (.csv, .npz or .h5).
 
     A POSES CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
@@ -63,7 +66,6 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     from ..metrics import format_errors
     from ..modelfile import load_model
     from ..resultfiles import check_output_path, write_chunks
-    from ..solver import IKSolver
     from ..sources import Source
     from ..csvfiles import read_joints
     from ..workers import SolveWorker, solve_columns
@@ -83,10 +85,10 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
         if len(near) not in (1, rows):
             raise TinodeError(f"--near {near_csv}:{lines[-1] if lines else 1}: {len(near)} configurations for "
                               f"{rows} targets; give one row for all or one per target")
-    solver_options = {"backend": backend, "steps": steps, "method": method, "matmul": matmul}
+    solver_options = {"backend": backend, "steps": steps, "method": method, "matmul": matmul, "start_flow": start_flow}
     # Each Ray actor selects the arch in its own process ('cuda': the GPU Ray gave it).
     worker_solver = {**solver_options, "device": dev.arch}
-    locked = locked_joints(locks, IKSolver(ik, **worker_solver))
+    locked = locked_joints(locks, ik.robot)
     options = {"n": n, "latent_std": latent_std, "refine": not no_refine, "tol_pos_mm": tol_pos_mm,
                "tol_rot_deg": tol_rot_deg, "max_iters": max_iters, "min_distance": distinct or 0.0,
                "locked": locked, "bounds": None if bounds is None else bounds.tolist()}
@@ -99,7 +101,7 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
         return {"targets": chunk.values, "near": rows_near}
 
     seed = job_seed(seed, output, resume)
-    worker = SolveWorker(ik.path, worker_solver, options, seed)
+    worker = SolveWorker(ik.path, worker_solver, options, seed, loaded=ik)
     manifest = {"command": "solve", "model": str(ik.path), "options": options, "solver": solver_options,
                 "seed": seed, "near": None if near_csv is None else os.path.realpath(near_csv),
                 "device": job_device(dev)}

@@ -54,7 +54,7 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @_opt("--checkpoint-every", str, "Checkpoint interval: steps or time; 0: only at the end.", "N|DURATION")
 @_opt("--val-targets", int, "Held-out validation targets.")
 @_opt("--val-seed", int, "Seed of the validation targets (independent of --seed).")
-@_opt("--val-steps", int, "RK4 steps when sampling for validation.")
+@_opt("--val-steps", int, "Euler steps when sampling for validation.")
 @_opt("--wrist", str, "Split of the flow along the chain: auto (a 3-joint wrist factor per end effector where "
       "the kinematics allow, docs/training.md), 0 (one flow over all joints) or a wrist joint count.", "auto|0|K")
 @click.option("--arms/--no-arms", "arms", default=None,

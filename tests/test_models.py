@@ -34,7 +34,7 @@ def test_builtin_model_solves_and_keeps_its_accuracy(fixture, request):
     res = solver.solve(targets.reshape(50, -1), n=1, seed=0)
     assert res.success.any(axis=1).mean() >= 0.99
 
-    # Raw accuracy on the eval protocol's settings (RK4-8, latent std 0.5), 50 targets x 20.
+    # Raw accuracy on the eval protocol's settings (the model's raw integrator, latent std 0.5), 50 targets x 20.
     raw = solver.solve(targets.reshape(50, -1), n=20, latent_std=0.5, refine=False, seed=1)
     assert float(np.median(raw.pos_err_mm)) < 1.5 * recorded_raw_median(robot.name, "position", "mm")
     # The factorized flow's point: rotation is learned (random joints give about 130 deg).

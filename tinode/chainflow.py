@@ -22,6 +22,7 @@ from . import factors as _factors
 from . import flow as _flow
 from .kernels import fk as _fk
 from .kernels.runtime import is_tensor
+from .integration import per_factor
 from .network import Dynamics, NetworkConfig
 from .sampler import Sampler
 
@@ -157,7 +158,7 @@ class ChainSampler:
                 cond = torch.repeat_interleave(cond, torch.as_tensor(repeats, device=cond.device), 0, output_size=len(z))
             return _flow.sample(self.flow.nets[i], cond, z, steps, method).double()
 
-    def latents(self, q: np.ndarray, targets: np.ndarray, steps: int = 8, method: str = "rk4") -> np.ndarray:
+    def latents(self, q: np.ndarray, targets: np.ndarray, steps=8, method="rk4") -> np.ndarray:
         """The inverse of :meth:`sample`: latents that the flow carries to ``q`` for ``targets``.
 
         Each factor integrates back from t = 1 to 0 (the torch integrator),
@@ -168,6 +169,7 @@ class ChainSampler:
 
         Args:
             q: (M, dof) joints [rad, m]; targets: (M, n_ee, 7) poses.
+            steps, method: as for :meth:`sample`.
         Returns:
             (M, dof) float32 latents, on the scale :meth:`sample` takes them.
         """
@@ -176,22 +178,24 @@ class ChainSampler:
         qn, conds = self.inputs(np.asarray(q, dtype=np.float64), targets)
         z = np.empty_like(qn)
         with torch.inference_mode():
-            for f, net, c in zip(self.flow.factors, self.flow.nets, conds):
+            for f, net, c, n, m in zip(self.flow.factors, self.flow.nets, conds, per_factor(steps, len(conds)),
+                                       per_factor(method, len(conds))):
                 cols = list(f.joints)
                 device = next(net.parameters()).device
                 conditioned = net.condition(torch.from_numpy(c).to(device))
                 x1 = torch.from_numpy(np.ascontiguousarray(qn[:, cols])).to(device)
-                z[:, cols] = odeint(lambda t, x: net.dynamics(t, x, conditioned), x1, 1.0, 0.0, steps,
-                                    method).cpu().numpy()
+                z[:, cols] = odeint(lambda t, x: net.dynamics(t, x, conditioned), x1, 1.0, 0.0, n,
+                                    m).cpu().numpy()
         return z
 
-    def sample(self, targets, z, steps: int = 4, method: str = "rk4", repeats=None, held: dict | None = None):
+    def sample(self, targets, z, steps=4, method="rk4", repeats=None, held: dict | None = None):
         """Joints for latents.
 
         Args:
             targets: (k, n_ee, 7) target poses; one per latent, or shared as ``repeats`` says.
             z: (M, dof) float32 latents (already scaled by the latent std), joint order.
-            steps, method: the fixed-step integrator of every factor.
+            steps, method: the fixed-step integrator ('euler', 'midpoint', 'rk4' and a count),
+                each one value for every factor or a sequence of one per factor (:func:`tinode.integration.per_factor`).
             repeats: None (k = M), an int n (each target serves n consecutive latents) or a
                 (k,) array of counts.
             held: {joint index: value [rad, m]}: joints set to these values, before the
@@ -211,6 +215,7 @@ class ChainSampler:
                                steps, method, counts, held).cpu().numpy()
         targets, z = targets.to(torch.float64), z.to(torch.float32).contiguous()
         factors = self.flow.factors
+        steps, method = per_factor(steps, len(factors)), per_factor(method, len(factors))
         x = torch.zeros(z.shape, dtype=torch.float64, device=z.device)
         held = held or {}
         cols_held = list(held)
@@ -226,7 +231,7 @@ class ChainSampler:
                 # Conditioned on the targets alone: a shared target's conditioning is computed once.
                 cols = _columns(factors[0])
                 cond = _factors.base_features(factors[0], targets, self.inputs.offsets)
-                x[:, cols] = self._integrate(0, cond, z[:, cols], steps, method, repeats)
+                x[:, cols] = self._integrate(0, cond, z[:, cols], steps[0], method[0], repeats)
                 hold(x)
                 continue
             if per_sample is None:
@@ -236,7 +241,7 @@ class ChainSampler:
                                         offsets=self.inputs.offsets)
             for i in stage:
                 cols = _columns(factors[i])
-                x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps, method)
+                x[:, cols] = self._integrate(i, conds[i], z[:, cols], steps[i], method[i])
             hold(x)
         q = self.space.denormalize(x)
         if held:

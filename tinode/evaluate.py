@@ -14,6 +14,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from .integration import name
 from .metrics import diversity, error_summary
 from .pose import pose_errors
 
@@ -32,6 +33,11 @@ def normalized(report: dict) -> dict:
                                                  if isinstance(value, dict) else value)
                for key, value in report.get("refined", {}).items()}
     return {**report, "refined": refined} if "refined" in report else dict(report)
+
+
+def _plain(value):
+    """An integrator's method or steps as JSON: one value, or a list of one per factor."""
+    return value if isinstance(value, (str, int)) else list(value)
 
 
 def _refined(solver, starts, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
@@ -111,8 +117,10 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     return {
         "model": str(model.path), "robot": robot.name, "joints": robot.dof, "ee_links": list(robot.ee_links),
         "parameters": model.n_parameters, "width": model.flow.configs[0].width, "depth": model.flow.configs[0].depth, "factors": len(model.factors),
-        "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std, "steps": integrator[1],
-                     "method": integrator[0], "solve_integrator": list(solver.integrator(True, 1)), "seed": seed,
+        "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std,
+                     "steps": _plain(integrator[1]), "method": _plain(integrator[0]), "integrator": name(integrator),
+                     "solve_integrator": list(solver.integrator(True, 1)), "seed": seed,
+                     "solve_start_flow": solver.starter is not solver.sampler,
                      "backend": solver.sampler.choose(len(raw)), "matmul": solver.sampler.matmul,
                      "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters},
         "raw": {"position_mm": error_summary(pos), "rotation_deg": error_summary(rot),
@@ -148,7 +156,7 @@ def markdown(report: dict) -> str:
         ("model", f"{report['robot']}, {report['joints']} joints, {report['parameters']:,} parameters "
                   f"(width {report['width']} x {report['depth']})"),
         ("protocol", f"{p['targets']} targets x {p['samples']} samples, latent std {p['latent_std']}, "
-                     f"{p['method']} {p['steps']} steps, seed {p['seed']}"),
+                     f"{p.get('integrator') or name((p['method'], p['steps']))}, seed {p['seed']}"),
         ("raw position mm (mean / median / p90 / p98)", stats(r["position_mm"])),
         ("raw rotation deg, full angle (mean / median / p90 / p98)", stats(r["rotation_deg"])),
         ("raw rotation deg, half angle as NODE IK prints (mean / median / p90 / p98)",
@@ -167,6 +175,7 @@ def markdown(report: dict) -> str:
         ("diversity, mean pairwise joint distance rad (raw / refined exact / uniform)",
          f"{d['raw']:.3f} / {d['refined_exact']:.3f} / {d['uniform']:.3f}"),
         ("time per 1000 raw solutions", f"{t['per_1000_raw']:.1f} ms{on}"),
-        ("time per 1000 exact solutions (solve, n = 1)", f"{t['per_1000_exact']:.1f} ms{on}"),
+        ("time per 1000 exact solutions (solve, n = 1" + (", starts from the start flow" if p.get("solve_start_flow")
+                                                          else "") + ")", f"{t['per_1000_exact']:.1f} ms{on}"),
     ]
     return "| metric | value |\n| --- | --- |\n" + "".join(f"| {a} | {b} |\n" for a, b in rows)

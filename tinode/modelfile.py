@@ -11,6 +11,8 @@ The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
      "training": {"settings", "history", "step", "elapsed_s", "samples", ...},
      "metrics":  evaluation summary (the last validation),
      "resume":   {"weights", "optimizer", ...},  # optional; `tinode export` drops it
+     "start_flow": {"flow", "weights", "training", "source"},  # optional: a cheaper flow of the
+                   # same split for refinement starts (`tinode export --start-flow`)
      "checksum": sha256 of everything else (tensor bytes included)}
 
 :func:`load_model` turns a file (or a built-in robot's shipped model) into an
@@ -140,11 +142,33 @@ def read_model_file(path: str | os.PathLike) -> dict:
     return data
 
 
-def export_model(source: str | os.PathLike, output: str | os.PathLike) -> Path:
-    """Copy a model file without its ``resume`` part (the inference-only file that ships)."""
+def export_model(source: str | os.PathLike, output: str | os.PathLike,
+                 start_flow: str | os.PathLike | None = None) -> Path:
+    """Copy a model file without its ``resume`` part (the inference-only file that ships).
+
+    ``start_flow``: another model file of the same robot and split (typically a smaller network)
+    whose flow is carried along to draw refinement starts (:class:`IKModel` ``start_flow``).
+    """
     data = read_model_file(source)
     data.pop("resume", None)
+    if start_flow is not None:
+        data["start_flow"] = start_flow_entry(data, start_flow)
     return save_model(output, data)
+
+
+def start_flow_entry(data: dict, path: str | os.PathLike) -> dict:
+    """The ``start_flow`` entry of a model dict: the flow of model file ``path``, checked to fit ``data``'s."""
+    other = read_model_file(path)
+    if other.get("version") != VERSION:
+        raise TinodeError(f"{path}: a start flow must be a version {VERSION} model file")
+    if other["robot"].get("fingerprint") != data["robot"].get("fingerprint"):
+        raise TinodeError(f"{path}: its robot differs from the model's; a start flow must be trained for the same "
+                          f"robot, base and end effectors")
+    if other["flow"]["factors"] != data["flow"]["factors"]:
+        raise TinodeError(f"{path}: its factors differ from the model's; train it with the same --wrist/--arms")
+    t = other["training"]
+    return {"flow": other["flow"], "weights": other["weights"], "source": Path(path).name,
+            "training": {key: t.get(key) for key in ("settings", "step", "elapsed_s", "samples", "n_parameters")}}
 
 
 @dataclass(frozen=True)
@@ -160,6 +184,9 @@ class IKModel:
         metrics: the evaluation summary stored with it.
         version: the file's format version (1: one network, before factors and folding).
         resumable: whether the file still holds the state to continue training.
+        start_flow, start_space: a second, cheaper ChainFlow of the same split that draws
+            refinement starts, and its FlowSpace (None where the file carries none;
+            `tinode export --start-flow`); start_training: its training summary.
     """
 
     robot: object
@@ -170,6 +197,9 @@ class IKModel:
     metrics: dict
     version: int = VERSION
     resumable: bool = False
+    start_flow: object = None
+    start_space: object = None
+    start_training: dict | None = None
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -290,6 +320,31 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
     data = read_model_file(path)
     robot = robot_from_model(data, str(path))
     flow, space = build_flow(data, robot, str(path))
+    _check_integrator(data["metrics"].get("raw_integrator"), len(flow.factors), str(path))
+    start = data.get("start_flow")
+    start_flow = start_space = None
+    if start is not None:
+        start_flow, start_space = build_flow({"version": VERSION, **start}, robot, f"{path} (start flow)")
+        if start_flow.factors != flow.factors:
+            raise TinodeError(f"{path}: the start flow's factors differ from the model's")
     return IKModel(robot=robot, flow=flow, space=space, path=path, training=dict(data["training"]),
                    metrics=dict(data["metrics"]), version=int(data["version"]),
-                   resumable=isinstance(data.get("resume"), dict))
+                   resumable=isinstance(data.get("resume"), dict), start_flow=start_flow, start_space=start_space,
+                   start_training=None if start is None else dict(start["training"]))
+
+
+def _check_integrator(stored, n_factors: int, where: str) -> None:
+    """Refuse a stored raw integrator (`tinode tune`) that does not fit the model's factors."""
+    from .integration import STAGES
+
+    if stored is None:
+        return
+    try:
+        methods, steps = list(stored["method"]), [int(v) for v in stored["steps"]]
+        ok = (len(methods) == len(steps) == n_factors and all(m in STAGES for m in methods)
+              and all(v >= 1 for v in steps))
+    except (KeyError, TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise TinodeError(f"{where}: metrics.raw_integrator must give a method ({', '.join(STAGES)}) and a step "
+                          f"count >= 1 for each of the {n_factors} factors; run `tinode tune` on the model again")

@@ -77,8 +77,11 @@ class TrainSettings:
     checkpoint_every: str = "5m"
     val_targets: int = 1000
     val_seed: int = 20261212
-    val_steps: int = 8
-    val_method: str = "rk4"
+    # Euler-32 costs what RK4-8 does (32 network evaluations per factor) and lands far nearer
+    # what the tuned raw integrator gives (tinode.integration; Panda 36 mm / 0.35 deg against
+    # 50 mm / 3.0 deg), so the validation follows the model, not RK4-8's integration error.
+    val_steps: int = 32
+    val_method: str = "euler"
     val_stds: tuple[float, ...] = field(default=(1.0, 0.5))
     wrist: str = "auto"
     arms: bool = True

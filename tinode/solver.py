@@ -31,14 +31,15 @@ from .kernels import fk as _fk
 from .kernels import refine as _refine
 from .pose import bounded_errors, pose_errors
 from .chainflow import ChainSampler
+from .integration import DEFAULT as DEFAULT_RAW
 
 # The integrator each job needs (docs/models.md, "Integrator per job"): raw
-# output is only as good as the integration, so RK4 with 8 steps (the Panda
-# model: 43 mm median against 84 mm with 4 steps); a refined start only has to
+# output is only as good as the integration, so the one measured per factor for
+# the model (tinode.integration.tune: `tinode tune`, and the end of training),
+# RK4-8 for a model never measured; a refined start only has to
 # land in the right basin, and midpoint with 2 steps keeps most of RK4's
 # diversity at an eighth of RK4-8's network evaluations; a single solution per
 # target needs no diversity, and Euler with 2 steps converges as often, cheapest.
-RAW_INTEGRATOR = ("rk4", 8)
 DIVERSE_INTEGRATOR = ("midpoint", 2)
 SINGLE_INTEGRATOR = ("euler", 2)
 # Per-start exact rate assumed before a model's own is known (`tinode eval --save`
@@ -49,6 +50,33 @@ DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
 NEAR_ROUNDS = 2
+
+
+def locked_limits(robot, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(lower, upper, held): limits with each locked joint's range shrunk to its value, and
+    {joint index: value} of the joints so held (what :meth:`IKSolver.flow` sets before later factors sample).
+
+    Raises:
+        TinodeError: an unknown joint name, or a value that is not finite or lies outside the joint's limits.
+    """
+    lower, upper = robot.lower.copy(), robot.upper.copy()
+    names = robot.joint_names
+    for name, value in locked.items():
+        if name not in names:
+            raise TinodeError(f"locked: unknown joint {name!r}; the joints are {', '.join(names)}")
+        j, value = names.index(name), float(value)
+        if not (np.isfinite(value) and lower[j] - 1e-9 <= value <= upper[j] + 1e-9):
+            raise TinodeError(f"locked: {name} = {value} is outside its limits [{lower[j]:g}, {upper[j]:g}]")
+        lower[j] = upper[j] = min(max(value, robot.lower[j]), robot.upper[j])
+    return lower, upper, {names.index(name): float(lower[names.index(name)]) for name in locked}
+
+
+def raw_integrator(model) -> tuple:
+    """The model's raw integrator: (methods, steps) per factor as `tinode tune` stored it, else RK4-8."""
+    stored = model.metrics.get("raw_integrator")
+    if not stored:
+        return DEFAULT_RAW
+    return tuple(stored["method"]), tuple(int(s) for s in stored["steps"])
 
 
 @dataclass
@@ -171,25 +199,37 @@ class IKSolver:
             process's choice). A solve keeps every start's latents, joints, refinement state
             and errors there, from sampling to the returned solutions, which alone come back
             to the host.
+        start_flow: draw refinement starts from the model's start flow, a cheaper network
+            (:attr:`IKModel.start_flow`); None: when the model carries one. Raw output and
+            paths always come from the model's own flow.
     """
 
     def __init__(self, model, backend: str = "auto", steps: int | None = None, method: str | None = None,
-                 matmul: str = "auto", device: str | None = None):
+                 matmul: str = "auto", device: str | None = None, start_flow: bool | None = None):
         self.model = model
         self.robot = model.robot
         self.device = select_device(device)
-        self.sampler = ChainSampler(model.robot, model.space, model.flow.to(self.device.torch), backend=backend,
-                                    matmul=matmul, device=self.device.torch)
+        dev = self.device.torch
+        self.sampler = ChainSampler(model.robot, model.space, model.flow.to(dev), backend=backend,
+                                    matmul=matmul, device=dev)
+        if start_flow and model.start_flow is None:
+            raise TinodeError(f"{model.path}: the model carries no start flow (add one with "
+                              f"`tinode export MODEL OUT --start-flow SMALL.tinode`)")
+        use_start = model.start_flow is not None if start_flow is None else bool(start_flow)
+        # The sampler of refinement starts: the start flow's, else the model's own.
+        self.starter = (ChainSampler(model.robot, model.start_space, model.start_flow.to(dev), backend=backend,
+                                     matmul=matmul, device=dev) if use_start else self.sampler)
         self.steps = steps
         self.method = method
 
-    def integrator(self, refine: bool, n: int = 1) -> tuple[str, int]:
-        """(method, steps) for a job: the caller's choice, else RK4-8 for raw output,
-        midpoint-2 for several refined solutions per target, Euler-2 for one."""
+    def integrator(self, refine: bool, n: int = 1) -> tuple:
+        """(method, steps) for a job: the caller's choice; else for raw output the model's
+        measured integrator (methods and steps, tuples of one per factor; RK4-8 if it has
+        none), midpoint-2 for several refined solutions per target, Euler-2 for one."""
         if self.method or self.steps:
-            return self.method or RAW_INTEGRATOR[0], int(self.steps or RAW_INTEGRATOR[1])
+            return self.method or DEFAULT_RAW[0], int(self.steps or DEFAULT_RAW[1])
         if not refine:
-            return RAW_INTEGRATOR
+            return raw_integrator(self.model)
         return SINGLE_INTEGRATOR if n == 1 else DIVERSE_INTEGRATOR
 
     def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None,
@@ -283,13 +323,13 @@ class IKSolver:
         # against midpoint-2's 99.8 %; 2026-12-16, 2-core AMD EPYC, first-round model).
         integrator = self.integrator(refine, max(n, 2) if hold else n)
 
-        def draw(at, counts, total):
+        def draw(at, counts, total, sampler):
             z = torch.randn(total, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std
-            return self.flow(T[at], z, integrator, repeats=counts, held=hold)
+            return sampler.sample(T[at], z, steps=integrator[1], method=integrator[0], repeats=counts, held=hold)
 
         if not refine:
             ts = time.perf_counter()
-            q = draw(slice(None), n, k * n).cpu().numpy()
+            q = draw(slice(None), n, k * n, self.sampler).cpu().numpy()
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
@@ -334,7 +374,7 @@ class IKSolver:
             at = torch.nonzero(active).squeeze(1)
 
             ts = time.perf_counter()
-            q0 = draw(at, counts[at], total)
+            q0 = draw(at, counts[at], total, self.starter)
             timings["sample"] += time.perf_counter() - ts
             if ref is not None and first:
                 # The references join the first round, each as its target's first start.
@@ -431,22 +471,8 @@ class IKSolver:
             pos[at, 0], rot[at, 0] = res.pos_err_mm[better], res.rot_err_deg[better]
 
     def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
-        """(lower, upper, held): limits with each locked joint's range shrunk to its value, and
-        {joint index: value} of the joints so held (what :meth:`flow` sets before later factors sample).
-
-        Raises:
-            TinodeError: an unknown joint name, or a value that is not finite or lies outside the joint's limits.
-        """
-        lower, upper = self.robot.lower.copy(), self.robot.upper.copy()
-        names = self.robot.joint_names
-        for name, value in locked.items():
-            if name not in names:
-                raise TinodeError(f"locked: unknown joint {name!r}; the joints are {', '.join(names)}")
-            j, value = names.index(name), float(value)
-            if not (np.isfinite(value) and lower[j] - 1e-9 <= value <= upper[j] + 1e-9):
-                raise TinodeError(f"locked: {name} = {value} is outside its limits [{lower[j]:g}, {upper[j]:g}]")
-            lower[j] = upper[j] = min(max(value, self.robot.lower[j]), self.robot.upper[j])
-        return lower, upper, {names.index(name): float(lower[names.index(name)]) for name in locked}
+        """:func:`locked_limits` of the solver's robot."""
+        return locked_limits(self.robot, locked)
 
     def references(self, near, k: int) -> np.ndarray:
         """(k, dof) reference configurations from (dof,) or (k, dof) ``near``, clamped to the limits.

@@ -264,6 +264,19 @@ class Trainer:
                            f"{format_raw(raw)}")
         return entry
 
+    def tune_integrator(self) -> None:
+        """Measure the raw integrator per factor on the validation targets (tinode.integration) into the metrics."""
+        from .chainflow import ChainSampler
+        from .integration import LATENT_STD, name, tune
+
+        sampler = ChainSampler(self.robot, self.space, self.inference_net, backend="torch")
+        integrator, record = tune(sampler, self.validation.poses, np.float32(LATENT_STD) * self.validation.z)
+        self.metrics["raw_integrator"] = {**record, "seed": self.settings.val_seed, "latent_std": LATENT_STD}
+        start, chosen = record["untuned"], record["chosen"]
+        self.progress.line(f"raw integrator {name(integrator)}: std {LATENT_STD:g}: {chosen['position_mm']:.1f} mm "
+                           f"{chosen['rotation_deg']:.2f} deg (with {start['integrator']}: "
+                           f"{start['position_mm']:.1f} mm {start['rotation_deg']:.2f} deg)")
+
     def _status(self, loss: float, rate: float, lr: float, fraction: float) -> str:
         s = self.settings
         budget = []
@@ -328,6 +341,8 @@ class Trainer:
         p.close()
         if self.world.main and not (self.history and self.history[-1]["step"] == self.step):
             self.validate(since_val.mean())
+        if self.world.main:
+            self.tune_integrator()
         self.save(finished=True)
         self.world.barrier()
         p.line(f"done: {self.step} steps, {self.samples:,} samples in {format_duration(self.elapsed)}; "

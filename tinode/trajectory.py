@@ -52,6 +52,7 @@ import numpy as np
 
 from .errors import TinodeError
 from .folding import unwrap
+from .integration import name as integrator_name
 from .pathspec import PathSpec
 from .solver import as_bounds
 
@@ -224,7 +225,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
                 z[0] = z_start[0]
         parts.append(_candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg,
                                  max_iters, timings, limits, start, bounds))
-        passed = _tried(tries, "{}-{}".format(*integrator), parts[-1], start, fresh)
+        passed = _tried(tries, integrator_name(integrator), parts[-1], start, fresh)
         if not passed and r == 0 and refine and FOLLOW:
             anchors = [start] if start is not None else _roomiest_first(parts[0], limits, FOLLOW_ANCHORS)
             for anchor in anchors:

@@ -17,21 +17,23 @@ class SolverWorker:
 
     Args:
         model: a model file (``IKModel.path``); solver: IKSolver keyword arguments.
+        loaded: that file's IKModel where the caller has it already (a local run: the
+            model is not read twice); it stays behind when the worker is pickled.
     """
 
-    def __init__(self, model: str, solver: dict):
+    def __init__(self, model: str, solver: dict, loaded=None):
         self.model, self.solver_options = str(model), dict(solver)
-        self._solver = None
+        self._loaded, self._solver = loaded, None
 
     def __getstate__(self):
-        return {**self.__dict__, "_solver": None}
+        return {**self.__dict__, "_loaded": None, "_solver": None}
 
     def solver(self):
         """The IKSolver, loaded on first use."""
         if self._solver is None:
             from .modelfile import load_model
             from .solver import IKSolver
-            self._solver = IKSolver(load_model(self.model), **self.solver_options)
+            self._solver = IKSolver(self._loaded or load_model(self.model), **self.solver_options)
         return self._solver
 
 
@@ -39,8 +41,8 @@ class SolveWorker(SolverWorker):
     """IK for a chunk of targets: :meth:`tinode.IKSolver.solve` seeded per chunk.
 
     Args:
-        model: a model file (``IKModel.path``).
-        solver: IKSolver keyword arguments (backend, steps, method, matmul).
+        model: a model file (``IKModel.path``); loaded: as for :class:`SolverWorker`.
+        solver: IKSolver keyword arguments (backend, steps, method, matmul, start_flow).
         options: solve keyword arguments (n, latent_std, refine, tolerances, max_iters,
             min_distance, locked, bounds); not ``seed`` or ``near``.
         seed: the job's seed; chunk i is solved with :func:`tinode.jobs.chunk_seed` (seed, i).
@@ -49,8 +51,8 @@ class SolveWorker(SolverWorker):
     stats: solutions, exact, solved (targets with all n exact), starts, sample_s, refine_s, total_s.
     """
 
-    def __init__(self, model: str, solver: dict, options: dict, seed: int):
-        super().__init__(model, solver)
+    def __init__(self, model: str, solver: dict, options: dict, seed: int, loaded=None):
+        super().__init__(model, solver, loaded)
         self.options, self.seed = dict(options), int(seed)
 
     def __call__(self, work: Work) -> Done:

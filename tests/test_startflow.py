@@ -1,0 +1,130 @@
+"""A start flow: a second, cheaper flow in the model file that draws refinement starts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+import tinode
+from tinode import TinodeError, load_robot
+from tinode.cli.main import cli
+from tinode.distributed import World
+from tinode.modelfile import export_model, load_model, read_model_file
+from tinode.pose import pose_errors
+from tinode.settings import TrainSettings
+from tinode.solver import IKSolver
+from tinode.train import Trainer
+
+from conftest import REPO
+from reference import yourdfpy_fk
+
+torch.set_num_threads(1)
+PANDA_MODEL = REPO / "robots" / "panda.tinode"
+
+
+def _tiny(robot_name, path, width):
+    settings = TrainSettings(width=width, depth=2, batch=64, steps=6, val_every="0", checkpoint_every="0",
+                             val_targets=20, chunk=512).validate()
+    Trainer(load_robot(robot_name), settings, path, World("cpu")).run()
+    return path
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """(the shipped Panda model with a tiny start flow, the same without one, the tiny planar3 model)."""
+    d = tmp_path_factory.mktemp("start")
+    small = _tiny("panda", d / "small.tinode", 8)
+    with_start = export_model(PANDA_MODEL, d / "with.tinode", start_flow=small)
+    data = read_model_file(PANDA_MODEL)
+    data.pop("start_flow", None)
+    from tinode.modelfile import save_model
+    without = save_model(d / "without.tinode", data)
+    return with_start, without, _tiny("planar3", d / "p3.tinode", 8)
+
+
+def _independent_errors(robot, joints, targets):
+    k, n, dof = joints.shape
+    T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base,
+                    joints.reshape(k * n, dof))[:, 0]
+    reached = np.concatenate([T[:, :3, 3], tinode.pose.matrix_to_quat(T[:, :3, :3])], -1).reshape(k, n, 7)
+    return pose_errors(np.repeat(targets[:, None], n, 1), reached)
+
+
+def _spy(sampler, calls, key):
+    inner = sampler.sample
+
+    def sample(*args, **kw):
+        calls[key] += 1
+        return inner(*args, **kw)
+    sampler.sample = sample
+
+
+@pytest.mark.parametrize("use_start", [None, False])
+def test_start_flow_and_model_flow_both_give_exact_solutions(files, use_start):
+    with_start, _, _ = files
+    model = load_model(with_start)
+    assert model.start_flow is not None and model.start_flow.configs[0].width == 8
+    assert model.start_flow.factors == model.flow.factors
+    solver = IKSolver(model, start_flow=use_start)
+    calls = {"start": 0, "own": 0}
+    if use_start is None:
+        assert solver.starter is not solver.sampler
+        _spy(solver.starter, calls, "start")
+    else:
+        assert solver.starter is solver.sampler
+    _spy(solver.sampler, calls, "own")
+    robot = model.robot
+    targets = robot.fk(robot.uniform(30, np.random.default_rng(3))).reshape(30, 7)
+    res = solver.solve(targets, n=2, seed=1)
+    assert res.targets_solved >= 0.95
+    pos, rot = _independent_errors(robot, res.joints, targets)
+    assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
+    # Starts come from the start flow where it is used, and never from it for raw output.
+    if use_start is None:
+        assert calls["start"] >= 1 and calls["own"] == 0
+        solver.solve(targets[:3], n=1, refine=False, seed=1)
+        assert calls["own"] == 1 and calls["start"] >= 1
+    else:
+        assert calls["own"] >= 1
+
+
+def test_a_model_without_a_start_flow_still_solves_and_refuses_to_use_one(files):
+    _, without, _ = files
+    model = load_model(without)
+    assert model.start_flow is None
+    solver = IKSolver(model)
+    assert solver.starter is solver.sampler
+    robot = model.robot
+    targets = robot.fk(robot.uniform(10, np.random.default_rng(4))).reshape(10, 7)
+    res = solver.solve(targets, n=1, seed=0)
+    pos, rot = _independent_errors(robot, res.joints, targets)
+    assert res.targets_solved == 1.0 and pos.max() <= 0.1 and rot.max() <= 0.1
+    with pytest.raises(TinodeError, match="carries no start flow"):
+        IKSolver(model, start_flow=True)
+
+
+def test_cli_export_info_and_solve_with_and_without_the_start_flow(files, tmp_path):
+    with_start, without, planar = files
+    out = CliRunner().invoke(cli, ["info", str(with_start)])
+    assert out.exit_code == 0 and "starts    a start flow draws refinement starts: width 8 x depth 2" in out.stdout
+    out = CliRunner().invoke(cli, ["info", str(without)])
+    assert "starts    from the flow above (no start flow)" in out.stdout
+
+    poses = tmp_path / "poses.csv"
+    robot = load_robot("panda")
+    T = robot.fk(robot.uniform(3, np.random.default_rng(5))).reshape(3, 7)
+    poses.write_text("x,y,z,qw,qx,qy,qz\n" + "".join(",".join(f"{v:.9f}" for v in row) + "\n" for row in T))
+    for flag, model in (("--start-flow", with_start), ("--no-start-flow", with_start), ("--no-start-flow", without)):
+        result = CliRunner().invoke(cli, ["solve", str(poses), "--model", str(model), flag, "--seed", "0"])
+        assert result.exit_code == 0, result.output
+        assert result.stdout.count("\n") == 4 and result.stdout.strip().splitlines()[1].endswith(",1")
+    result = CliRunner().invoke(cli, ["solve", str(poses), "--model", str(without), "--start-flow"])
+    assert result.exit_code == 1 and "carries no start flow" in result.output
+
+    # A start flow must be for the same robot and split; a failed export writes nothing.
+    target = tmp_path / "bad.tinode"
+    result = CliRunner().invoke(cli, ["export", str(without), str(target), "--start-flow", str(planar)])
+    assert result.exit_code == 1 and "its robot differs" in result.output and not target.exists()
+    assert len(result.output.strip().splitlines()) == 1
