@@ -7,13 +7,22 @@ from pathlib import Path
 import numpy as np
 
 from bench import common
-from tinode.pose import quat_to_matrix
+from tinode.pose import matrix_to_quat, pose_errors, quat_to_matrix
 
 
 def yourdfpy_fk(urdf_path, joint_names, ee_links, base, q: np.ndarray) -> np.ndarray:
     """(N, n_ee, 4, 4) transforms of ``ee_links`` in ``base`` from yourdfpy, joints not named held at 0."""
     urdf = common.load_yourdfpy(Path(urdf_path).read_text())
     return np.stack([common.yourdfpy_transforms(urdf, joint_names, q, link, base) for link in ee_links], axis=1)
+
+
+def independent_errors(urdf_path, robot, joints: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position [mm] and rotation [deg] errors, by yourdfpy's FK of ``urdf_path``, of (k, n, dof) joints
+    against (k, 7) targets of a robot with one end effector."""
+    k, n, dof = joints.shape
+    T = yourdfpy_fk(urdf_path, robot.joint_names, robot.ee_links, robot.base, joints.reshape(k * n, dof))[:, 0]
+    reached = np.concatenate([T[:, :3, 3], matrix_to_quat(T[:, :3, :3])], -1).reshape(k, n, 7)
+    return pose_errors(np.repeat(targets[:, None], n, 1), reached)
 
 
 def pose_matrices(poses: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from tinode.metrics import diversity
 from tinode.pose import pose_errors
 from tinode.solver import IKSolver, as_targets
 from conftest import REPO
-from reference import yourdfpy_fk
+from reference import independent_errors, yourdfpy_fk
 
 
 @pytest.fixture(scope="module")
@@ -26,12 +26,7 @@ def targets(panda_model):
 
 
 def _independent_errors(robot, joints, targets):
-    """Position [mm] and rotation [deg] errors of (k, n, dof) joints by yourdfpy's FK."""
-    k, n, dof = joints.shape
-    T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base,
-                    joints.reshape(k * n, dof))[:, 0]
-    reached = np.concatenate([T[:, :3, 3], tinode.pose.matrix_to_quat(T[:, :3, :3])], -1).reshape(k, n, 7)
-    return pose_errors(np.repeat(targets[:, None], n, 1), reached)
+    return independent_errors(REPO / "robots" / "panda.urdf", robot, joints, targets)
 
 
 def test_n_exact_solutions_per_target(solver, targets):

@@ -7,18 +7,16 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import tinode
 from tinode import TinodeError, load_robot
 from tinode.cli.main import cli
 from tinode.distributed import World
 from tinode.modelfile import export_model, load_model, read_model_file
-from tinode.pose import pose_errors
 from tinode.settings import TrainSettings
 from tinode.solver import IKSolver
 from tinode.train import Trainer
 
 from conftest import REPO
-from reference import yourdfpy_fk
+from reference import independent_errors
 
 torch.set_num_threads(1)
 PANDA_MODEL = REPO / "robots" / "panda.tinode"
@@ -45,11 +43,7 @@ def files(tmp_path_factory):
 
 
 def _independent_errors(robot, joints, targets):
-    k, n, dof = joints.shape
-    T = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base,
-                    joints.reshape(k * n, dof))[:, 0]
-    reached = np.concatenate([T[:, :3, 3], tinode.pose.matrix_to_quat(T[:, :3, :3])], -1).reshape(k, n, 7)
-    return pose_errors(np.repeat(targets[:, None], n, 1), reached)
+    return independent_errors(REPO / "robots" / "panda.urdf", robot, joints, targets)
 
 
 def _spy(sampler, calls, key):
