@@ -107,7 +107,7 @@ def tinode_path(solver, spec, robot_name: str, candidates: int, max_step: float,
     res = results[-1]
     phases = {key: sum(r.timings[key] for r in results) for key in ("sample", "refine", "total")}
     phases["other"] = phases["total"] - phases["sample"] - phases["refine"]
-    row = {"robot": robot_name, "method": "tinode plan_path", "integrator": integrator_name(solver.integrator(True, candidates)),
+    row = {"robot": robot_name, "method": "tinode plan_path", "integrator": integrator_name(solver.integrator(True)),
            "waypoints": spec.waypoints, "candidates": res.candidates, "candidates_per_round": candidates,
            "attempts": len(results),
            "found": res.joints is not None,

@@ -59,12 +59,11 @@ CHECK_SUBSET, QUICK_CHECK_SUBSET = 5000, 40
 DIVERSITY_TARGETS, QUICK_DIVERSITY_TARGETS = 100, 6
 DIVERSITY_ATTEMPTS, QUICK_DIVERSITY_ATTEMPTS = 10, 3
 # tinode's refined rows, (integrator, steps, starts per solution in the first round, start flow): the
-# solver's defaults (None: the integrator per job, Euler-2 for n=1 and midpoint-2 for several; first
-# round sized from the model's measured exact rate; starts from the model's start flow where it has
-# one), the same with starts from the model's own flow (only for a model with a start flow), RK4-4,
-# midpoint-2, and Euler-2 with one start per wanted solution in the first round (failures are redrawn later).
-SETTINGS = [(None, None, None, None), (None, None, None, False), ("rk4", 4, None, None), ("midpoint", 2, None, None),
-            ("euler", 2, 1.0, None)]
+# solver's defaults (None: the start integrator, midpoint-2; first round sized from the model's
+# measured exact rate; starts from the model's start flow where it has one), the same with starts
+# from the model's own flow (only for a model with a start flow), RK4-4, and Euler-2 (the n = 1
+# default until 2026-12-17) with one start per wanted solution in the first round (failures are redrawn later).
+SETTINGS = [(None, None, None, None), (None, None, None, False), ("rk4", 4, None, None), ("euler", 2, 1.0, None)]
 # (backend, method, steps) of the raw rows: None is the solver's raw default, the model's integrator
 # per factor (`tinode tune`; RK4-8 if it has none; the row marked "default"), then other step counts
 # and the refined jobs' starts (midpoint-2, Euler-2).
@@ -192,7 +191,7 @@ def tinode_row(solver, row_id: str, setting: str, targets, n: int, checker, chec
     verdict, checked, _ = check_subset(checker, targets, res.joints, check_size, rng, saved, row_id)
     k = len(targets)
     rate = verdict.exact_rate
-    row = {"id": row_id, "solver": "tinode", "setting": setting, "integrator": integrator_name(solver.integrator(solve_kw.get("refine", True), n)),
+    row = {"id": row_id, "solver": "tinode", "setting": setting, "integrator": integrator_name(solver.integrator(solve_kw.get("refine", True))),
            "targets": k, "per_target": n,
            "solutions": k * n, "wall_s": wall, "times_s": times, "first_call_s": first,
            "compile_s": max(first - wall, 0.0), "solutions_per_s": k * n / wall,

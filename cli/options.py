@@ -77,7 +77,7 @@ def sampling_options(f):
         click.option("--steps", type=click.IntRange(min=1), default=None,
                      help="Integration steps of the flow [default: per job, see --method]."),
         click.option("--method", type=click.Choice(METHODS), default=None,
-                     help="Integration method of the flow [default: per job: for raw output the model's own per factor (`tinode tune`; rk4 with 8 steps if it has none), midpoint with 2 for several refined solutions, euler with 2 for one]."),
+                     help="Integration method of the flow [default: per job: for raw output the model's own per factor (`tinode tune`; rk4 with 8 steps if it has none), midpoint with 2 for refinement starts]."),
         backend_option,
         matmul_option,
         click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs)."),

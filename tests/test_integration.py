@@ -116,7 +116,7 @@ def test_training_stores_the_integrator_and_the_solver_uses_it(trained):
     assert solver.integrator(refine=False) == (tuple(stored["method"]), tuple(stored["steps"]))
     # The caller's choice wins; refined jobs keep their own integrators.
     assert IKSolver(model, method="rk4", steps=4).integrator(refine=False) == ("rk4", 4)
-    assert solver.integrator(refine=True, n=1) == ("euler", 2)
+    assert solver.integrator(refine=True) == ("midpoint", 2)
     # A raw solve samples with it: the same joints as the sampler's with that integrator.
     targets = model.robot.fk(model.robot.uniform(3, np.random.default_rng(0)))
     res = solver.solve(targets.reshape(3, -1), n=2, refine=False, seed=4)

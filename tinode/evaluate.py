@@ -119,7 +119,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         "parameters": model.n_parameters, "width": model.flow.configs[0].width, "depth": model.flow.configs[0].depth, "factors": len(model.factors),
         "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std,
                      "steps": _plain(integrator[1]), "method": _plain(integrator[0]), "integrator": name(integrator),
-                     "solve_integrator": list(solver.integrator(True, 1)), "seed": seed,
+                     "solve_integrator": list(solver.integrator(True)), "seed": seed,
                      "solve_start_flow": solver.starter is not solver.sampler,
                      "backend": solver.sampler.choose(len(raw)), "matmul": solver.sampler.matmul,
                      "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters},

@@ -38,10 +38,12 @@ from .integration import DEFAULT as DEFAULT_RAW
 # the model (tinode.integration.tune: `tinode tune`, and the end of training),
 # RK4-8 for a model never measured; a refined start only has to
 # land in the right basin, and midpoint with 2 steps keeps most of RK4's
-# diversity at an eighth of RK4-8's network evaluations; a single solution per
-# target needs no diversity, and Euler with 2 steps converges as often, cheapest.
-DIVERSE_INTEGRATOR = ("midpoint", 2)
-SINGLE_INTEGRATOR = ("euler", 2)
+# diversity at an eighth of RK4-8's network evaluations. One solution per target
+# takes it too: Euler-2 was as fast but left more targets inexact (bench/solve.py,
+# 1000 Panda targets, n = 1: 99.6 % and 99.8 % exact against midpoint-2's 100 % in
+# two runs, 2026-12-16 and 2026-12-17, at equal wall time), and it lost more with
+# locked joints (joint 1 locked: 98.4 % against 99.8 %).
+START_INTEGRATOR = ("midpoint", 2)
 # Per-start exact rate assumed before a model's own is known (`tinode eval --save`
 # stores it; the shipped models measure 92 % and 99 %): two thirds, so an unmeasured
 # model's first round errs towards more starts. And the floor that keeps round sizes
@@ -222,15 +224,15 @@ class IKSolver:
         self.steps = steps
         self.method = method
 
-    def integrator(self, refine: bool, n: int = 1) -> tuple:
+    def integrator(self, refine: bool) -> tuple:
         """(method, steps) for a job: the caller's choice; else for raw output the model's
         measured integrator (methods and steps, tuples of one per factor; RK4-8 if it has
-        none), midpoint-2 for several refined solutions per target, Euler-2 for one."""
+        none), midpoint-2 for refinement starts."""
         if self.method or self.steps:
             return self.method or DEFAULT_RAW[0], int(self.steps or DEFAULT_RAW[1])
         if not refine:
             return raw_integrator(self.model)
-        return SINGLE_INTEGRATOR if n == 1 else DIVERSE_INTEGRATOR
+        return START_INTEGRATOR
 
     def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None,
              held: dict | None = None) -> np.ndarray:
@@ -318,10 +320,7 @@ class IKSolver:
         gen = torch.Generator(device=dev)
         gen.manual_seed(torch_seed(seed))
         timings = {"sample": 0.0, "refine": 0.0}
-        # A locked joint moves starts off the flow's distribution, where Euler-2 starts converge
-        # less often (Panda, joint 1 locked at 0.3, 500 targets, solve(n=1, seed=0): 98.4 %
-        # against midpoint-2's 99.8 %; 2026-12-16, 2-core AMD EPYC, first-round model).
-        integrator = self.integrator(refine, max(n, 2) if hold else n)
+        integrator = self.integrator(refine)
 
         def draw(at, counts, total, sampler):
             z = torch.randn(total, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std

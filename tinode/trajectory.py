@@ -200,7 +200,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         if not robot.within_limits(start):
             raise TinodeError("start lies outside the joint limits")
     timings = {"sample": 0.0, "refine": 0.0}
-    own = solver.integrator(refine, n=candidates)
+    own = solver.integrator(refine)
     if solver.method or solver.steps:
         ladder = [own]
     else:
