@@ -100,7 +100,13 @@ def describe_model(model, how: str) -> dict:
     stat = path.stat()
     raw = {f"std {r['std']}": {"pos_mm_median": r["pos_mm"]["median"], "rot_deg_median": r["rot_deg"]["median"]}
            for r in model.metrics.get("raw", [])}
+    tuned = model.metrics.get("raw_integrator")
+    start = model.start_flow
     return {"source": how, "path": str(path), "robot": model.robot.name,
+            "validation_integrator": model.metrics.get("integrator"),
+            "raw_integrator": tuned and tuned["chosen"],
+            "start_flow": start and {"width": start.configs[0].width, "depth": start.configs[0].depth,
+                                     "parameters": start.n_parameters()},
             "file_mtime": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(stat.st_mtime)),
             "width": model.flow.configs[0].width, "depth": model.flow.configs[0].depth, "factors": len(model.factors), "activation": model.flow.configs[0].activation,
             "parameters": model.n_parameters, "training_step": model.training.get("step"),
@@ -111,8 +117,15 @@ def model_line(info: dict) -> str:
     """One line naming the model: source, size, training time, raw validation error."""
     elapsed = info.get("training_elapsed_s")
     trained = f"{elapsed / 60:.0f} min" if elapsed else "?"
-    err = "".join(f", raw median {v['pos_mm_median']:.1f} mm / {v['rot_deg_median']:.1f} deg at latent {k}"
+    by = f" ({info['validation_integrator']})" if info.get("validation_integrator") else ""
+    err = "".join(f", validation raw median {v['pos_mm_median']:.1f} mm / {v['rot_deg_median']:.1f} deg at latent {k}{by}"
                   for k, v in info["raw_validation"].items())
+    tuned, start = info.get("raw_integrator"), info.get("start_flow")  # absent from files before 2026-12-17
+    if tuned:
+        err += (f"; raw integrator {tuned['integrator']}: {tuned['position_mm']:.1f} mm / {tuned['rotation_deg']:.2f} deg "
+                f"at latent std 0.5")
+    if start:
+        err += f"; start flow {start['width']} x {start['depth']}, {start['parameters']:,} parameters"
     return (f"model: {info['source']} ({info['path']}, written {info['file_mtime']}): width {info['width']} x "
             f"{info['depth']}, {info['parameters']:,} parameters, step {info['training_step']}, "
             f"trained {trained}{err}")
