@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .choices import METHODS
+from .kernels.concatsquash import tableau
 from .pose import pose_errors
 
-# Network evaluations per step of each method.
-STAGES = {"euler": 1, "midpoint": 2, "rk4": 4}
+# Network evaluations per step of each method: its tableau's stages.
+STAGES = {m: len(tableau(m)) for m in METHODS}
 # Every candidate costs at most 128 network evaluations per sample and factor.
 CANDIDATES = (("euler", 8), ("euler", 16), ("euler", 32), ("euler", 64), ("euler", 128),
               ("midpoint", 8), ("midpoint", 16), ("midpoint", 32), ("rk4", 8), ("rk4", 16), ("rk4", 32))
