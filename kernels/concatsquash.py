@@ -60,7 +60,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable
+from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, launcher
 
 ACTIVATIONS = {"silu": 0, "tanh": 1}
 
@@ -350,7 +350,7 @@ def _fused_kernel(tile: int, act: int, block_dim: int):
                                 state[first + s, d] = v[s]
                 t_idx += n_workers
 
-    _fused_kernels[key] = fused
+    _fused_kernels[key] = launcher(fused)
     return fused
 
 
@@ -436,6 +436,7 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, method: str, 
 _vec_lanes = ti.types.vector(LANES, ti.f32)
 
 
+@launcher
 @ti.kernel
 def _split_layer(y: ti.types.ndarray(dtype=_vec_lanes, ndim=2), rows: ti.types.ndarray(ndim=1),
                  consts: ti.types.ndarray(dtype=_vec_lanes, ndim=2), col: ti.i32, t: ti.f32, act: ti.template()):
@@ -451,6 +452,7 @@ def _split_layer(y: ti.types.ndarray(dtype=_vec_lanes, ndim=2), rows: ti.types.n
             y[i, b] = activated(v, act)
 
 
+@launcher
 @ti.kernel
 def _split_last(k: ti.types.ndarray(ndim=2), rows: ti.types.ndarray(ndim=1), consts: ti.types.ndarray(ndim=2),
                 state: ti.types.ndarray(ndim=3), col: ti.i32, t: ti.f32, b_j: ti.f32, c_next_dt: ti.f32,

@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import beside, empty, ensure_init, is_tensor, launchable
+from .runtime import beside, empty, ensure_init, is_tensor, launchable, launcher
 
 REVOLUTE = 1
 PRISMATIC = 2
@@ -384,6 +384,7 @@ def sample_fk(i, q: ti.template(), node_int: ti.template(), node_float: ti.templ
                     jac[i, e, r, c] += lin[r]
 
 
+@launcher
 @ti.kernel
 def _fk_kernel(q: ti.types.ndarray(ndim=2), node_int: ti.types.ndarray(ndim=2),
                node_float: ti.types.ndarray(ndim=2), ee_node: ti.types.ndarray(ndim=1),

@@ -42,7 +42,7 @@ import numpy as np
 import taichi as ti
 
 from . import fk as _fk
-from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable
+from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, launcher
 
 # Workers per CPU launch: enough to balance two threads over samples that
 # converge at different speeds, few enough that the buffers stay in cache.
@@ -324,6 +324,7 @@ def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.templ
     return ok
 
 
+@launcher
 @ti.kernel
 def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=3),
                    lower: ti.types.ndarray(ndim=1), upper: ti.types.ndarray(ndim=1),

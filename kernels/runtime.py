@@ -161,3 +161,90 @@ def beside(arr, like):
         # The array is kept with its copy so its id cannot be reused while cached.
         hit = _beside[key] = (arr, torch.from_numpy(np.ascontiguousarray(arr)).to(like.device))
     return hit[1]
+
+
+class Launcher:
+    """A Taichi kernel launched with little Python per call; called exactly as the kernel.
+
+    Taichi's own launcher inspects every argument twice per call (the template
+    key, then the launch context) and looks the compiled kernel up again: about
+    15-30 us per argument on a 2-core CPU, 0.3-0.8 ms for a 20-43 argument
+    kernel, most of a one-target solve. A call whose template values and array
+    dtypes and ranks were seen before, with every array a C-contiguous numpy
+    array, skips that: the compiled kernel is kept per such signature and the
+    context is filled straight from the arrays (10 numpy arrays: 47 us against
+    330 us). Anything else (a first call, tensors on a GPU, a non-contiguous
+    array) takes Taichi's launcher, which also compiles and checks types.
+    """
+
+    def __init__(self, kernel):
+        from taichi.lang.matrix import MatrixType
+        from taichi.types import ndarray_type, primitive_types, template
+        from taichi.types.utils import is_signed
+        from taichi.lang.util import cook_dtype
+
+        self.kernel = kernel
+        self.primal = kernel._primal
+        # Per argument: 'template', ('array', element dims), 'float', 'int' or 'uint'.
+        self.kinds = []
+        for arg in self.primal.arguments:
+            anno = arg.annotation
+            if isinstance(anno, template):
+                self.kinds.append("template")
+            elif isinstance(anno, ndarray_type.NdarrayType):
+                self.kinds.append(("array", anno.dtype.ndim if isinstance(anno.dtype, MatrixType) else 0))
+            elif id(anno) in primitive_types.real_type_ids:
+                self.kinds.append("float")
+            elif id(anno) in primitive_types.integer_type_ids:
+                self.kinds.append("int" if is_signed(cook_dtype(anno)) else "uint")
+            else:
+                self.kinds.append(None)   # a kind this launcher does not fill: always Taichi's
+        self.plain = None not in self.kinds and self.primal.return_type is None and not self.primal.has_print
+        self._compiled = {}
+
+    def _signature(self, args):
+        key = []
+        for kind, a in zip(self.kinds, args):
+            if kind == "template":
+                key.append(a)
+            elif kind.__class__ is tuple:
+                if a.__class__ is not np.ndarray or not a.flags.c_contiguous:
+                    return None
+                key.append(a.dtype.char + str(a.ndim))
+        return tuple(key)
+
+    def __call__(self, *args):
+        from taichi.lang import impl
+
+        signature = self._signature(args) if self.plain and len(args) == len(self.kinds) else None
+        prog = impl.get_runtime().prog
+        hit = self._compiled.get((id(prog), signature)) if signature is not None else None
+        if hit is None:
+            self.kernel(*args)
+            if signature is not None and not self.primal.has_print:
+                t_kernel = self.primal.compiled_kernels[self.primal.ensure_compiled(*args)]
+                self._compiled[(id(prog), signature)] = (prog, t_kernel, prog.compile_kernel(
+                    prog.config(), prog.get_device_caps(), t_kernel))
+            return
+        prog, t_kernel, compiled = hit
+        ctx = t_kernel.make_launch_context()
+        slot = 0
+        for kind, a in zip(self.kinds, args):
+            if kind == "template":
+                continue
+            if kind.__class__ is tuple:
+                shape = a.shape[:a.ndim - kind[1]] if kind[1] else a.shape
+                ctx.set_arg_external_array_with_shape((slot,), a.ctypes.data, a.nbytes, shape, 0)
+            elif kind == "float":
+                ctx.set_arg_float((slot,), float(a))
+            elif kind == "int":
+                ctx.set_arg_int((slot,), int(a))
+            else:
+                ctx.set_arg_uint((slot,), int(a))
+            slot += 1
+        prog.launch_kernel(compiled, ctx)
+
+
+def launcher(kernel) -> Launcher:
+    """Decorator under ``@ti.kernel``'s result: the kernel with :class:`Launcher`'s cheap calls."""
+    return Launcher(kernel)

@@ -1,0 +1,115 @@
+"""kernels.runtime.Launcher: the cheap launch path gives what Taichi's own launcher gives, and is taken."""
+
+# No "from __future__ import annotations": Taichi reads the kernels' annotations as objects.
+
+
+import numpy as np
+import pytest
+import taichi as ti
+
+import tinode
+from conftest import REPO
+from reference import pose_matrices, yourdfpy_fk
+from tinode.kernels import fk, runtime
+
+runtime.ensure_init()
+
+_vec3 = ti.types.vector(3, ti.f64)
+
+
+@runtime.launcher
+@ti.kernel
+def _affine(x: ti.types.ndarray(ndim=2), v: ti.types.ndarray(dtype=_vec3, ndim=1), out: ti.types.ndarray(ndim=2),
+            scale: ti.f64, shift: ti.i32, squared: ti.template()):
+    # out[i, j] = scale * x[i, j] (squared or not) + shift + the sum of v[i]
+    for i, j in ti.ndrange(x.shape[0], x.shape[1]):
+        a = x[i, j]
+        if ti.static(squared):
+            a = a * a
+        out[i, j] = scale * a + shift + v[i].sum()
+
+
+def _expected(x, v, scale, shift, squared):
+    return scale * (x * x if squared else x) + shift + v.sum(axis=1, keepdims=True)
+
+
+def _taichi_calls(monkeypatch, launch):
+    """Count the calls that go through Taichi's own launcher."""
+    calls = []
+    original = launch.kernel
+
+    def counted(*args):
+        calls.append(1)
+        return original(*args)
+    monkeypatch.setattr(launch, "kernel", counted)
+    return calls
+
+
+def test_cheap_path_matches_and_is_taken(monkeypatch, rng):
+    calls = _taichi_calls(monkeypatch, _affine)
+    for squared in (False, True):
+        for rows in (3, 5, 1):                 # shapes change between calls; the signature does not
+            x, v = rng.standard_normal((rows, 4)), rng.standard_normal((rows, 3))
+            out = np.zeros((rows, 4))
+            _affine(x, v, out, 1.5, 2, squared)
+            np.testing.assert_allclose(out, _expected(x, v, 1.5, 2, squared), rtol=1e-12)
+    # One Taichi launch per template value: the first call compiles, the rest take the cheap path.
+    assert len(calls) == 2
+
+
+def test_other_dtypes_and_layouts_take_taichis_launcher(monkeypatch, rng):
+    calls = _taichi_calls(monkeypatch, _affine)
+    x, v = rng.standard_normal((4, 4)), rng.standard_normal((4, 3))
+    _affine(x, v, np.zeros((4, 4)), 1.0, 0, False)
+    before = len(calls)
+    # A float32 input is a new signature: Taichi's launcher compiles it once, then the cheap path.
+    for _ in range(2):
+        out = np.zeros((4, 4), dtype=np.float32)
+        _affine(x.astype(np.float32), v, out, 1.0, 0, False)
+        np.testing.assert_allclose(out, _expected(x, v, 1.0, 0, False), rtol=1e-5)
+    assert len(calls) == before + 1
+    # A transposed (Fortran-ordered) view is never passed by pointer: Taichi copies it.
+    xt = np.asfortranarray(rng.standard_normal((4, 4)))
+    out = np.zeros((4, 4))
+    _affine(xt, v, out, 1.0, 0, False)
+    np.testing.assert_allclose(out, _expected(xt, v, 1.0, 0, False), rtol=1e-12)
+    assert len(calls) == before + 2
+
+
+def test_fk_through_the_cheap_path_matches_yourdfpy(monkeypatch, rng):
+    robot = tinode.load_robot("panda")
+    calls = _taichi_calls(monkeypatch, fk._fk_kernel)
+    q = robot.uniform(64, rng)
+    for _ in range(3):
+        pose, _ = fk.forward(robot.chain, q)
+    ref = yourdfpy_fk(REPO / "robots" / "panda.urdf", robot.joint_names, robot.ee_links, robot.base, q)
+    np.testing.assert_allclose(pose_matrices(pose), ref, rtol=0, atol=1e-12)
+    assert len(calls) <= 1      # none when another test already compiled this signature
+
+
+def test_fields_as_template_arguments(monkeypatch):
+    field = ti.field(ti.f64, shape=4)
+
+    @runtime.launcher
+    @ti.kernel
+    def fill(f: ti.template(), value: ti.f64):
+        for i in f:
+            f[i] = value
+
+    calls = _taichi_calls(monkeypatch, fill)
+    for value in (1.0, 2.0):
+        fill(field, value)
+        assert field.to_numpy().tolist() == [value] * 4
+    # A field is a template argument: hashable, so the cheap path takes it too.
+    assert len(calls) == 1
+
+
+@pytest.mark.parametrize("bad", ["shape", "count"])
+def test_errors_come_from_taichi(bad, rng):
+    x, v = rng.standard_normal((3, 4)), rng.standard_normal((3, 3))
+    _affine(x, v, np.zeros((3, 4)), 1.0, 0, False)
+    with pytest.raises(Exception):
+        if bad == "shape":
+            _affine(x[0], v, np.zeros((3, 4)), 1.0, 0, False)     # ndim 1 for an ndim-2 argument
+        else:
+            _affine(x, v, np.zeros((3, 4)), 1.0, 0)               # a missing argument
