@@ -54,6 +54,7 @@ runtime values. :func:`choose_tile` picks the tile for a batch from measured
 per-sample costs (docs/sampling.md).
 """
 
+import functools
 import math
 from typing import Callable, NamedTuple
 
@@ -354,7 +355,9 @@ def _fused_kernel(tile: int, act: int, block_dim: int):
     return fused
 
 
+@functools.cache
 def _cpu_threads() -> int:
+    # Fixed once Taichi runs (it starts once per process); reading its config costs ~10 us a call.
     return int(ti.lang.impl.current_cfg().cpu_max_num_threads)
 
 

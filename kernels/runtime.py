@@ -24,6 +24,35 @@ os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 import taichi as ti  # noqa: E402
 from taichi.lang.misc import is_arch_supported  # noqa: E402
 
+
+def _patch_class_check() -> None:
+    # Taichi asks, for every @ti.func and @ti.kernel it decorates (about 150 in a
+    # solve: the fused kernels are made per tile size), whether the definition
+    # sits in a class body, by inspect.getframeinfo of the defining frame: a
+    # search of every loaded module for the frame's file, 2-5 ms a call once
+    # torch's thousands of modules are loaded. The line itself answers it.
+    import linecache
+    import sys
+
+    from taichi.lang import kernel_impl
+
+    patterns = getattr(kernel_impl, "_KERNEL_CLASS_STACKFRAME_STMT_RES", None)
+    if patterns is None or not hasattr(kernel_impl, "_inside_class"):
+        return
+
+    def inside_class(level_of_class_stackframe):
+        try:
+            frame = sys._getframe(level_of_class_stackframe)
+        except ValueError:
+            return False
+        line = linecache.getline(frame.f_code.co_filename, frame.f_lineno).strip()
+        return any(p.match(line) for p in patterns)
+
+    kernel_impl._inside_class = inside_class
+
+
+_patch_class_check()
+
 _ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
 _chosen = None
 

@@ -1,4 +1,5 @@
-"""kernels.runtime.Launcher: the cheap launch path gives what Taichi's own launcher gives, and is taken."""
+"""kernels.runtime: the Launcher's cheap path gives what Taichi's own launcher gives, and is taken;
+the class-body check Taichi makes per decorated function still tells class kernels from others."""
 
 # No "from __future__ import annotations": Taichi reads the kernels' annotations as objects.
 
@@ -113,3 +114,29 @@ def test_errors_come_from_taichi(bad, rng):
             _affine(x[0], v, np.zeros((3, 4)), 1.0, 0, False)     # ndim 1 for an ndim-2 argument
         else:
             _affine(x, v, np.zeros((3, 4)), 1.0, 0)               # a missing argument
+
+
+def test_class_kernels_are_still_told_apart():
+    from taichi.lang import kernel_impl
+
+    assert kernel_impl._inside_class.__module__ == runtime.__name__   # the cheap check is in place
+
+    @ti.data_oriented
+    class Scaled:
+        def __init__(self, factor):
+            self.factor = factor
+
+        @ti.kernel
+        def apply(self, x: ti.types.ndarray(ndim=1)):
+            for i in x:
+                x[i] *= self.factor
+
+    @ti.kernel
+    def plain(x: ti.types.ndarray(ndim=1)):
+        for i in x:
+            x[i] += 1.0
+
+    x = np.ones(3)
+    Scaled(3.0).apply(x)      # a class kernel taken for a plain one would miss its ``self``
+    plain(x)
+    assert x.tolist() == [4.0, 4.0, 4.0]
