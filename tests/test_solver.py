@@ -271,3 +271,22 @@ def test_old_names_still_work_with_a_deprecation_warning(panda_model, rng):
     assert new.starts.max() <= 4
     with pytest.raises(TypeError, match="max_seed"):
         solver.solve(targets, max_seed=4)
+
+
+@pytest.mark.parametrize("k, per_target", [(4, 9), (20, 6)])
+def test_small_rounds_are_sized_for_a_sure_finish(solver, targets, monkeypatch, k, per_target):
+    """At a 50 % exact rate, n = 2 plans (2 + 1) / 0.5 = 6 starts a target; a round of at most
+    SMALL_ROUND planned starts takes (2 + 2.33) / 0.5 -> 9 instead, a larger one keeps 6."""
+    from tinode import solver as solver_module
+
+    sizes = []
+    refine = IKSolver.refine
+
+    def counted(self, q0, *args, **kwargs):
+        sizes.append(len(q0))
+        return refine(self, q0, *args, **kwargs)
+    monkeypatch.setattr(IKSolver, "refine", counted)
+    assert 4 * 6 <= solver_module.SMALL_ROUND < 20 * 6
+    res = solver.solve(targets[:k], n=2, seed=3, starts_per_solution=2.0)
+    assert sizes[0] == k * per_target
+    assert res.targets_solved == 1.0

@@ -6,7 +6,8 @@
 
 With refinement on, ``n`` asks for n exact solutions per reachable target. Starts
 that do not converge are replaced by fresh latents in further rounds, each
-round sized from the exact rate seen so far, until every target has its n or
+round sized from the exact rate seen so far (a round of a few starts, whose
+cost is its fixed part, for a sure finish), until every target has its n or
 has used its retry budget; only those targets come back with failures.
 
 Every per-start array (latents, conditions, raw joints, refinement state,
@@ -52,6 +53,13 @@ DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
 NEAR_ROUNDS = 2
+# A round planned at this many starts or fewer costs its fixed part (launches, bookkeeping:
+# 3-5 ms on a 2-core CPU), not its starts (the fused sampler takes 1 to 16 rows in about
+# the same time), so it is sized for a sure finish instead: enough starts that a target
+# gets its solutions with 99 % (SURE deviations above the mean). A small job then rarely
+# needs a second round, and neither does the last round of a large one.
+SMALL_ROUND = 32
+SURE = 2.33
 
 
 def locked_limits(robot, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -358,7 +366,8 @@ class IKSolver:
             deficit = n - found
             budget_left = budget - starts
             active = (deficit > 0) & (budget_left > 0)
-            # The round's size is the one value each round reads back: it sizes the arrays.
+            # The round's size is the one value each round reads back (twice for a small round):
+            # it sizes the arrays.
             # Enough starts that most targets finish this round at the exact rate
             # seen so far: the mean plus one binomial deviation, rounded (n = 1
             # at 80 % takes 2 starts and 96 % finish; at 95 % one start, and the
@@ -369,6 +378,10 @@ class IKSolver:
             total = int(counts.sum())
             if total == 0:
                 break
+            if total <= SMALL_ROUND:
+                want = torch.ceil((deficit + SURE * torch.sqrt(deficit * (1 - rate))) / rate).long()
+                counts = torch.where(active, torch.minimum(want, budget_left), 0)
+                total = int(counts.sum())
             idx = torch.repeat_interleave(torch.arange(k, device=dev), counts, output_size=total)
             at = torch.nonzero(active).squeeze(1)
 
