@@ -63,6 +63,7 @@ VARIANTS = {
     "wrist-pose-noise10": {"wrist_condition": "pose", "frame_noise": 0.1, "wrist_point": False},
     "wrist-point": {"wrist_point": True},
     "no-wrist-point": {"wrist_point": False},
+    "reach3": {"reach": 3},
     "lr3e-3": {"lr": 3e-3, "wrist_point": False},
     "lr3e-4": {"lr": 3e-4, "wrist_point": False},
     "batch1024": {"batch": 1024, "wrist_point": False},

@@ -185,6 +185,37 @@ def test_wrist_point_conditions_and_model_description(rng):
     np.testing.assert_allclose(conds[1][:, 9:], conds[1][:, :3], atol=1e-12)
 
 
+def test_reach_factors_place_the_wrist_from_the_link_above_them(rng):
+    robot = load_robot("panda")
+    factors = split(robot, wrist_point=True, reach=3)
+    assert [f.joints for f in factors] == [(0,), (1, 2, 3), (4, 5, 6)]
+    shoulder, reach, wrist = factors
+    assert shoulder.ee is None and reach.ee == 0 and not reach.rotation_only and reach.wrist_point
+    assert stages(robot.chain, factors) == [[0], [1], [2]]
+    assert from_description(robot, describe(robot, factors), "m") == factors
+    # The reach factor's condition depends on joint 1 only through its frame: another joint 1, same condition
+    # once joints 2-7 are the same; the shoulder's condition is the target's alone.
+    inputs = FlowInputs(robot, FlowSpace.of(robot), factors)
+    q = robot.uniform(20, rng)
+    conds = conditions(factors, robot.fk(q), inputs.frames(q), offsets=inputs.offsets)
+    q2 = q.copy()
+    q2[:, 0] = robot.uniform(20, rng)[:, 0]
+    again = conditions(factors, robot.fk(q2), inputs.frames(q2), offsets=inputs.offsets)
+    np.testing.assert_allclose(again[1], conds[1], atol=1e-9)
+    assert np.abs(again[0] - conds[0]).max() > 1e-3
+    # TOCABI: each arm's last three joints above its wrist, the rest of the arm above them.
+    tocabi = load_robot("tocabi")
+    names = [joint_names(tocabi, f) for f in split(tocabi, wrist_point=True, reach=3)]
+    assert names[1] == ["L_Shoulder1_Joint", "L_Shoulder2_Joint"]
+    assert names[3] == ["L_Shoulder3_Joint", "L_Armlink_Joint", "L_Elbow_Joint"]
+    with pytest.raises(TinodeError, match="reach: end effector 'panda_hand' has 4 joints above its wrist"):
+        split(robot, reach=4)
+    with pytest.raises(TinodeError, match="no wrist factor"):
+        split(load_robot("planar3"), reach=1)
+    with pytest.raises(TinodeError, match="reach"):
+        split(robot, wrist=0, reach=3)
+
+
 def test_an_arm_sees_its_target_from_its_shoulder(rng):
     """TOCABI's arm factors: relative position and rotation, which depend on the arm's own joints only."""
     robot = load_robot("tocabi")
@@ -263,7 +294,8 @@ def tiny_flow(robot, width=24, seed=0, **split_kw):
 
 
 @pytest.mark.parametrize("name, split_kw", [("panda", {}), ("tocabi", {}), (str(ARM7), {}),
-                                            ("panda", {"wrist_condition": "pose"}), ("panda", {"wrist_point": True})])
+                                            ("panda", {"wrist_condition": "pose"}), ("panda", {"wrist_point": True}),
+                                            ("panda", {"wrist_point": True, "reach": 3})])
 def test_torch_and_taichi_sampling_agree(name, split_kw, rng):
     robot = load_robot(name)
     flow = tiny_flow(robot, **split_kw)

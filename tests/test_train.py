@@ -244,6 +244,8 @@ def bad_inputs(tmp_path_factory, planar):
     (["--device", "tpu"], "--device: 'tpu' is not one of auto, cpu, cuda, cuda:N"),
     (["--wrist-condition", "position"], "--wrist-condition: unknown value 'position'; choose one of rotation, pose"),
     (["--frame-noise", "-0.1"], "--frame-noise: must not be negative"),
+    (["--reach", "-1"], "--reach: must not be negative"),
+    (["--reach", "1"], "reach: the robot has no wrist factor to place"),
 ])
 def test_bad_train_input_gives_one_line_errors(bad_inputs, tmp_path, extra, message):
     args = ["train", "planar3", "--steps", "2", "--width", "8", "--depth", "1", "--batch", "16",

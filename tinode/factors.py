@@ -142,7 +142,7 @@ def _arm(robot, e: int, taken: set) -> tuple[int, ...]:
 
 
 def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: str = "rotation",
-          wrist_point: bool = False) -> tuple[Factor, ...]:
+          wrist_point: bool = False, reach: int = 0) -> tuple[Factor, ...]:
     """The factors of a flow for ``robot``, in sampling order.
 
     First the joints shared by several end effectors (a waist) or, with one end
@@ -163,14 +163,21 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
             :class:`tinode.chainflow.FlowInputs` for the frame noise it needs).
         wrist_point: the factors above the wrists (and a pose-conditioned wrist)
             also see each target's wrist point (:func:`wrist_offsets`).
+        reach: k > 0 makes, per end effector with a wrist, the k joints just above
+            it a factor of their own, conditioned on the target (and wrist point)
+            seen from the link above them: three joints place a point, so they
+            can learn to put the wrist where the target wants it from wherever the
+            joints above left their base, as a wrist learns to orient. 0: no such factor.
     Raises:
-        TinodeError: an explicit ``wrist`` that does not fit the robot.
+        TinodeError: an explicit ``wrist`` or a ``reach`` that does not fit the robot.
     """
     if wrist is not None and wrist < 0:
         raise TinodeError(f"wrist: must be 0 (one factor), a joint count, or automatic, got {wrist}")
     if wrist_condition not in WRIST_CONDITIONS:
         raise TinodeError(f"wrist condition: {wrist_condition!r} is not one of {', '.join(WRIST_CONDITIONS)}")
     if wrist == 0:
+        if reach:
+            raise TinodeError("reach: places a wrist factor's base, and --wrist 0 keeps one factor over all joints")
         return (Factor(tuple(range(robot.dof))),)
     size = WRIST_JOINTS if wrist is None else int(wrist)
     wrists = []
@@ -196,7 +203,39 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
                 arm_factors.append(Factor(own, e, False, _frame_before(robot.chain, e, own), wrist_point))
         taken |= {j for f in arm_factors for j in f.joints}
     first = tuple(j for j in range(robot.dof) if j not in taken)
-    return ((Factor(first, wrist_point=wrist_point),) if first else ()) + tuple(arm_factors) + tuple(wrists)
+    reaches = _reaches(robot, wrists, reach, wrist_point) if reach else []
+    moved = {j for f in reaches for j in f.joints}
+    first = tuple(j for j in first if j not in moved)
+    kept = [(f, tuple(j for j in f.joints if j not in moved)) for f in arm_factors]
+    arm_factors = [f if len(rest) == f.dof else Factor(rest, f.ee, False, _frame_before(robot.chain, f.ee, rest),
+                                                       f.wrist_point)
+                   for f, rest in kept if rest]
+    return (((Factor(first, wrist_point=wrist_point),) if first else ()) + tuple(arm_factors) + tuple(reaches)
+            + tuple(wrists))
+
+
+def _reaches(robot, wrists: list, reach: int, wrist_point: bool) -> list[Factor]:
+    """For each wrist, the ``reach`` joints just above it as one factor (see :func:`split`)."""
+    if reach < 0:
+        raise TinodeError(f"reach: must be 0 (none) or a joint count, got {reach}")
+    if not wrists:
+        raise TinodeError("reach: the robot has no wrist factor to place (see --wrist)")
+    chain = robot.chain
+    factors = []
+    for w in wrists:
+        nodes = _path_nodes(chain, w.ee)
+        path = list(dict.fromkeys(int(j) for j in chain.node_int[nodes, _fk.I_QIDX] if j >= 0))
+        above = path[:path.index(min(w.joints, key=path.index))]
+        if len(above) <= reach:
+            raise TinodeError(f"reach: end effector {robot.ee_links[w.ee]!r} has {len(above)} joints above its "
+                              f"wrist, so none would stay above a {reach}-joint reach factor")
+        joints = above[-reach:]
+        others = [k for k in range(robot.n_ee) if k != w.ee]
+        for k, j in zip(nodes, chain.node_int[nodes, _fk.I_QIDX]):
+            if j in joints and any(chain.node_int[k, _fk.I_ANC + o] for o in others):
+                raise TinodeError(f"reach: joint {robot.joint_names[j]!r} also moves another end effector")
+        factors.append(Factor(tuple(sorted(joints)), w.ee, False, _frame_before(chain, w.ee, joints), wrist_point))
+    return factors
 
 
 def stages(chain: _fk.Chain, factors: tuple[Factor, ...]) -> list[list[int]]:

@@ -42,6 +42,8 @@ class TrainSettings:
     wrist: how the flow is split along the chain: 'auto' (the rule of
         tinode.factors), '0' (one factor over all joints) or a joint count per wrist.
     arms: with several end effectors, a factor per end effector below the shared joints.
+    reach: a factor of the joints just above each wrist, this many, conditioned on the
+        target seen from the link above them (tinode.factors.split); 0: none.
     fold: fold joints wider than a turn to one turn for the flow (tinode.folding).
     wrist_condition: what a wrist factor sees of its target: 'rotation' or 'pose'.
     frame_noise: std of the noise on the joints that place framed factors in
@@ -85,6 +87,7 @@ class TrainSettings:
     val_stds: tuple[float, ...] = field(default=(1.0, 0.5))
     wrist: str = "auto"
     arms: bool = True
+    reach: int = 0
     fold: bool = True
     wrist_condition: str = "rotation"
     frame_noise: float = 0.0
@@ -114,7 +117,7 @@ class TrainSettings:
         for name in ("lr",):
             if not self.lr > 0:
                 raise SettingError(name, f"must be positive, got {self.lr}")
-        for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise"):
+        for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise", "reach"):
             if getattr(self, name) < 0:
                 raise SettingError(name, f"must not be negative, got {getattr(self, name)}")
         if not 0 <= self.ema < 1:

@@ -90,7 +90,8 @@ class Trainer:
             torch.set_float32_matmul_precision("high")
 
         self.space = FlowSpace.of(robot, settings.fold)
-        factors = split(robot, settings.wrist_size, settings.arms, settings.wrist_condition, settings.wrist_point)
+        factors = split(robot, settings.wrist_size, settings.arms, settings.wrist_condition, settings.wrist_point,
+                        settings.reach)
         torch.manual_seed(settings.seed)
         self.net = ChainFlow(factors, configs_for(robot, factors, settings.width, settings.depth,
                                                   settings.activation)).to(device)
