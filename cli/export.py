@@ -9,7 +9,7 @@ import click
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.argument("output", type=click.Path(dir_okay=False))
 @click.option("--start-flow", type=click.Path(dir_okay=False), default=None, metavar="FILE",
-              help="Carry the flow of this model file (same robot and split, e.g. a smaller --width) "
+              help="Carry the flow of this model file (same robot, any split, e.g. a smaller --width) "
                    "to draw refinement starts: `tinode solve` then samples its starts from it.")
 def command(model, output, start_flow):
     """Copy MODEL to OUTPUT without its resume state (optimizer, raw weights).

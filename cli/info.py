@@ -50,6 +50,9 @@ def command(model, show_all):
         click.echo(f"starts    a start flow draws refinement starts: width {c.width} x depth {c.depth}, "
                    f"{m.start_flow.n_parameters():,} parameters, {st.get('step') or 0:,} steps in "
                    f"{format_duration(st.get('elapsed_s') or 0.0)}")
+        if m.start_flow.factors != m.flow.factors:
+            click.echo(f"          its own split: factors "
+                       f"{' + '.join(str(len(f.joints)) for f in m.start_flow.factors)}")
     else:
         click.echo("starts    from the flow above (no start flow)")
     folded = [r.joint_names[j] for j in range(r.dof) if m.space.folded[j]]

@@ -22,9 +22,9 @@ torch.set_num_threads(1)
 PANDA_MODEL = REPO / "robots" / "panda.tinode"
 
 
-def _tiny(robot_name, path, width):
+def _tiny(robot_name, path, width, **settings):
     settings = TrainSettings(width=width, depth=2, batch=64, steps=6, val_every="0", checkpoint_every="0",
-                             val_targets=20, chunk=512).validate()
+                             val_targets=20, chunk=512, **settings).validate()
     Trainer(load_robot(robot_name), settings, path, World("cpu")).run()
     return path
 
@@ -84,6 +84,31 @@ def test_start_flow_and_model_flow_both_give_exact_solutions(files, use_start):
         assert calls["own"] >= 1
 
 
+def test_a_start_flow_of_another_split_draws_the_starts_on_its_own(files, tmp_path):
+    """The shipped Panda (factors 4 + 3) with a start flow split 1 + 3 + 3 (--reach 3): exact answers."""
+    _, without, _ = files
+    small = _tiny("panda", tmp_path / "reach.tinode", 8, reach=3)
+    model = load_model(export_model(without, tmp_path / "mixed.tinode", start_flow=small))
+    assert [f.joints for f in model.start_flow.factors] == [(0,), (1, 2, 3), (4, 5, 6)]
+    assert [f.joints for f in model.flow.factors] == [(0, 1, 2, 3), (4, 5, 6)]
+    solver = IKSolver(model)
+    calls = {"start": 0, "own": 0}
+    _spy(solver.starter, calls, "start")
+    _spy(solver.sampler, calls, "own")
+    robot = model.robot
+    q = robot.uniform(20, np.random.default_rng(6))
+    q[:, 2] = 0.3  # reachable with joint 3 locked there
+    targets = robot.fk(q).reshape(20, 7)
+    res = solver.solve(targets, n=2, seed=2, locked={"panda_joint3": 0.3})
+    assert calls["start"] >= 1 and calls["own"] == 0
+    pos, rot = _independent_errors(robot, res.joints, targets)
+    assert res.success.mean() >= 0.9
+    assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
+    np.testing.assert_allclose(res.joints[..., 2], 0.3)
+    out = CliRunner().invoke(cli, ["info", str(model.path)])
+    assert out.exit_code == 0 and "its own split: factors 1 + 3 + 3" in out.stdout
+
+
 def test_a_model_without_a_start_flow_still_solves_and_refuses_to_use_one(files):
     _, without, _ = files
     model = load_model(without)
@@ -117,7 +142,7 @@ def test_cli_export_info_and_solve_with_and_without_the_start_flow(files, tmp_pa
     result = CliRunner().invoke(cli, ["solve", str(poses), "--model", str(without), "--start-flow"])
     assert result.exit_code == 1 and "carries no start flow" in result.output
 
-    # A start flow must be for the same robot and split; a failed export writes nothing.
+    # A start flow must be for the same robot; a failed export writes nothing.
     target = tmp_path / "bad.tinode"
     result = CliRunner().invoke(cli, ["export", str(without), str(target), "--start-flow", str(planar)])
     assert result.exit_code == 1 and "its robot differs" in result.output and not target.exists()

@@ -12,7 +12,7 @@ The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
      "metrics":  evaluation summary (the last validation),
      "resume":   {"weights", "optimizer", ...},  # optional; `tinode export` drops it
      "start_flow": {"flow", "weights", "training", "source"},  # optional: a cheaper flow of the
-                   # same split for refinement starts (`tinode export --start-flow`)
+                   # same robot, any split, for refinement starts (`tinode export --start-flow`)
      "checksum": sha256 of everything else (tensor bytes included)}
 
 :func:`load_model` turns a file (or a built-in robot's shipped model) into an
@@ -146,8 +146,9 @@ def export_model(source: str | os.PathLike, output: str | os.PathLike,
                  start_flow: str | os.PathLike | None = None) -> Path:
     """Copy a model file without its ``resume`` part (the inference-only file that ships).
 
-    ``start_flow``: another model file of the same robot and split (typically a smaller network)
-    whose flow is carried along to draw refinement starts (:class:`IKModel` ``start_flow``).
+    ``start_flow``: another model file of the same robot (typically a smaller network; its split
+    may differ, since it samples on its own) whose flow is carried along to draw refinement
+    starts (:class:`IKModel` ``start_flow``).
     """
     data = read_model_file(source)
     data.pop("resume", None)
@@ -164,8 +165,6 @@ def start_flow_entry(data: dict, path: str | os.PathLike) -> dict:
     if other["robot"].get("fingerprint") != data["robot"].get("fingerprint"):
         raise TinodeError(f"{path}: its robot differs from the model's; a start flow must be trained for the same "
                           f"robot, base and end effectors")
-    if other["flow"]["factors"] != data["flow"]["factors"]:
-        raise TinodeError(f"{path}: its factors differ from the model's; train it with the same --wrist/--arms")
     t = other["training"]
     return {"flow": other["flow"], "weights": other["weights"], "source": Path(path).name,
             "training": {key: t.get(key) for key in ("settings", "step", "elapsed_s", "samples", "n_parameters")}}
@@ -184,8 +183,8 @@ class IKModel:
         metrics: the evaluation summary stored with it.
         version: the file's format version (1: one network, before factors and folding).
         resumable: whether the file still holds the state to continue training.
-        start_flow, start_space: a second, cheaper ChainFlow of the same split that draws
-            refinement starts, and its FlowSpace (None where the file carries none;
+        start_flow, start_space: a second, cheaper ChainFlow of the same robot (its own
+            split and folding) that draws refinement starts, and its FlowSpace (None where the file carries none;
             `tinode export --start-flow`); start_training: its training summary.
     """
 
@@ -325,8 +324,6 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
     start_flow = start_space = None
     if start is not None:
         start_flow, start_space = build_flow({"version": VERSION, **start}, robot, f"{path} (start flow)")
-        if start_flow.factors != flow.factors:
-            raise TinodeError(f"{path}: the start flow's factors differ from the model's")
     return IKModel(robot=robot, flow=flow, space=space, path=path, training=dict(data["training"]),
                    metrics=dict(data["metrics"]), version=int(data["version"]),
                    resumable=isinstance(data.get("resume"), dict), start_flow=start_flow, start_space=start_space,
