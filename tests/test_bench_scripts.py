@@ -190,3 +190,19 @@ def test_trees_quick_times_both_checkouts_and_cleans_up(tmp_path):
         assert r["before_ms"] == pytest.approx(1e3 * data["runs"]["before"][0][r["job"]])
     worktrees = subprocess.run(["git", "-C", str(REPO), "worktree", "list"], capture_output=True, text=True).stdout
     assert "tinode-trees-" not in worktrees
+
+
+def test_latency_quick_times_every_phase_cold_and_warm(tmp_path):
+    data = _run("latency", tmp_path)
+    rows = data["runs"]
+    cli = {r["cache"]: r["s"] for r in rows if r["section"] == "cli"}
+    assert set(cli) == {"cold", "warm"} and all(v > 0 for v in cli.values())
+    phases = {(r["cache"], r["phase"]): r["s"] for r in rows if r["section"] == "phases"}
+    names = ["interpreter", "import torch", "import tinode", "device (Taichi init)", "load model", "solver",
+             "first solve", "later solve, 1 target(s), median", "later solve, 10 target(s), median"]
+    assert sorted(phases) == sorted((c, n) for c in ("cold", "cached") for n in names)
+    assert all(v > 0 for v in phases.values())
+    # A solve after the first is not paying for compilation again.
+    assert all(phases[c, "later solve, 1 target(s), median"] < phases[c, "first solve"] for c in ("cold", "cached"))
+    assert {(r["section"], r["cache"], r["phase"]) for r in data["rows"]} == {
+        (r["section"], r["cache"], r["phase"]) for r in rows}
