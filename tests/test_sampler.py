@@ -133,15 +133,17 @@ def test_large_batches_run_in_chunks(backend, monkeypatch):
 
 def test_auto_follows_the_rule_and_matches_torch():
     on_cpu = ensure_init() == "cpu"
-    # Width 40 follows the 128 entry of AUTO_CPU, 200 the 256 one, 600 the 1024 one.
-    for width, largest_fused, largest_torch in ((40, 100, 10_000), (200, 32, 10_000), (512, 2, 1_000),
-                                                (600, 0, 1_000)):
+    # Width 40 follows the 256 entry of AUTO_CPU, 600 the 1024 one.
+    for width, largest_fused, largest_torch in ((40, 1, 10_000), (512, 1, 1_000), (600, 0, 1_000)):
         sampler = Sampler(make_net(width, depth=1))
         for n in (1, 2, 3, 32, 33, 100, 101, 1000, 1001, 10_000, 10_001):
             expected = ("taichi-fused" if n <= largest_fused else "torch" if n <= largest_torch
                         else "taichi-split")
             assert sampler.choose(n) == (expected if on_cpu else "taichi-fused"), (width, n)
     assert Sampler(make_net(40), "taichi-split").choose(1) == "taichi-split"
+    # Every batch auto gives the fused kernel gets tile 1: no second kernel variant to load per process.
+    fused = [largest for rule in sampler_module.AUTO_CPU.values() for largest, b in rule if b == "taichi-fused"]
+    assert fused and all(kode.choose_tile(n) == 1 for top in fused for n in range(1, top + 1))
     net = make_net(40)
     cond, z0 = inputs(net, 10)
     ref = reference(net, cond, z0, 2, "rk4")

@@ -10,9 +10,9 @@ Backends:
 - ``taichi-split``: torch does the matrix products, Taichi kernels the rest.
 - ``auto``: the fastest for the arch and batch by this project's benchmark
   (docs/sampling.md, bench/sample.py). On a CPU, by width, :data:`AUTO_CPU`:
-  the fused kernel for the few samples of a small job (one launch beats
-  hundreds of torch operations: up to 100 samples at width 128, 32 at 256,
-  2 at 512), torch from there on (MKL's matrix products
+  the fused kernel for one sample (one launch beats hundreds of
+  torch operations; it would for more, but each larger tile is another
+  kernel to load in every process), torch from there on (MKL's matrix products
   use both cores with fused multiply-adds, which Taichi compiles without),
   and the split kernel for the largest batches (torch's products without its
   elementwise passes over memory). On a GPU: the fused kernel (not measured
@@ -73,14 +73,16 @@ CHUNK = 1 << 16
 # "auto" on a CPU, by hidden width (a network uses the first entry at least as
 # wide, else the last): (largest batch, backend) pairs in order, the split
 # kernel beyond the last. From bench/sample.py's grids on 2 threads of a quiet
-# machine: the backend with the best median at each batch (docs/sampling.md;
-# batches 1-1000 at widths 128-512 from bench/results/sample-small-batches.json,
-# where one fused launch beat torch's per-operation cost up to 100 samples at
-# width 128 and 32 at 256; the rest from bench/results/sample.json).
+# machine: the backend with the best median at each batch (docs/sampling.md),
+# with one exception. The fused kernel also beats torch from 2 samples up to 100
+# at width 128 and 32 at 256 (bench/results/sample-small-batches.json), but
+# there choose_tile picks tiles of 2-16, each a kernel of its own whose first
+# call costs every process 0.5-1.9 s even with Taichi's cache warm (2.2-2.8 s
+# more on a first solve of 10 targets): so auto keeps to one sample, which
+# gets tile 1 on any thread count.
 AUTO_CPU = {
-    128: ((100, "taichi-fused"), (10_000, "torch")),
-    256: ((32, "taichi-fused"), (10_000, "torch")),
-    512: ((2, "taichi-fused"), (1_000, "torch")),
+    256: ((1, "taichi-fused"), (10_000, "torch")),
+    512: ((1, "taichi-fused"), (1_000, "torch")),
     1024: ((1_000, "torch"),),
 }
 # The same with bfloat16 products (AMX): the split kernel wins from batch 1000
