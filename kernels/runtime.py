@@ -250,7 +250,7 @@ class Launcher:
         hit = self._compiled.get((id(prog), signature)) if signature is not None else None
         if hit is None:
             self.kernel(*args)
-            if signature is not None and not self.primal.has_print:
+            if signature is not None:
                 t_kernel = self.primal.compiled_kernels[self.primal.ensure_compiled(*args)]
                 self._compiled[(id(prog), signature)] = (prog, t_kernel, prog.compile_kernel(
                     prog.config(), prog.get_device_caps(), t_kernel))

@@ -53,9 +53,9 @@ DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
 NEAR_ROUNDS = 2
-# A round planned at this many starts or fewer costs its fixed part (launches, bookkeeping:
-# 3-5 ms on a 2-core CPU), not its starts (the fused sampler takes 1 to 16 rows in about
-# the same time), so it is sized for a sure finish instead: enough starts that a target
+# A round planned at this many starts or fewer costs its fixed part (launches, bookkeeping,
+# torch's per-operation floor: 3-12 ms on a 2-core CPU), not its starts (bench/sample.py:
+# torch takes 2 to 32 rows of a 128-wide flow in 11-16 ms), so it is sized for a sure finish instead: enough starts that a target
 # gets its solutions with 99 % (SURE deviations above the mean). A small job then rarely
 # needs a second round, and neither does the last round of a large one.
 SMALL_ROUND = 32
@@ -373,15 +373,11 @@ class IKSolver:
             # at 80 % takes 2 starts and 96 % finish; at 95 % one start, and the
             # 5 % left retry, which bench/solve.py measured 1.4x faster than
             # giving every target a second start up front).
-            want = torch.clamp(torch.round((deficit + torch.sqrt(deficit * (1 - rate))) / rate), min=1).long()
-            counts = torch.where(active, torch.minimum(want, budget_left), 0)
-            total = int(counts.sum())
+            counts, total = _round_counts(deficit, rate, active, budget_left, 1.0, torch.round)
             if total == 0:
                 break
             if total <= SMALL_ROUND:
-                want = torch.ceil((deficit + SURE * torch.sqrt(deficit * (1 - rate))) / rate).long()
-                counts = torch.where(active, torch.minimum(want, budget_left), 0)
-                total = int(counts.sum())
+                counts, total = _round_counts(deficit, rate, active, budget_left, SURE, torch.ceil)
             idx = torch.repeat_interleave(torch.arange(k, device=dev), counts, output_size=total)
             at = torch.nonzero(active).squeeze(1)
 
@@ -539,6 +535,14 @@ def _renamed(renamed: dict, max_starts, starts_per_solution):
     return (renamed.get("max_seeds", max_starts) if max_starts is None else max_starts,
             renamed.get("seeds_per_solution", starts_per_solution) if starts_per_solution is None
             else starts_per_solution)
+
+
+def _round_counts(deficit, rate, active, budget_left, deviations: float, rounding):
+    """Starts per target for a round, (k,) long, and their sum: the starts at which ``deviations``
+    binomial deviations of a target's ``deficit`` still finish at ``rate``, within its budget."""
+    want = torch.clamp(rounding((deficit + deviations * torch.sqrt(deficit * (1 - rate))) / rate), min=1).long()
+    counts = torch.where(active, torch.minimum(want, budget_left), 0)
+    return counts, int(counts.sum())
 
 
 def torch_seed(seed) -> int:
