@@ -3,8 +3,9 @@
 Grid: batch 1, 100, 1k, 10k x hidden width 256, 512, 1024 (depth 4, dof 7,
 condition 9, silu, RK4 with 4 steps), plus Euler and midpoint rows and a
 shared-target row (100 targets x 100 latents through ``repeats``), for the
-backends ``torch`` (tinode.flow.sample), ``taichi-fused`` and ``taichi-split``
-(tinode.sampler.Sampler, float32 products), and on CPUs with AMX bfloat16
+backends ``torch`` (tinode.flow.sample), ``taichi-fused`` (its tile chosen
+per batch, and again with the tile "auto" runs it with, ``AUTO_TILE``) and
+``taichi-split`` (tinode.sampler.Sampler, float32 products), and on CPUs with AMX bfloat16
 tiles ``taichi-split-bf16`` (the split backend with bfloat16 hidden-layer
 products, what ``matmul="auto"`` picks there). Each cell: one warm-up call per
 backend, then rounds in which every backend runs once in turn (so a load
@@ -20,6 +21,7 @@ empty offline cache (cold) and then against the cache the first filled.
 (tinode.kernels.concatsquash.TILE_COST comes from it).
 
     python bench/sample.py [--quick] [--tiles] [--threads N] [--json PATH] [--widths 256,512] [--batches 1,100]
+                           [--method rk4|midpoint|euler] [--steps K]
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ WIDTHS = (256, 512, 1024)
 BATCHES = (1, 100, 1_000, 10_000)
 QUICK_WIDTHS = (256,)
 QUICK_BATCHES = (1, 100)
-BACKENDS = ("torch", "taichi-fused", "taichi-split")
+FUSED = "taichi-fused"
+BACKENDS = ("torch", FUSED, "taichi-split")
 # The split backend with bfloat16 hidden products, where the CPU has AMX for them.
 SPLIT_BF16 = "taichi-split-bf16"
 DOF, COND, DEPTH = 7, 9, 4
@@ -75,12 +78,14 @@ def _inputs(n: int, targets: int | None = None, seed: int = 1):
 
 
 def variants_here() -> dict:
-    """Row label -> (Sampler backend, matmul): every backend in float32, plus split in bfloat16 with AMX."""
-    from tinode.sampler import cpu_has_amx_bf16
+    """Row label -> (Sampler backend, matmul, fused tile): every backend in float32, the fused kernel
+    also with auto's tile, plus split in bfloat16 with AMX."""
+    from tinode.sampler import AUTO_TILE, cpu_has_amx_bf16
 
-    variants = {b: (b, "float32") for b in BACKENDS}
+    variants = {b: (b, "float32", None) for b in BACKENDS}
+    variants[f"{FUSED} tile {AUTO_TILE}"] = (FUSED, "float32", AUTO_TILE)
     if cpu_has_amx_bf16():
-        variants[SPLIT_BF16] = ("taichi-split", "bfloat16")
+        variants[SPLIT_BF16] = ("taichi-split", "bfloat16", None)
     return variants
 
 
@@ -92,9 +97,10 @@ def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int |
     targets = batch // repeats if repeats else None
     cond, z0 = _inputs(batch, targets)
     variants = variants_here()
-    samplers = {label: Sampler(net, b, matmul=mm) for label, (b, mm) in variants.items()}
+    samplers = {label: Sampler(net, b, matmul=mm) for label, (b, mm, _) in variants.items()}
     auto = Sampler(net)
-    calls = {b: (lambda s=s: s.sample(cond, z0, steps, method, repeats=repeats)) for b, s in samplers.items()}
+    calls = {label: (lambda s=s, t=variants[label][2]: s.sample(cond, z0, steps, method, repeats=repeats, tile=t))
+             for label, s in samplers.items()}
     first, results = {}, {}
     for b, fn in calls.items():
         start = time.perf_counter()
@@ -113,23 +119,18 @@ def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int |
             fn()
             times[b].append(time.perf_counter() - start)
     rows = []
-    for b, (backend, matmul) in variants.items():
+    for b, (backend, matmul, tile) in variants.items():
         median = statistics.median(times[b])
+        plan = samplers[b].plan(batch, tile)
         rows.append({"backend": b, "width": width, "batch": batch, "method": method, "steps": steps,
                      "repeats": repeats, "median_ms": median * 1e3, "best_ms": min(times[b]) * 1e3,
                      "samples_per_s": batch / median, "first_call_ms": first[b] * 1e3,
                      "rounds": rounds, "max_diff_vs_torch": float((results[b] - results["torch"]).abs().max()),
                      # matmul applies to the split backend only.
-                     "chosen_by_auto": backend == auto.choose(batch) and (
+                     "chosen_by_auto": plan == auto.plan(batch) and (
                          backend != "taichi-split" or samplers[b].matmul == auto.matmul),
-                     "fused_tile": _tile(batch) if b == "taichi-fused" else None})
+                     "fused_tile": plan[1]})
     return rows
-
-
-def _tile(batch: int) -> int:
-    from tinode.kernels.concatsquash import choose_tile
-
-    return choose_tile(batch)
 
 
 def measure_tiles(width: int = 512, per_thread: int = 64) -> list[dict]:
@@ -191,6 +192,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tiles", action="store_true", help="also measure the fused kernel's cost per tile size")
     ap.add_argument("--widths", type=_ints, default=None, help="comma-separated hidden widths")
     ap.add_argument("--batches", type=_ints, default=None, help="comma-separated batch sizes")
+    ap.add_argument("--method", choices=("rk4", "midpoint", "euler"), default="rk4",
+                    help="the grid's integrator (default rk4; the Euler and midpoint rows stay)")
+    ap.add_argument("--steps", type=int, default=4, help="the grid's integration steps (default 4)")
     ap.add_argument("--threads", type=int, default=None,
                     help="CPU threads for torch and Taichi (default: Taichi's and torch's own, all cores)")
     ap.add_argument("--probe", type=_ints, default=None, help=argparse.SUPPRESS)
@@ -215,7 +219,7 @@ def main(argv=None) -> int:
     rows = []
     for width in widths:
         for batch in batches:
-            rows += measure_cell(width, batch, 4, "rk4")
+            rows += measure_cell(width, batch, args.steps, args.method)
     other_width = 256 if args.quick else 512
     other_batch = 100 if args.quick else 1000
     for method in ("midpoint", "euler"):
@@ -226,7 +230,7 @@ def main(argv=None) -> int:
     threads = {"torch": torch.get_num_threads(), "taichi_cpu": kode._cpu_threads()}
     columns = ["width", "batch", "method", "repeats", "backend", "median_ms", "best_ms", "samples_per_s",
                "first_call_ms", "chosen_by_auto", "fused_tile"]
-    common.report("sample", args, rows, columns, title="CNF sampling: ms per call (RK4 4 steps unless said)",
+    common.report("sample", args, rows, columns, title=f"CNF sampling: ms per call ({args.method} {args.steps} steps unless said)",
                   first_calls=first_calls, tiles=tiles, threads=threads, load_avg_start_of_grid=load_start,
                   load_avg_end=os.getloadavg()[0], network={"dof": DOF, "cond_dim": COND, "depth": DEPTH,
                                                             "activation": "silu"})

@@ -9,6 +9,10 @@ so only the code differs. Per job size (``bench.solve.SIZES``, one exact
 solution per target) and for 1000 targets x 100 solutions, each run reports the
 median of its timed calls (``bench.solve.SIZE_REPEATS``, after one warm-up
 call); the table gives, per checkout, the median and the range over runs.
+The first row is each process's first solve, of one target: what a
+one-pose command line pays on every run for the kernels the job loads (Taichi's
+front end runs in every process; its offline cache, filled by one untimed
+process per checkout before the runs, skips only the compile).
 
     python bench/trees.py COMMIT [--model NAME|FILE] [--runs 2] [--threads 1] [--json PATH]
 """
@@ -32,6 +36,8 @@ if __package__ in (None, ""):  # run as a script: make `bench` importable
 REPO = Path(__file__).resolve().parent.parent
 # The many-solutions job: (targets, solutions per target), and its --quick size.
 MANY, QUICK_MANY = (1000, 100), (10, 10)
+# Targets of each process's first solve (timed on its own, before the warm-up of the job sizes).
+FIRST = 1
 
 
 def import_from(tree: Path) -> None:
@@ -51,7 +57,8 @@ def import_from(tree: Path) -> None:
 
 
 def probe(tree: Path, model_path: str, sizes: list[int], repeats: dict, many: tuple[int, int], seed: int) -> dict:
-    """Median seconds per call for each job size, with the tinode of ``tree``, and where each module came from."""
+    """Seconds of the process's first solve, then the median per call for each job size, with the tinode
+    of ``tree``, and where each module came from."""
     import_from(tree)
     import tinode.kernels.refine
     from tinode.modelfile import load_model
@@ -70,7 +77,9 @@ def probe(tree: Path, model_path: str, sizes: list[int], repeats: dict, many: tu
             times.append(time.perf_counter() - t0)
         return float(np.median(times))
 
-    out = {}
+    t0 = time.perf_counter()
+    solver.solve(robot.fk(draw(FIRST, np.random.default_rng(seed))), n=1, seed=seed)
+    out = {f"{FIRST} x 1, first solve of a fresh process": time.perf_counter() - t0}
     for size in sizes:
         targets = robot.fk(draw(size, np.random.default_rng(seed + 1000 + size)))
         out[f"{size} x 1"] = timed(targets, 1, repeats.get(size, 1))
@@ -117,20 +126,28 @@ def main(argv=None) -> int:
         subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-q", str(before), args.commit],
                        check=True)
         try:
+            def run(label, tree, cfg):
+                env = {**os.environ, "OMP_NUM_THREADS": str(args.threads),
+                       "TI_CPU_MAX_NUM_THREADS": str(args.threads)}
+                proc = subprocess.run([sys.executable, "-W", "ignore", str(Path(__file__).resolve()), "--probe",
+                                       str(model), json.dumps({**cfg, "tree": str(tree)})], env=env,
+                                      capture_output=True, text=True, cwd=tmp)
+                if proc.returncode != 0:
+                    raise SystemExit(f"{label} run failed: {proc.stderr[-2000:]}")
+                out = json.loads(proc.stdout.strip().splitlines()[-1])
+                if not all(Path(f).resolve().is_relative_to(Path(tree).resolve()) for f in out["files"]):
+                    raise SystemExit(f"{label} run imported tinode from elsewhere: {out['files']}")
+                return out["times"]
+
+            trees = (("before", before), ("after", REPO))
+            # Fills the offline cache with every kernel the jobs load (the same backends at smaller sizes).
+            warm = {**config, "sizes": [min(size, 20_000) for size in sizes], "repeats": {}, "many": QUICK_MANY}
+            for label, tree in trees:
+                run(label, tree, warm)
             runs = {"before": [], "after": []}
             for i in range(args.runs):
-                for label, tree in (("before", before), ("after", REPO)):
-                    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads),
-                           "TI_CPU_MAX_NUM_THREADS": str(args.threads)}
-                    proc = subprocess.run([sys.executable, "-W", "ignore", str(Path(__file__).resolve()), "--probe",
-                                           str(model), json.dumps({**config, "tree": str(tree)})], env=env,
-                                          capture_output=True, text=True, cwd=tmp)
-                    if proc.returncode != 0:
-                        raise SystemExit(f"{label} run failed: {proc.stderr[-2000:]}")
-                    run = json.loads(proc.stdout.strip().splitlines()[-1])
-                    if not all(Path(f).resolve().is_relative_to(Path(tree).resolve()) for f in run["files"]):
-                        raise SystemExit(f"{label} run imported tinode from elsewhere: {run['files']}")
-                    runs[label].append(run["times"])
+                for label, tree in trees:
+                    runs[label].append(run(label, tree, config))
                     print(f"run {i + 1}/{args.runs} {label}: done", file=sys.stderr, flush=True)
         finally:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(before)], check=False)

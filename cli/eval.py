@@ -51,7 +51,7 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
                       seed=seed, backend=backend, matmul=matmul, device=dev.arch,
                       progress=lambda msg: click.echo(f"eval: {msg}", err=True))
     pos, rot = report.pop("_pos_mm"), report.pop("_rot_deg")
-    for private in ("_raw", "_targets"):
+    for private in [key for key in report if key.startswith("_")]:
         del report[private]
     click.echo(markdown(report))
     if json_path:

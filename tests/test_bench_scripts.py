@@ -183,7 +183,8 @@ def test_trees_quick_times_both_checkouts_and_cleans_up(tmp_path):
                            "--json", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     data = json.loads(out.read_text())
-    assert [r["job"] for r in data["rows"]] == ["1 x 1", "10 x 1", "10 x 10"]
+    assert [r["job"] for r in data["rows"]] == ["1 x 1, first solve of a fresh process", "1 x 1", "10 x 1",
+                                                 "10 x 10"]
     for r in data["rows"]:
         assert r["before_ms"] > 0 and r["after_ms"] > 0
         assert r["after_over_before"] == pytest.approx(r["after_ms"] / r["before_ms"])

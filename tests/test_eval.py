@@ -69,6 +69,32 @@ def test_flow_starts_beat_uniform_starts(report):
     assert report["parameters"] == sum(p.numel() for p in load_model("panda").flow.parameters())
 
 
+@pytest.mark.parametrize("max_iters", [30, 2])
+def test_exact_rate_by_start_error_and_failures_on_limits_are_recounted(report, panda_model, max_iters):
+    # The figures that tell a flow's far tail from the refinement's misses, recomputed from the starts;
+    # two iterations leave most starts inexact, some of them on a limit.
+    if max_iters != 30:
+        report = evaluate(panda_model, targets=12, samples=6, seed=3, max_iters=max_iters)
+    cnf, robot = report["refined"]["flow_starts"], panda_model.robot
+    pos, exact, refined = report["_pos_mm"].ravel(), report["_exact"].ravel(), report["_refined"].reshape(-1, robot.dof)
+    assert exact.mean() == pytest.approx(cnf["exact_rate"])
+    bins = cnf["exact_by_start_error_mm"]
+    assert [b["from"] for b in bins] == [0, 10, 50, 100, 200] and bins[-1]["to"] is None
+    assert sum(b["count"] for b in bins) == pos.size == 72
+    for b in bins:
+        inside = (pos >= b["from"]) & (pos < (b["to"] if b["to"] is not None else np.inf))
+        assert b["count"] == inside.sum()
+        assert b["rate"] == pytest.approx(exact[inside].mean()) if inside.any() else np.isnan(b["rate"])
+    on_limit = ((refined <= robot.lower + 1e-9) | (refined >= robot.upper - 1e-9)).any(axis=1)
+    if exact.all():
+        assert cnf["inexact_on_a_limit"] is None
+    else:
+        assert cnf["inexact_on_a_limit"] == pytest.approx(on_limit[~exact].mean())
+    if max_iters == 2:
+        assert not exact.all() and 0 < on_limit[~exact].mean() < 1
+    assert "by the start's raw position error" in markdown(report)
+
+
 def test_cli_table_json_and_save(tmp_path):
     model = tmp_path / "panda.tinode"
     shutil.copyfile(REPO / "robots" / "panda.tinode", model)

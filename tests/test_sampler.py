@@ -131,23 +131,31 @@ def test_large_batches_run_in_chunks(backend, monkeypatch):
     assert float((Sampler(net, backend).sample(full, z0, 2, "rk4") - ref).abs().max()) < TOL
 
 
-def test_auto_follows_the_rule_and_matches_torch():
+def test_auto_follows_the_rule_and_matches_torch(monkeypatch):
     on_cpu = ensure_init() == "cpu"
-    # Width 40 follows the 256 entry of AUTO_CPU, 600 the 1024 one.
-    for width, largest_fused, largest_torch in ((40, 1, 10_000), (512, 1, 1_000), (600, 0, 1_000)):
+    # Width 40 follows the 128 entry of AUTO_CPU, 200 the 256 one, 600 the 1024 one.
+    for width, largest_fused, largest_torch in ((40, 16, 10_000), (200, 8, 10_000), (512, 4, 1_000),
+                                                (600, 0, 1_000)):
         sampler = Sampler(make_net(width, depth=1))
-        for n in (1, 2, 3, 32, 33, 100, 101, 1000, 1001, 10_000, 10_001):
+        for n in (1, 2, 3, 4, 5, 8, 9, 16, 17, 100, 101, 1000, 1001, 10_000, 10_001):
             expected = ("taichi-fused" if n <= largest_fused else "torch" if n <= largest_torch
                         else "taichi-split")
             assert sampler.choose(n) == (expected if on_cpu else "taichi-fused"), (width, n)
-    assert Sampler(make_net(40), "taichi-split").choose(1) == "taichi-split"
-    # Every batch auto gives the fused kernel gets tile 1: no second kernel variant to load per process.
-    fused = [largest for rule in sampler_module.AUTO_CPU.values() for largest, b in rule if b == "taichi-fused"]
-    assert fused and all(kode.choose_tile(n) == 1 for top in fused for n in range(1, top + 1))
+            # Every batch auto gives the fused kernel on a CPU runs tile 1: no second variant to load.
+            assert sampler.plan(n)[1] == (1 if on_cpu and expected == "taichi-fused" else
+                                          kode.choose_tile(n) if not on_cpu else None), (width, n)
+    explicit = Sampler(make_net(40), "taichi-fused")
+    assert explicit.plan(16) == ("taichi-fused", kode.choose_tile(16)) and kode.choose_tile(16) > 1
+    assert explicit.plan(16, tile=2) == ("taichi-fused", 2)
+    assert Sampler(make_net(40), "taichi-split").plan(1) == ("taichi-split", None)
     net = make_net(40)
     cond, z0 = inputs(net, 10)
     ref = reference(net, cond, z0, 2, "rk4")
+    launched = []
+    real = kode.integrate_fused
+    monkeypatch.setattr(kode, "integrate_fused", lambda *a, **kw: launched.append(a[6]) or real(*a, **kw))
     assert float((Sampler(net).sample(cond, z0, 2, "rk4") - ref).abs().max()) < TOL
+    assert launched == ([1] if on_cpu else [kode.choose_tile(10)])
 
 
 def test_non_contiguous_inputs():
@@ -260,11 +268,11 @@ def test_cpu_flag_reader_matches_proc_cpuinfo():
 
 def test_auto_with_bfloat16_products_follows_its_own_rule():
     on_cpu = ensure_init() == "cpu"
-    for width, one, largest_torch in ((40, "taichi-fused", 10_000), (512, "taichi-fused", 100),
-                                      (600, "torch", 100)):
+    for width, largest_fused, largest_torch in ((40, 16, 10_000), (512, 4, 100), (600, 0, 100)):
         sampler = Sampler(make_net(width, depth=1), matmul="bfloat16")
-        for n in (1, 2, 100, 101, 1000, 10_000, 10_001):
-            expected = one if n == 1 else "torch" if n <= largest_torch else "taichi-split"
+        for n in (1, 2, 4, 5, 16, 17, 100, 101, 1000, 10_000, 10_001):
+            expected = ("taichi-fused" if n <= largest_fused else "torch" if n <= largest_torch
+                        else "taichi-split")
             assert sampler.choose(n) == (expected if on_cpu else "taichi-fused")
 
 

@@ -15,8 +15,11 @@ from datetime import datetime, timezone
 import numpy as np
 
 from .integration import name
-from .metrics import diversity, error_summary
+from .metrics import diversity, error_summary, rate_by_bins
 from .pose import pose_errors
+
+# Bins of a start's raw position error [mm] for the exact rate by start quality.
+START_ERROR_BINS_MM = (0.0, 10.0, 50.0, 100.0, 200.0)
 
 # Reports written before the refinement's start configurations were called starts (the shipped models' metrics,
 # docs/eval-*.json) name them seeds: these keys of report["refined"], and "seeds" for the count in each.
@@ -41,14 +44,17 @@ def _plain(value):
 
 
 def _refined(solver, starts, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dict:
-    """Refine every start toward its target; exact rates overall and within 10 iterations."""
+    """Refine every start toward its target; exact rates overall and within 10 iterations, and how
+    many of the starts left inexact end with a joint held on its limit."""
     t0 = time.perf_counter()
     res = solver.refine(starts, targets, tol_pos_mm, tol_rot_deg, max_iters)
     elapsed = time.perf_counter() - t0
-    ok = res.ok
+    ok, robot = res.ok, solver.robot
+    on_limit = ((res.q <= robot.lower + 1e-9) | (res.q >= robot.upper - 1e-9)).any(axis=1)
     return {"exact_rate": float(ok.mean()), "exact_within_10_iters": float((ok & (res.iters <= 10)).mean()),
             "mean_iterations": float(res.iters.mean()),
             "median_iterations_exact": float(np.median(res.iters[ok])) if ok.any() else float("nan"),
+            "inexact_on_a_limit": float(on_limit[~ok].mean()) if not ok.all() else None,
             "seconds": elapsed, "starts": int(len(ok)), "_q": res.q, "_ok": ok}
 
 
@@ -70,7 +76,9 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     Returns:
         a JSON-ready dict of every figure (errors in mm and degrees, times in ms);
         the raw errors themselves under the private keys '_pos_mm' and '_rot_deg' (targets, samples),
-        the raw joints under '_raw' (targets, samples, dof) and the targets under '_targets' (targets, n_ee, 7).
+        the raw joints under '_raw' (targets, samples, dof), the targets under '_targets' (targets, n_ee, 7),
+        the refined flow starts under '_refined' (targets, samples, dof) and whether each is exact
+        under '_exact' (targets, samples).
     """
     from .kernels.runtime import arch
     from .solver import IKSolver
@@ -101,6 +109,8 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     say("diversity")
     refined_q = cnf.pop("_q").reshape(targets, samples, -1)
     refined_ok = cnf.pop("_ok").reshape(targets, samples)
+    # Which starts fail: near ones (the refinement) or far ones (the flow's tail).
+    cnf["exact_by_start_error_mm"] = rate_by_bins(pos, refined_ok, START_ERROR_BINS_MM)
     uniform.pop("_q"), uniform.pop("_ok")
     div = {"raw": diversity(raw.reshape(targets, samples, -1)),
            "refined_exact": diversity(refined_q, refined_ok),
@@ -137,7 +147,13 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         "machine": {"arch": arch(), "device": str(solver.device), "processor": platform.processor() or platform.machine(),
                     "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")},
         "_pos_mm": pos, "_rot_deg": rot, "_raw": raw.reshape(targets, samples, -1), "_targets": poses,
+        "_refined": refined_q, "_exact": refined_ok,
     }
+
+
+def _bin_label(b: dict) -> str:
+    """'10-50 mm', or '200 mm and more' for the open last bin."""
+    return f"{b['from']:g} mm and more" if b["to"] is None else f"{b['from']:g}-{b['to']:g} mm"
 
 
 def markdown(report: dict) -> str:
@@ -169,6 +185,12 @@ def markdown(report: dict) -> str:
         (f"refined CNF starts exact ({p['tol_pos_mm']} mm / {p['tol_rot_deg']} deg, {p['max_iters']} it)",
          f"{100 * cnf['exact_rate']:.2f} % ({100 * cnf['exact_within_10_iters']:.2f} % within 10 it), "
          f"mean {cnf['mean_iterations']:.2f} it"),
+        *([("refined CNF starts exact, by the start's raw position error",
+            " · ".join(f"{_bin_label(b)}: {100 * b['rate']:.1f} % of {b['count']:,}"
+                       for b in cnf["exact_by_start_error_mm"] if b["count"]))] if "exact_by_start_error_mm" in cnf
+          else []),
+        *([("refined CNF starts left inexact with a joint on its limit",
+            f"{100 * cnf['inexact_on_a_limit']:.1f} %")] if cnf.get("inexact_on_a_limit") is not None else []),
         ("refined uniform starts exact (reference)",
          f"{100 * uni['exact_rate']:.2f} % ({100 * uni['exact_within_10_iters']:.2f} % within 10 it), "
          f"mean {uni['mean_iterations']:.2f} it"),

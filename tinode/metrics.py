@@ -16,6 +16,27 @@ def error_summary(values) -> dict:
             "max": float(v.max())}
 
 
+def rate_by_bins(values, hits, edges) -> list[dict]:
+    """How often ``hits`` holds within each bin of ``values``.
+
+    Args:
+        values: (N,) floats, e.g. the raw position error [mm] of each start.
+        hits: (N,) bools, e.g. whether that start refined to an exact solution.
+        edges: increasing bin edges; bin k holds edges[k] <= value < edges[k + 1], the last bin
+            everything from edges[-1] on.
+    Returns:
+        one dict per bin: "from", "to" (None for the last), "count" and "rate" (NaN for an empty bin).
+    """
+    v, h = np.asarray(values, dtype=np.float64).ravel(), np.asarray(hits, dtype=bool).ravel()
+    rows = []
+    for k, lo in enumerate(edges):
+        hi = edges[k + 1] if k + 1 < len(edges) else None
+        inside = (v >= lo) & (v < hi) if hi is not None else v >= lo
+        rows.append({"from": float(lo), "to": None if hi is None else float(hi), "count": int(inside.sum()),
+                     "rate": float(h[inside].mean()) if inside.any() else float("nan")})
+    return rows
+
+
 def format_errors(label: str, unit: str, values) -> str:
     """One summary line: 'label [unit]: mean .. median .. p90 .. p98 ..'."""
     s = error_summary(values)

@@ -10,8 +10,8 @@ Backends:
 - ``taichi-split``: torch does the matrix products, Taichi kernels the rest.
 - ``auto``: the fastest for the arch and batch by this project's benchmark
   (docs/sampling.md, bench/sample.py). On a CPU, by width, :data:`AUTO_CPU`:
-  the fused kernel for one sample (one launch beats hundreds of
-  torch operations; it would for more, but each larger tile is another
+  the fused kernel for the few samples where its one launch beats hundreds of
+  torch operations, always with 1-sample tiles (each larger tile is another
   kernel to load in every process), torch from there on (MKL's matrix products
   use both cores with fused multiply-adds, which Taichi compiles without),
   and the split kernel for the largest batches (torch's products without its
@@ -74,23 +74,26 @@ CHUNK = 1 << 16
 # wide, else the last): (largest batch, backend) pairs in order, the split
 # kernel beyond the last. From bench/sample.py's grids on 2 threads of a quiet
 # machine: the backend with the best median at each batch (docs/sampling.md),
-# with one exception. The fused kernel also beats torch from 2 samples up to 100
-# at width 128 and 32 at 256 (bench/results/sample-small-batches.json), but
-# there choose_tile picks tiles of 2-16, each a kernel of its own whose first
-# call costs every process 0.5-1.9 s even with Taichi's cache warm (2.2-2.8 s
-# more on a first solve of 10 targets): so auto keeps to one sample, which
-# gets tile 1 on any thread count.
+# the fused kernel measured with AUTO_TILE. Its tiles of 2-16 are faster per
+# sample from 2 samples on, but each is a kernel of its own whose first call
+# costs every process 0.5-1.9 s even with Taichi's cache warm (2.2-2.8 s more
+# on a first solve of 10 targets), so auto's fused batches all run the one
+# variant a batch of one needs.
+AUTO_TILE = 1
 AUTO_CPU = {
-    256: ((1, "taichi-fused"), (10_000, "torch")),
-    512: ((1, "taichi-fused"), (1_000, "torch")),
+    128: ((16, "taichi-fused"), (10_000, "torch")),
+    256: ((8, "taichi-fused"), (10_000, "torch")),
+    512: ((4, "taichi-fused"), (1_000, "torch")),
     1024: ((1_000, "torch"),),
 }
 # The same with bfloat16 products (AMX): the split kernel wins from batch 1000
 # on at widths 512 (1.4x torch's median) and 1024 (1.6x), ties at 100 for 1024,
-# and loses at 256 (bench/results/sample-bf16-*.json, docs/sampling.md).
+# and loses at 256 (bench/results/sample-bf16-*.json, docs/sampling.md); the
+# fused kernel's float32 batches as above.
 AUTO_CPU_BF16 = {
-    256: ((1, "taichi-fused"), (10_000, "torch")),
-    512: ((1, "taichi-fused"), (100, "torch")),
+    128: ((16, "taichi-fused"), (10_000, "torch")),
+    256: ((8, "taichi-fused"), (10_000, "torch")),
+    512: ((4, "taichi-fused"), (100, "torch")),
     1024: ((100, "torch"),),
 }
 
@@ -153,14 +156,28 @@ class Sampler:
 
     def choose(self, n: int) -> str:
         """The backend "auto" uses for a batch of ``n`` samples on this arch."""
-        if self.backend != "auto":
-            return self.backend
-        if gpu_layout():
-            return "taichi-fused"
-        table = AUTO_CPU_BF16 if self.matmul == "bfloat16" else AUTO_CPU
-        widths = sorted(table)
-        width = next((w for w in widths if self.config.width <= w), widths[-1])
-        return next((backend for largest, backend in table[width] if n <= largest), "taichi-split")
+        return self.plan(n)[0]
+
+    def plan(self, n: int, tile: int | None = None) -> tuple[str, int | None]:
+        """(backend, fused tile) a batch of ``n`` samples runs with; the tile is None unless fused.
+
+        ``tile`` overrides the tile; otherwise an "auto" choice of the fused
+        kernel on a CPU runs :data:`AUTO_TILE`, and an explicit one the tile of
+        least estimated time (:func:`tinode.kernels.concatsquash.choose_tile`).
+        """
+        backend = self.backend
+        if backend == "auto":
+            if gpu_layout():
+                backend = "taichi-fused"
+            else:
+                table = AUTO_CPU_BF16 if self.matmul == "bfloat16" else AUTO_CPU
+                widths = sorted(table)
+                width = next((w for w in widths if self.config.width <= w), widths[-1])
+                backend = next((b for largest, b in table[width] if n <= largest), "taichi-split")
+                tile = tile or (AUTO_TILE if backend == "taichi-fused" else None)
+        if backend != "taichi-fused":
+            return backend, None
+        return backend, tile or kode.choose_tile(max(n, 1))
 
     def constants(self, cond: torch.Tensor, method: str) -> torch.Tensor:
         """The kernels' (4 + 2k, P) constants of (k, cond_dim) conditions (kernels/concatsquash.py)."""
@@ -189,7 +206,7 @@ class Sampler:
             (N, dof) float32 normalized joints (not clamped).
         """
         cond, z0, rows = self._check(cond, z0, repeats)
-        backend = self.choose(len(z0))
+        backend, tile = self.plan(len(z0), tile)
         kode.tableau(method)
         with torch.inference_mode():
             if backend == "torch":
