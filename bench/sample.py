@@ -91,7 +91,8 @@ def variants_here() -> dict:
 
 def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int | None = None) -> list[dict]:
     """One grid cell: every backend on the same network and inputs, interleaved rounds."""
-    from tinode.sampler import Sampler
+    from tinode.kernels.runtime import gpu_layout
+    from tinode.sampler import AUTO_TILE, Sampler
 
     net = make_net(width)
     targets = batch // repeats if repeats else None
@@ -119,17 +120,19 @@ def measure_cell(width: int, batch: int, steps: int, method: str, repeats: int |
             fn()
             times[b].append(time.perf_counter() - start)
     rows = []
+    # The row auto runs: its backend, and for the fused kernel its tile rule (AUTO_TILE on a CPU, else per batch).
+    auto_backend = auto.choose(batch)
+    auto_tile = AUTO_TILE if auto_backend == FUSED and not gpu_layout() else None
     for b, (backend, matmul, tile) in variants.items():
         median = statistics.median(times[b])
-        plan = samplers[b].plan(batch, tile)
         rows.append({"backend": b, "width": width, "batch": batch, "method": method, "steps": steps,
                      "repeats": repeats, "median_ms": median * 1e3, "best_ms": min(times[b]) * 1e3,
                      "samples_per_s": batch / median, "first_call_ms": first[b] * 1e3,
                      "rounds": rounds, "max_diff_vs_torch": float((results[b] - results["torch"]).abs().max()),
                      # matmul applies to the split backend only.
-                     "chosen_by_auto": plan == auto.plan(batch) and (
+                     "chosen_by_auto": backend == auto_backend and tile == auto_tile and (
                          backend != "taichi-split" or samplers[b].matmul == auto.matmul),
-                     "fused_tile": plan[1]})
+                     "fused_tile": samplers[b].plan(batch, tile)[1]})
     return rows
 
 

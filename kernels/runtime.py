@@ -51,7 +51,28 @@ def _patch_class_check() -> None:
     kernel_impl._inside_class = inside_class
 
 
+def _patch_position_info() -> None:
+    # Taichi's front end renders a position message for nearly every name and
+    # statement it transforms (for errors, should one come), with a caret line
+    # under the source wrapped by textwrap: some 13,000 messages and over half of
+    # the front end's time on a process's first solve, paid in every process (the
+    # offline cache skips only the compile). The message keeps its file, line,
+    # function and source line; only the caret line goes.
+    from taichi.lang.ast import ast_transformer_utils
+
+    context = getattr(ast_transformer_utils, "ASTTransformerContext", None)
+    if context is None or not hasattr(context, "get_pos_info"):
+        return
+
+    def get_pos_info(self, node):
+        return (f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n'
+                f"{self.src[node.lineno - 1]}\n")
+
+    context.get_pos_info = get_pos_info
+
+
 _patch_class_check()
+_patch_position_info()
 
 _ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
 _chosen = None

@@ -29,8 +29,9 @@ def test_sample_quick_backends_agree_and_auto_picks_one(tmp_path):
     rows = data["rows"]
     from tinode.sampler import cpu_has_amx_bf16
 
-    assert {r["backend"] for r in rows} == ({"torch", "taichi-fused", "taichi-split"}
+    assert {r["backend"] for r in rows} == ({"torch", "taichi-fused", "taichi-fused tile 1", "taichi-split"}
                                             | ({"taichi-split-bf16"} if cpu_has_amx_bf16() else set()))
+    assert all(r["fused_tile"] == 1 for r in rows if r["backend"] == "taichi-fused tile 1")
     assert all(r["max_diff_vs_torch"] <= (5e-2 if r["backend"].endswith("bf16") else 1e-4) for r in rows)
     # bfloat16 products are a real approximation, not float32 under another name.
     assert all(r["max_diff_vs_torch"] > 1e-4 for r in rows if r["backend"].endswith("bf16"))

@@ -1,5 +1,6 @@
 """kernels.runtime: the Launcher's cheap path gives what Taichi's own launcher gives, and is taken;
-the class-body check Taichi makes per decorated function still tells class kernels from others."""
+the class-body check Taichi makes per decorated function still tells class kernels from others; a
+kernel's compile error still says where it is."""
 
 # No "from __future__ import annotations": Taichi reads the kernels' annotations as objects.
 
@@ -140,3 +141,22 @@ def test_class_kernels_are_still_told_apart():
     Scaled(3.0).apply(x)      # a class kernel taken for a plain one would miss its ``self``
     plain(x)
     assert x.tolist() == [4.0, 4.0, 4.0]
+
+
+def test_compile_errors_still_name_file_line_and_source():
+    from taichi.lang.ast import ast_transformer_utils
+
+    assert ast_transformer_utils.ASTTransformerContext.get_pos_info.__module__ == runtime.__name__
+
+    @ti.kernel
+    def broken(x: ti.types.ndarray(ndim=1)):
+        for i in x:
+            x[i] = not_defined_anywhere + 1.0  # noqa: F821
+
+    with pytest.raises(ti.TaichiNameError) as err:
+        broken(np.ones(3))
+    message = str(err.value)
+    source = "x[i] = not_defined_anywhere + 1.0"
+    line = 1 + next(k for k, text in enumerate(open(__file__).read().splitlines()) if source in text)
+    assert f'File "{__file__}", line {line}, in broken' in message
+    assert source in message and "not_defined_anywhere" in message.splitlines()[-1]
