@@ -14,6 +14,7 @@ scratch and outputs are allocated beside them (:func:`empty`).
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import os
 
@@ -71,8 +72,22 @@ def _patch_position_info() -> None:
     context.get_pos_info = get_pos_info
 
 
+def _patch_source_reads() -> None:
+    # Taichi reads a function's source again (inspect's tokenizer over its file)
+    # every time it inlines the function at a call site: some 160 reads on a
+    # process's first solve. A function's source does not change while the
+    # process runs, so one read each is kept.
+    from taichi.lang import kernel_impl
+
+    read = getattr(kernel_impl, "getsourcelines", None)
+    if read is None or hasattr(read, "cache_info"):
+        return
+    kernel_impl.getsourcelines = functools.lru_cache(maxsize=None)(read)
+
+
 _patch_class_check()
 _patch_position_info()
+_patch_source_reads()
 
 _ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
 _chosen = None

@@ -1,6 +1,6 @@
 """kernels.runtime: the Launcher's cheap path gives what Taichi's own launcher gives, and is taken;
 the class-body check Taichi makes per decorated function still tells class kernels from others; a
-kernel's compile error still says where it is."""
+kernel's compile error still says where it is; a function's source, read once, is its source."""
 
 # No "from __future__ import annotations": Taichi reads the kernels' annotations as objects.
 
@@ -160,3 +160,13 @@ def test_compile_errors_still_name_file_line_and_source():
     line = 1 + next(k for k, text in enumerate(open(__file__).read().splitlines()) if source in text)
     assert f'File "{__file__}", line {line}, in broken' in message
     assert source in message and "not_defined_anywhere" in message.splitlines()[-1]
+
+
+def test_source_reads_are_kept_and_still_right():
+    from taichi.lang import _wrap_inspect, kernel_impl
+
+    assert kernel_impl.getsourcelines.__wrapped__ is _wrap_inspect.getsourcelines
+    func = fk.sincos.func.func   # the Python function under Taichi's Func
+    lines, start = kernel_impl.getsourcelines(func)
+    assert (lines, start) == _wrap_inspect.getsourcelines(func)
+    assert "def sincos" in "".join(lines) and kernel_impl.getsourcelines(func)[0] is lines   # read once
