@@ -2,22 +2,26 @@
 
 Each case x variant trains for the same wall time with one torch thread and
 reports the raw error of the final EMA weights on the standard validation set
-(1000 held-out targets, RK4-8, one latent each): median position [mm] and
+(1000 held-out targets, one latent each, the validation's integrator:
+RK4-8 until 2026-12-17, Euler-32 since): median position [mm] and
 full-angle rotation [deg] at latent std 1.0 and 0.5, with the steps it made.
 
 Cases: ``panda``; ``tocabi-arm`` (TOCABI's left arm with the waist,
 L_Wrist2_Link, 11 joints); ``arm7`` (examples/arm7_wide.urdf, four ±2 pi
 joints). Variants (TrainSettings overrides): ``one-flow`` (one network over
 all joints, no folding: the first-round recipe), ``factorized`` (the
-defaults: chain split, folding and, since 2026-12-16's study, the wrist
-point), ``no-wrist-point`` (the defaults before that), ``unfolded`` (split, no folding),
+defaults: chain split, folding, since 2026-12-16's study the wrist
+point, and since 2026-12-17's the automatic reach factor), ``no-reach`` (the
+defaults before the reach), ``no-wrist-point`` (the defaults before the wrist point
+as well), ``unfolded`` (split, no folding),
 ``w512`` (factorized at width 512), ``logit-normal`` (factorized, fm times
 drawn logit-normal), ``wrist-pose`` (wrist factors see the relative position
 too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
 (the same with frame noise 0.03 / 0.1 of each joint's half range),
 ``wrist-point`` (the factors above the wrists also see each target's wrist
-point, tinode.factors.wrist_offsets). The variants below change one thing from
-the defaults as they were before the wrist point became one, so they keep it off: ``lr3e-3`` / ``lr3e-4`` (peak learning
+point, tinode.factors.wrist_offsets), ``reach3`` (three joints above each
+wrist a factor of their own, explicitly). The variants below change one thing from
+the defaults as they were before the wrist point became one, so they keep it (and the reach) off: ``lr3e-3`` / ``lr3e-4`` (peak learning
 rate, default 1e-3), ``batch1024`` / ``batch16384`` (default 4096),
 ``depth3`` / ``depth6`` (default 4), ``ema0.9999`` (default 0.999); then,
 without the wrist point like the rows they are compared with, ``lr1e-2`` and
@@ -52,27 +56,31 @@ CASES = {
     "tocabi-arm": ("tocabi", "L_Wrist2_Link"),
     "arm7": (str(REPO / "examples" / "arm7_wide.urdf"), None),
 }
+# The variants that change one thing from an earlier set of defaults keep the rest of those defaults.
+BEFORE_REACH = {"reach": "0"}
+BEFORE_WRIST_POINT = {**BEFORE_REACH, "wrist_point": False}
 VARIANTS = {
     "one-flow": {"wrist": "0", "fold": False},
     "factorized": {},
-    "unfolded": {"fold": False, "wrist_point": False},
-    "w512": {"width": 512, "wrist_point": False},
-    "logit-normal": {"time_sampling": "logit-normal", "wrist_point": False},
-    "wrist-pose": {"wrist_condition": "pose", "wrist_point": False},
-    "wrist-pose-noise": {"wrist_condition": "pose", "frame_noise": 0.03, "wrist_point": False},
-    "wrist-pose-noise10": {"wrist_condition": "pose", "frame_noise": 0.1, "wrist_point": False},
-    "wrist-point": {"wrist_point": True},
-    "no-wrist-point": {"wrist_point": False},
-    "reach3": {"reach": 3},
-    "lr3e-3": {"lr": 3e-3, "wrist_point": False},
-    "lr3e-4": {"lr": 3e-4, "wrist_point": False},
-    "batch1024": {"batch": 1024, "wrist_point": False},
-    "batch16384": {"batch": 16384, "wrist_point": False},
-    "depth3": {"depth": 3, "wrist_point": False},
-    "depth6": {"depth": 6, "wrist_point": False},
-    "ema0.9999": {"ema": 0.9999, "wrist_point": False},
-    "lr1e-2": {"lr": 1e-2, "wrist_point": False},
-    "lr3e-3-batch1024": {"lr": 3e-3, "batch": 1024, "wrist_point": False},
+    "no-reach": BEFORE_REACH,
+    "unfolded": {**BEFORE_WRIST_POINT, "fold": False},
+    "w512": {**BEFORE_WRIST_POINT, "width": 512},
+    "logit-normal": {**BEFORE_WRIST_POINT, "time_sampling": "logit-normal"},
+    "wrist-pose": {**BEFORE_WRIST_POINT, "wrist_condition": "pose"},
+    "wrist-pose-noise": {**BEFORE_WRIST_POINT, "wrist_condition": "pose", "frame_noise": 0.03},
+    "wrist-pose-noise10": {**BEFORE_WRIST_POINT, "wrist_condition": "pose", "frame_noise": 0.1},
+    "wrist-point": {**BEFORE_REACH, "wrist_point": True},
+    "no-wrist-point": BEFORE_WRIST_POINT,
+    "reach3": {"reach": "3"},
+    "lr3e-3": {**BEFORE_WRIST_POINT, "lr": 3e-3},
+    "lr3e-4": {**BEFORE_WRIST_POINT, "lr": 3e-4},
+    "batch1024": {**BEFORE_WRIST_POINT, "batch": 1024},
+    "batch16384": {**BEFORE_WRIST_POINT, "batch": 16384},
+    "depth3": {**BEFORE_WRIST_POINT, "depth": 3},
+    "depth6": {**BEFORE_WRIST_POINT, "depth": 6},
+    "ema0.9999": {**BEFORE_WRIST_POINT, "ema": 0.9999},
+    "lr1e-2": {**BEFORE_WRIST_POINT, "lr": 1e-2},
+    "lr3e-3-batch1024": {**BEFORE_WRIST_POINT, "lr": 3e-3, "batch": 1024},
 }
 
 

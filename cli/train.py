@@ -60,8 +60,9 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @click.option("--arms/--no-arms", "arms", default=None,
               help="With several end effectors: a factor per end effector below the joints they share, "
                    "conditioned on its target seen from there. [default: arms]")
-@_opt("--reach", int, "A factor of the K joints just above each wrist, conditioned on the target seen from the "
-      "link above them (0: none; docs/training.md).", "K")
+@_opt("--reach", str, "A factor of the joints just above each wrist, conditioned on the target seen from the "
+      "link above them: auto (three joints wherever they fit), 0 (none) or a joint count (docs/training.md).",
+      "auto|0|K")
 @click.option("--fold/--no-fold", "fold", default=None,
               help="Fold joints wider than a full turn to one turn for the flow. [default: fold]")
 @_opt("--wrist-condition", str, "What a wrist factor sees of its target from its base link: the rotation, or "

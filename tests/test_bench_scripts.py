@@ -68,8 +68,10 @@ def test_train_quick_rows_for_both_objectives(tmp_path):
     for r in speed:
         assert r["steps_per_s"] > 0
         assert r["samples_per_s"] == pytest.approx(r["steps_per_s"] * r["batch"])
-        # The factorized Panda flow: joints 1-4 given the pose and the wrist point, 5-7 given the relative rotation.
-        parts = [Dynamics(NetworkConfig(dof=d, cond_dim=c, width=r["width"], depth=4)) for d, c in ((4, 12), (3, 6))]
+        # The default Panda flow: joint 1 given the pose and the wrist point, the reach 2-4 given both seen from
+        # link 1, the wrist 5-7 given the relative rotation.
+        parts = [Dynamics(NetworkConfig(dof=d, cond_dim=c, width=r["width"], depth=4))
+                 for d, c in ((1, 12), (3, 12), (3, 6))]
         assert r["parameters"] == sum(net.n_parameters() for net in parts)
     accuracy = [r for r in data["rows"] if r["part"] == "accuracy"]
     assert accuracy and all(r["mm_std1"] > 0 and r["deg_std0.5"] >= 0 for r in accuracy)

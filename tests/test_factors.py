@@ -216,6 +216,21 @@ def test_reach_factors_place_the_wrist_from_the_link_above_them(rng):
         split(robot, wrist=0, reach=3)
 
 
+def test_automatic_reach_takes_three_joints_wherever_they_fit():
+    # The default: the Panda and TOCABI as with reach=3; where three joints would leave none above the
+    # wrist (a 6-joint arm) or there is no wrist (planar3), no reach factor and no error.
+    for robot in (load_robot("panda"), load_robot("tocabi")):
+        assert split(robot, wrist_point=True, reach=None) == split(robot, wrist_point=True, reach=3)
+    six = load_robot("panda", base="panda_link1")
+    assert six.dof == 6 and split(six, reach=None) == split(six, reach=0) and len(split(six, reach=0)) == 2
+    with pytest.raises(TinodeError, match="3 joints above its wrist"):
+        split(six, reach=3)
+    planar = load_robot("planar3")
+    assert split(planar, reach=None) == split(planar, reach=0)
+    with pytest.raises(TinodeError, match="reach: must be 0"):
+        split(load_robot("panda"), reach=-1)
+
+
 def test_an_arm_sees_its_target_from_its_shoulder(rng):
     """TOCABI's arm factors: relative position and rotation, which depend on the arm's own joints only."""
     robot = load_robot("tocabi")

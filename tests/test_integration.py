@@ -95,7 +95,8 @@ def test_sampling_with_an_integrator_per_factor(rng):
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A tiny Panda model (two factors) after 8 steps: the end of training measured its integrator."""
+    """A tiny Panda model (the default split, three factors) after 8 steps: the end of training measured
+    its integrator."""
     from tinode.distributed import World
     from tinode.settings import TrainSettings
     from tinode.train import Trainer
@@ -109,7 +110,7 @@ def trained(tmp_path_factory):
 
 def test_training_stores_the_integrator_and_the_solver_uses_it(trained):
     stored = read_model_file(trained)["metrics"]["raw_integrator"]
-    assert len(stored["method"]) == len(stored["steps"]) == 2 and stored["targets"] == 30
+    assert len(stored["method"]) == len(stored["steps"]) == 3 and stored["targets"] == 30
     assert all(f"{m}-{s}" in [f"{a}-{b}" for a, b in CANDIDATES] for m, s in zip(stored["method"], stored["steps"]))
     model = load_model(trained)
     solver = IKSolver(model)

@@ -31,9 +31,10 @@ def _tiny(robot_name, path, width, **settings):
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
-    """(the shipped Panda model with a tiny start flow, the same without one, the tiny planar3 model)."""
+    """(the shipped Panda model with a tiny start flow of its own split, the same without one, the tiny
+    planar3 model)."""
     d = tmp_path_factory.mktemp("start")
-    small = _tiny("panda", d / "small.tinode", 8)
+    small = _tiny("panda", d / "small.tinode", 8, reach=0)
     with_start = export_model(PANDA_MODEL, d / "with.tinode", start_flow=small)
     data = read_model_file(PANDA_MODEL)
     data.pop("start_flow", None)

@@ -158,6 +158,17 @@ def test_resume_with_a_larger_budget_extends_the_run(planar, tmp_path):
         resumed_settings(saved["training"]["settings"], {"width": 64})
 
 
+def test_runs_stored_before_the_automatic_reach_resume_with_their_own():
+    # A run stored before --reach existed had none; one stored since kept a count, once as a number.
+    stored = TrainSettings(steps=10).to_dict()
+    assert stored["reach"] == "auto" and TrainSettings().reach_size is None
+    before = {k: v for k, v in stored.items() if k != "reach"}
+    assert resumed_settings(before, {}).reach_size == 0
+    assert resumed_settings({**stored, "reach": 3}, {"reach": "3"}).reach_size == 3
+    with pytest.raises(SettingError, match="reach: 'auto' differs from the resumed run's '0'"):
+        resumed_settings(before, {"reach": "auto"})
+
+
 def test_cli_ctrl_c_saves_and_exits_130_then_resume(tmp_path, monkeypatch):
     out = tmp_path / "m.tinode"
     args = ["train", "planar3", "--width", "16", "--depth", "2", "--batch", "64", "--steps", "12",
@@ -244,7 +255,8 @@ def bad_inputs(tmp_path_factory, planar):
     (["--device", "tpu"], "--device: 'tpu' is not one of auto, cpu, cuda, cuda:N"),
     (["--wrist-condition", "position"], "--wrist-condition: unknown value 'position'; choose one of rotation, pose"),
     (["--frame-noise", "-0.1"], "--frame-noise: must not be negative"),
-    (["--reach", "-1"], "--reach: must not be negative"),
+    (["--reach", "-1"], "--reach: 'auto', 0 (none) or a joint count, got '-1'"),
+    (["--reach", "three"], "--reach: 'auto', 0 (none) or a joint count, got 'three'"),
     (["--reach", "1"], "reach: the robot has no wrist factor to place"),
 ])
 def test_bad_train_input_gives_one_line_errors(bad_inputs, tmp_path, extra, message):

@@ -25,8 +25,13 @@ conditioned on its target pose seen from the link where its branch leaves the
 shared joints (the same idea one level up: an arm learns to reach in its own
 shoulder frame). With one end effector everything above the wrist is the
 first factor. A robot with no wrist that qualifies and one end effector keeps
-a single factor. Sampling runs the factors in stages (:func:`stages`), one
-batched FK of the next stage's frame links between stages.
+a single factor. With ``reach`` (automatic in training's defaults) the three
+joints just above each wrist then become a reach factor of their own, conditioned on the target seen from the
+link above them, where more joints stay above it (``reach``; on the Panda,
+a TOCABI arm and a ±2 pi arm it lowered the raw position error in equal
+training time, docs/training.md "The reach study"). Sampling runs the factors
+in stages (:func:`stages`), one batched FK of the next stage's frame links
+between stages.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ from .kernels import fk as _fk
 from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
 
 WRIST_JOINTS = 3
+# Joints of an automatic reach factor: three place a point (split's reach).
+AUTO_REACH = 3
 WRIST_CONDITIONS = ("rotation", "pose")
 # Features of a wrist factor's condition: the first two columns of the relative rotation.
 WRIST_FEATURES = 6
@@ -142,7 +149,7 @@ def _arm(robot, e: int, taken: set) -> tuple[int, ...]:
 
 
 def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: str = "rotation",
-          wrist_point: bool = False, reach: int = 0) -> tuple[Factor, ...]:
+          wrist_point: bool = False, reach: int | None = 0) -> tuple[Factor, ...]:
     """The factors of a flow for ``robot``, in sampling order.
 
     First the joints shared by several end effectors (a waist) or, with one end
@@ -167,9 +174,11 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
             it a factor of their own, conditioned on the target (and wrist point)
             seen from the link above them: three joints place a point, so they
             can learn to put the wrist where the target wants it from wherever the
-            joints above left their base, as a wrist learns to orient. 0: no such factor.
+            joints above left their base, as a wrist learns to orient. 0: no such
+            factor. None: :data:`AUTO_REACH` joints for every wrist where they fit
+            (more joints above the wrist, none of them moving another end effector).
     Raises:
-        TinodeError: an explicit ``wrist`` or a ``reach`` that does not fit the robot.
+        TinodeError: an explicit ``wrist`` or ``reach`` that does not fit the robot.
     """
     if wrist is not None and wrist < 0:
         raise TinodeError(f"wrist: must be 0 (one factor), a joint count, or automatic, got {wrist}")
@@ -179,6 +188,8 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
         if reach:
             raise TinodeError("reach: places a wrist factor's base, and --wrist 0 keeps one factor over all joints")
         return (Factor(tuple(range(robot.dof))),)
+    if reach is not None and reach < 0:
+        raise TinodeError(f"reach: must be 0 (none), a joint count, or automatic, got {reach}")
     size = WRIST_JOINTS if wrist is None else int(wrist)
     wrists = []
     for e, link in enumerate(robot.ee_links):
@@ -203,7 +214,10 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
                 arm_factors.append(Factor(own, e, False, _frame_before(robot.chain, e, own), wrist_point))
         taken |= {j for f in arm_factors for j in f.joints}
     first = tuple(j for j in range(robot.dof) if j not in taken)
-    reaches = _reaches(robot, wrists, reach, wrist_point) if reach else []
+    if reach is None:
+        reaches = _reaches(robot, wrists, AUTO_REACH, wrist_point, strict=False)
+    else:
+        reaches = _reaches(robot, wrists, reach, wrist_point) if reach else []
     moved = {j for f in reaches for j in f.joints}
     first = tuple(j for j in first if j not in moved)
     kept = [(f, tuple(j for j in f.joints if j not in moved)) for f in arm_factors]
@@ -214,11 +228,10 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
             + tuple(wrists))
 
 
-def _reaches(robot, wrists: list, reach: int, wrist_point: bool) -> list[Factor]:
-    """For each wrist, the ``reach`` joints just above it as one factor (see :func:`split`)."""
-    if reach < 0:
-        raise TinodeError(f"reach: must be 0 (none) or a joint count, got {reach}")
-    if not wrists:
+def _reaches(robot, wrists: list, reach: int, wrist_point: bool, strict: bool = True) -> list[Factor]:
+    """For each wrist, the ``reach`` joints just above it as one factor (see :func:`split`);
+    a wrist where they do not fit is an error if ``strict``, else left without one."""
+    if strict and not wrists:
         raise TinodeError("reach: the robot has no wrist factor to place (see --wrist)")
     chain = robot.chain
     factors = []
@@ -226,14 +239,17 @@ def _reaches(robot, wrists: list, reach: int, wrist_point: bool) -> list[Factor]
         nodes = _path_nodes(chain, w.ee)
         path = list(dict.fromkeys(int(j) for j in chain.node_int[nodes, _fk.I_QIDX] if j >= 0))
         above = path[:path.index(min(w.joints, key=path.index))]
-        if len(above) <= reach:
-            raise TinodeError(f"reach: end effector {robot.ee_links[w.ee]!r} has {len(above)} joints above its "
-                              f"wrist, so none would stay above a {reach}-joint reach factor")
         joints = above[-reach:]
         others = [k for k in range(robot.n_ee) if k != w.ee]
-        for k, j in zip(nodes, chain.node_int[nodes, _fk.I_QIDX]):
-            if j in joints and any(chain.node_int[k, _fk.I_ANC + o] for o in others):
-                raise TinodeError(f"reach: joint {robot.joint_names[j]!r} also moves another end effector")
+        shared = [robot.joint_names[j] for k, j in zip(nodes, chain.node_int[nodes, _fk.I_QIDX])
+                  if j in joints and any(chain.node_int[k, _fk.I_ANC + o] for o in others)]
+        if strict and len(above) <= reach:
+            raise TinodeError(f"reach: end effector {robot.ee_links[w.ee]!r} has {len(above)} joints above its "
+                              f"wrist, so none would stay above a {reach}-joint reach factor")
+        if strict and shared:
+            raise TinodeError(f"reach: joint {shared[0]!r} also moves another end effector")
+        if len(above) <= reach or shared:
+            continue
         factors.append(Factor(tuple(sorted(joints)), w.ee, False, _frame_before(chain, w.ee, joints), wrist_point))
     return factors
 

@@ -42,8 +42,9 @@ class TrainSettings:
     wrist: how the flow is split along the chain: 'auto' (the rule of
         tinode.factors), '0' (one factor over all joints) or a joint count per wrist.
     arms: with several end effectors, a factor per end effector below the shared joints.
-    reach: a factor of the joints just above each wrist, this many, conditioned on the
-        target seen from the link above them (tinode.factors.split); 0: none.
+    reach: a factor of the joints just above each wrist, conditioned on the target
+        seen from the link above them (tinode.factors.split): 'auto' (three joints
+        wherever they fit), '0' (none) or a joint count for every wrist.
     fold: fold joints wider than a turn to one turn for the flow (tinode.folding).
     wrist_condition: what a wrist factor sees of its target: 'rotation' or 'pose'.
     frame_noise: std of the noise on the joints that place framed factors in
@@ -87,7 +88,7 @@ class TrainSettings:
     val_stds: tuple[float, ...] = field(default=(1.0, 0.5))
     wrist: str = "auto"
     arms: bool = True
-    reach: int = 0
+    reach: str = "auto"
     fold: bool = True
     wrist_condition: str = "rotation"
     frame_noise: float = 0.0
@@ -97,6 +98,7 @@ class TrainSettings:
         if self.objective in DEFAULT_BATCH and self.batch == 0:
             object.__setattr__(self, "batch", DEFAULT_BATCH[self.objective])
         object.__setattr__(self, "val_stds", tuple(float(s) for s in self.val_stds))
+        object.__setattr__(self, "reach", str(self.reach))
 
     def validate(self) -> "TrainSettings":
         """Raise TinodeError naming the option of the first bad setting; return self."""
@@ -117,7 +119,7 @@ class TrainSettings:
         for name in ("lr",):
             if not self.lr > 0:
                 raise SettingError(name, f"must be positive, got {self.lr}")
-        for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise", "reach"):
+        for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise"):
             if getattr(self, name) < 0:
                 raise SettingError(name, f"must not be negative, got {getattr(self, name)}")
         if not 0 <= self.ema < 1:
@@ -134,6 +136,8 @@ class TrainSettings:
             raise SettingError("val_stds", f"validation latent stds must be positive, got {list(self.val_stds)}")
         if not (self.wrist == "auto" or str(self.wrist).isdigit()):
             raise SettingError("wrist", f"'auto', 0 (one factor) or a joint count, got {self.wrist!r}")
+        if not (self.reach == "auto" or str(self.reach).isdigit()):
+            raise SettingError("reach", f"'auto', 0 (none) or a joint count, got {self.reach!r}")
         parse_interval(self.val_every, "val_every")
         parse_interval(self.checkpoint_every, "checkpoint_every")
         return self
@@ -143,6 +147,11 @@ class TrainSettings:
         """The ``wrist`` argument of :func:`tinode.factors.split` (None: automatic)."""
         return None if self.wrist == "auto" else int(self.wrist)
 
+    @property
+    def reach_size(self) -> int | None:
+        """The ``reach`` argument of :func:`tinode.factors.split` (None: automatic)."""
+        return None if self.reach == "auto" else int(self.reach)
+
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["val_stds"] = list(self.val_stds)
@@ -151,7 +160,9 @@ class TrainSettings:
     @classmethod
     def from_dict(cls, d: dict) -> "TrainSettings":
         known = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
+        given = {k: v for k, v in d.items() if k in known}
+        given.setdefault("reach", 0)  # runs stored before --reach existed had none
+        return cls(**given)
 
 
 _DURATION = re.compile(r"(\d+(?:\.\d*)?|\.\d+)\s*(h|m|s)", re.IGNORECASE)

@@ -91,7 +91,7 @@ class Trainer:
 
         self.space = FlowSpace.of(robot, settings.fold)
         factors = split(robot, settings.wrist_size, settings.arms, settings.wrist_condition, settings.wrist_point,
-                        settings.reach)
+                        settings.reach_size)
         torch.manual_seed(settings.seed)
         self.net = ChainFlow(factors, configs_for(robot, factors, settings.width, settings.depth,
                                                   settings.activation)).to(device)
