@@ -84,7 +84,7 @@ def test_exact_rate_by_start_error_and_failures_on_limits_are_recounted(report, 
     for b in bins:
         inside = (pos >= b["from"]) & (pos < (b["to"] if b["to"] is not None else np.inf))
         assert b["count"] == inside.sum()
-        assert b["rate"] == pytest.approx(exact[inside].mean()) if inside.any() else np.isnan(b["rate"])
+        assert b["rate"] == (pytest.approx(exact[inside].mean()) if inside.any() else None)
     on_limit = ((refined <= robot.lower + 1e-9) | (refined >= robot.upper - 1e-9)).any(axis=1)
     if exact.all():
         assert cnf["inexact_on_a_limit"] is None

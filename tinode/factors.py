@@ -26,12 +26,12 @@ shared joints (the same idea one level up: an arm learns to reach in its own
 shoulder frame). With one end effector everything above the wrist is the
 first factor. A robot with no wrist that qualifies and one end effector keeps
 a single factor. With ``reach`` (automatic in training's defaults) the three
-joints just above each wrist then become a reach factor of their own, conditioned on the target seen from the
-link above them, where more joints stay above it (``reach``; on the Panda,
-a TOCABI arm and a ±2 pi arm it lowered the raw position error in equal
-training time, docs/training.md "The reach study"). Sampling runs the factors
-in stages (:func:`stages`), one batched FK of the next stage's frame links
-between stages.
+joints just above each wrist then become a reach factor of their own,
+conditioned on the target seen from the link above them, where more joints
+stay above it (on the Panda, a TOCABI arm and a ±2 pi arm it lowered the raw
+position error in equal training time, docs/training.md "The reach study").
+Sampling runs the factors in stages (:func:`stages`), one batched FK of the
+next stage's frame links between stages.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ def rate_by_bins(values, hits, edges) -> list[dict]:
         edges: increasing bin edges; bin k holds edges[k] <= value < edges[k + 1], the last bin
             everything from edges[-1] on.
     Returns:
-        one dict per bin: "from", "to" (None for the last), "count" and "rate" (NaN for an empty bin).
+        one dict per bin: "from", "to" (None for the last), "count" and "rate" (None for an empty bin).
     """
     v, h = np.asarray(values, dtype=np.float64).ravel(), np.asarray(hits, dtype=bool).ravel()
     rows = []
@@ -33,7 +33,7 @@ def rate_by_bins(values, hits, edges) -> list[dict]:
         hi = edges[k + 1] if k + 1 < len(edges) else None
         inside = (v >= lo) & (v < hi) if hi is not None else v >= lo
         rows.append({"from": float(lo), "to": None if hi is None else float(hi), "count": int(inside.sum()),
-                     "rate": float(h[inside].mean()) if inside.any() else float("nan")})
+                     "rate": float(h[inside].mean()) if inside.any() else None})
     return rows
 
 
