@@ -21,7 +21,8 @@ too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
 ``wrist-point`` (the factors above the wrists also see each target's wrist
 point, tinode.factors.wrist_offsets), ``reach3`` (three joints above each
 wrist a factor of their own, explicitly). The variants below change one thing from
-the defaults as they were before the wrist point became one, so they keep it (and the reach) off: ``lr3e-3`` / ``lr3e-4`` (peak learning
+the defaults as they were before the wrist point became one, so they keep it
+(and the reach) off: ``lr3e-3`` / ``lr3e-4`` (peak learning
 rate, default 1e-3), ``batch1024`` / ``batch16384`` (default 4096),
 ``depth3`` / ``depth6`` (default 4), ``ema0.9999`` (default 0.999); then,
 without the wrist point like the rows they are compared with, ``lr1e-2`` and

@@ -233,7 +233,8 @@ def main(argv=None) -> int:
     threads = {"torch": torch.get_num_threads(), "taichi_cpu": kode._cpu_threads()}
     columns = ["width", "batch", "method", "repeats", "backend", "median_ms", "best_ms", "samples_per_s",
                "first_call_ms", "chosen_by_auto", "fused_tile"]
-    common.report("sample", args, rows, columns, title=f"CNF sampling: ms per call ({args.method} {args.steps} steps unless said)",
+    title = f"CNF sampling: ms per call ({args.method} {args.steps} steps unless said)"
+    common.report("sample", args, rows, columns, title=title,
                   first_calls=first_calls, tiles=tiles, threads=threads, load_avg_start_of_grid=load_start,
                   load_avg_end=os.getloadavg()[0], network={"dof": DOF, "cond_dim": COND, "depth": DEPTH,
                                                             "activation": "silu"})

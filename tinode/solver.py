@@ -54,8 +54,9 @@ MIN_RATE = 0.05
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
 NEAR_ROUNDS = 2
 # A round planned at this many starts or fewer costs its fixed part (launches, bookkeeping,
-# torch's per-operation floor: 3-12 ms on a 2-core CPU), not its starts (bench/sample.py:
-# torch takes 2 to 32 rows of a 128-wide flow in 11-16 ms), so it is sized for a sure finish instead: enough starts that a target
+# the sampler's floor: 3-12 ms on a 2-core CPU), not its starts (bench/sample.py, midpoint-2
+# on a 128-wide flow: the fused kernel at tile 1 takes 1 to 16 rows in 0.9-2.7 ms, torch 17
+# to 32 in about 4.4 ms), so it is sized for a sure finish instead: enough starts that a target
 # gets its solutions with 99 % (SURE deviations above the mean). A small job then rarely
 # needs a second round, and neither does the last round of a large one.
 SMALL_ROUND = 32
