@@ -1,8 +1,8 @@
 """Where a factorized model's raw position error comes from: the joints above the wrists, or the wrists' branch choice.
 
 For each of ``--targets`` validation targets (FK of uniform configurations,
-the training validation's seed) one raw sample (RK4-8, latent std
-``--latent-std``) is taken. Then every joint outside the wrist factors is held
+the training validation's seed) one raw sample (the model's raw integrator,
+RK4-8 for a model never tuned; latent std ``--latent-std``) is taken. Then every joint outside the wrist factors is held
 at its sampled value and only the wrists are refined to the exact target
 rotation (bounds: position free, rotation exact; ``tinode.kernels.refine``),
 from the sampled wrist and from ``--branches`` random wrists. Rows, median

@@ -162,7 +162,9 @@ def test_tuning_the_shipped_panda_cuts_its_raw_rotation_error(panda_model):
     sampler = ChainSampler(panda_model.robot, panda_model.space, panda_model.flow)
     integrator, record = tune(sampler, poses, z)
     start, chosen = record["untuned"], record["chosen"]
-    assert start["integrator"] == "rk4-8/rk4-8" and record["start"]["integrator"] == "euler-32/euler-32"
+    n = len(panda_model.factors)
+    assert start["integrator"] == "/".join(["rk4-8"] * n)
+    assert record["start"]["integrator"] == "/".join(["euler-32"] * n)
     assert chosen["rotation_deg"] < 0.5 * start["rotation_deg"], record
     assert chosen["position_mm"] < start["position_mm"], record
-    assert cost(integrator, 2) <= 256
+    assert cost(integrator, n) < 128 * n  # not the dearest candidate (euler-128, rk4-32) everywhere

@@ -34,7 +34,7 @@ def files(tmp_path_factory):
     """(the shipped Panda model with a tiny start flow of its own split, the same without one, the tiny
     planar3 model)."""
     d = tmp_path_factory.mktemp("start")
-    small = _tiny("panda", d / "small.tinode", 8, reach=0)
+    small = _tiny("panda", d / "small.tinode", 8)  # the default split, the shipped model's
     with_start = export_model(PANDA_MODEL, d / "with.tinode", start_flow=small)
     data = read_model_file(PANDA_MODEL)
     data.pop("start_flow", None)
@@ -86,12 +86,12 @@ def test_start_flow_and_model_flow_both_give_exact_solutions(files, use_start):
 
 
 def test_a_start_flow_of_another_split_draws_the_starts_on_its_own(files, tmp_path):
-    """The shipped Panda (factors 4 + 3) with a start flow split 1 + 3 + 3 (--reach 3): exact answers."""
+    """The shipped Panda (factors 1 + 3 + 3) with a start flow split 4 + 3 (--reach 0): exact answers."""
     _, without, _ = files
-    small = _tiny("panda", tmp_path / "reach.tinode", 8, reach=3)
+    small = _tiny("panda", tmp_path / "noreach.tinode", 8, reach=0)
     model = load_model(export_model(without, tmp_path / "mixed.tinode", start_flow=small))
-    assert [f.joints for f in model.start_flow.factors] == [(0,), (1, 2, 3), (4, 5, 6)]
-    assert [f.joints for f in model.flow.factors] == [(0, 1, 2, 3), (4, 5, 6)]
+    assert [f.joints for f in model.start_flow.factors] == [(0, 1, 2, 3), (4, 5, 6)]
+    assert [f.joints for f in model.flow.factors] == [(0,), (1, 2, 3), (4, 5, 6)]
     solver = IKSolver(model)
     calls = {"start": 0, "own": 0}
     _spy(solver.starter, calls, "start")
@@ -107,7 +107,7 @@ def test_a_start_flow_of_another_split_draws_the_starts_on_its_own(files, tmp_pa
     assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
     np.testing.assert_allclose(res.joints[..., 2], 0.3)
     out = CliRunner().invoke(cli, ["info", str(model.path)])
-    assert out.exit_code == 0 and "its own split: factors 1 + 3 + 3" in out.stdout
+    assert out.exit_code == 0 and "its own split: factors 4 + 3" in out.stdout
 
 
 def test_a_model_without_a_start_flow_still_solves_and_refuses_to_use_one(files):
