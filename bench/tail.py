@@ -10,11 +10,11 @@ training validation's seed:
   samples beyond ``--far`` and the per-start exact rate after refinement
   (0.1 mm / 0.1 deg, 30 iterations). Mass between the flow's modes shrinks
   with the std; a share that stays is made per target.
-- ``target joint``: the targets whose median sample (at std 0.5, as here
-  below) lies beyond ``--far``, as a share of the targets in each of ``--bins`` bins
-  of each joint's value in the configuration that made the target. A joint
-  whose bins differ much marks the region of the workspace the flow has not
-  learned.
+- ``target joint``: the targets whose median sample (at std 0.5, as in the
+  last section) lies beyond ``--far``, as a share of the targets in each of
+  ``--bins`` bins of each joint's value in the configuration that made the
+  target. A joint whose bins differ much marks the region of the workspace
+  the flow has not learned.
 - ``held factors``: for far samples, the joints of the first factors (in
   sampling order) held at their sampled values and the rest drawn again,
   ``--redraws`` times: the median over samples of the best redraw. Where
