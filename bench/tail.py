@@ -56,7 +56,6 @@ def main(argv=None) -> int:
     from tinode import IKSolver, load_model
     from tinode.factors import stages
     from tinode.integration import name
-    from tinode.pose import pose_errors
     from tinode.settings import TrainSettings
 
     model = load_model(args.model)
@@ -68,15 +67,11 @@ def main(argv=None) -> int:
     targets = robot.fk(q_made)
     per_sample = np.repeat(targets, args.samples, axis=0)
 
-    def errors(q, at):
-        pos, rot = pose_errors(at, robot.fk(q))
-        return pos.max(-1), rot.max(-1)
-
     rows = []
     for std in STDS:
         z = (rng.standard_normal((len(per_sample), robot.dof)) * std).astype(np.float32)
         raw = solver.flow(per_sample, z, integrator)
-        pos, rot = errors(raw, per_sample)
+        pos, rot, _ = solver.errors(raw, per_sample, 0.1, 0.1)
         exact = solver.refine(raw, per_sample).ok
         if std == STD:
             kept = raw, pos
@@ -102,12 +97,12 @@ def main(argv=None) -> int:
     for stage in stages(robot.chain, model.factors)[:-1]:
         held_cols += [j for i in stage for j in model.factors[i].joints]
         best = []
-        for s in far:
+        for s in far:  # one call each: a held joint takes one value for the whole batch
             hold = {j: float(raw[s, j]) for j in held_cols}
             at = np.repeat(per_sample[s:s + 1], args.redraws, axis=0)
             zz = (rng.standard_normal((args.redraws, robot.dof)) * STD).astype(np.float32)
             redrawn = solver.sampler.sample(at, zz, integrator[1], integrator[0], held=hold)
-            best.append(errors(redrawn, at)[0].min())
+            best.append(solver.errors(redrawn, at, 0.1, 0.1)[0].min())
         best = np.array(best)
         held_names = ", ".join(robot.joint_names[j] for j in sorted(held_cols))
         rows.append({"section": "held factors", "what": f"held {held_names}", "samples": len(far),

@@ -185,7 +185,7 @@ def test_panda_paths_from_starts_along_the_circle(panda_model):
     these 8 starts needed 2-4 rounds, with either model (the 3h40m one and the 65-minute
     lr 1e-2 one), and with the latter one of them found no path. With the start shift the
     4 + 3 model of 2026-12-17 passed all 8 in the first round; the 1 + 3 + 3 model shipped
-    since 2026-12-17 17:30Z passes 7 (start 5: none of its 8 candidates, then the continuation;
+    since 2026-12-17 17:20Z passes 7 (start 5: none of its 8 candidates, then the continuation;
     bench/startpath.py: 21 of 24 starts in the first round, 24 of 24 in all).
     """
     results = _paths_from_starts(panda_model, "panda_circle.toml", 8)
