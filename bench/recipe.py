@@ -4,7 +4,8 @@ Each case x variant trains for the same wall time with one torch thread and
 reports the raw error of the final EMA weights on the standard validation set
 (1000 held-out targets, one latent each, the validation's integrator:
 RK4-8 until 2026-12-17, Euler-32 since): median position [mm] and
-full-angle rotation [deg] at latent std 1.0 and 0.5, with the steps it made.
+full-angle rotation [deg] at latent std 1.0 and 0.5, and the 90th percentile of
+the position error at std 0.5 (the far tail), with the steps it made.
 
 Cases: ``panda``; ``tocabi-arm`` (TOCABI's left arm with the waist,
 L_Wrist2_Link, 11 joints); ``arm7`` (examples/arm7_wide.urdf, four ±2 pi
@@ -20,7 +21,9 @@ too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
 (the same with frame noise 0.03 / 0.1 of each joint's half range),
 ``wrist-point`` (the factors above the wrists also see each target's wrist
 point, tinode.factors.wrist_offsets), ``reach3`` (three joints above each
-wrist a factor of their own, explicitly). The variants below change one thing from
+wrist a factor of their own, explicitly), ``wrist-shift`` (the defaults with the
+wrist seeing the relative position, its frame shifted by 0.03 m in training:
+``--wrist-condition pose --wrist-shift 0.03``). The variants below change one thing from
 the defaults as they were before the wrist point became one, so they keep it
 (and the reach) off: ``lr3e-3`` / ``lr3e-4`` (peak learning
 rate, default 1e-3), ``batch1024`` / ``batch16384`` (default 4096),
@@ -73,6 +76,7 @@ VARIANTS = {
     "wrist-point": {**BEFORE_REACH, "wrist_point": True},
     "no-wrist-point": BEFORE_WRIST_POINT,
     "reach3": {"reach": "3"},
+    "wrist-shift": {"wrist_condition": "pose", "wrist_shift": 0.03},
     "lr3e-3": {**BEFORE_WRIST_POINT, "lr": 3e-3},
     "lr3e-4": {**BEFORE_WRIST_POINT, "lr": 3e-4},
     "batch1024": {**BEFORE_WRIST_POINT, "batch": 1024},
@@ -121,7 +125,7 @@ def main(argv=None) -> int:
                     rows.append(row)
     columns = ["case", "variant", "seed", "width", "steps", ("train_s", "train s"), ("load_at_start", "load"),
                ("mm_std1", "mm std 1"), ("deg_std1", "deg std 1"), ("mm_std0.5", "mm std 0.5"),
-               ("deg_std0.5", "deg std 0.5")]
+               ("deg_std0.5", "deg std 0.5"), ("mm_p90_std0.5", "mm p90 std 0.5")]
     report("recipe", args, rows, columns, title=f"Equal-time recipes, {seconds / 60:g} min each, one thread",
            minutes=seconds / 60)
     return 0

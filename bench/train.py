@@ -68,6 +68,7 @@ def accuracy(robot, objective: str, width: int, batch: int, seconds: float, out:
     for raw in trainer.metrics["raw"]:
         tag = f"{raw['std']:g}"
         row[f"mm_std{tag}"] = raw["pos_mm"]["median"]
+        row[f"mm_p90_std{tag}"] = raw["pos_mm"]["p90"]
         row[f"deg_std{tag}"] = raw["rot_deg"]["median"]
     return row
 

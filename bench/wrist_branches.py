@@ -6,7 +6,7 @@ RK4-8 for a model never tuned; latent std ``--latent-std``) is taken. Then every
 at its sampled value and only the wrists are refined to the exact target
 rotation (bounds: position free, rotation exact; ``tinode.kernels.refine``),
 from the sampled wrist and from ``--branches`` random wrists. Rows, median
-position error [mm] over the targets:
+position error [mm] over the targets, and the share of targets beyond ``--far`` mm:
 
 - ``raw``: the sample as it is;
 - ``own wrist, rotation exact``: the sampled wrist, moved to the nearest exact rotation;
@@ -40,19 +40,21 @@ def main(argv=None) -> int:
     ap.add_argument("--targets", type=int, default=None, help="targets (default 300, 20 with --quick)")
     ap.add_argument("--branches", type=int, default=8, help="random wrist starts per target besides its own")
     ap.add_argument("--latent-std", type=float, default=0.5)
+    ap.add_argument("--far", type=float, default=100.0, help="what counts as far [mm]")
     args = ap.parse_args(argv)
     k = args.targets or (20 if args.quick else 300)
 
     from tinode import IKSolver, load_model
+    from tinode.factors import wrists
     from tinode.kernels.refine import refine
     from tinode.pose import pose_errors
     from tinode.settings import TrainSettings
 
     model = load_model(args.model)
     robot = model.robot
-    wrist = sorted(j for f in model.factors if f.rotation_only for j in f.joints)
+    wrist = sorted(j for k in wrists(robot.chain, model.factors) for j in model.factors[k].joints)
     if not wrist:
-        print(f"error: {args.model} has no rotation-conditioned wrist factor", file=sys.stderr)
+        print(f"error: {args.model} has no wrist factor", file=sys.stderr)
         return 1
     held = [j for j in range(robot.dof) if j not in wrist]
     rng = np.random.default_rng(TrainSettings.val_seed)
@@ -78,8 +80,10 @@ def main(argv=None) -> int:
     both = np.isfinite(errors["own"]) & np.isfinite(errors["best"])
     names = {"raw": "raw", "own": "own wrist, rotation exact", "best": "best wrist branch"}
     rows = [{"row": names[key], "targets": int(np.isfinite(v).sum()), "median_mm": float(np.nanmedian(v)),
-             "mean_mm": float(np.nanmean(v))} for key, v in errors.items()]
-    common.report("wrist_branches", args, rows, ["row", "targets", ("median_mm", "median mm"), ("mean_mm", "mean mm")],
+             "mean_mm": float(np.nanmean(v)), "far": float(np.mean(v[np.isfinite(v)] > args.far))}
+            for key, v in errors.items()]
+    common.report("wrist_branches", args, rows, ["row", "targets", ("median_mm", "median mm"), ("mean_mm", "mean mm"),
+                                                 ("far", f"share > {args.far:g} mm")],
                   title=f"{robot.name}: raw position error against the wrists' branch choice "
                         f"({k} targets, latent std {args.latent_std})",
                   model=str(model.path), wrist_joints=[robot.joint_names[j] for j in wrist],

@@ -7,13 +7,20 @@ import click
 
 def _settings_line(settings: dict) -> str:
     keys = ["objective", "width", "depth", "activation", "batch", "lr", "lr_floor", "warmup", "ema", "clip",
-            "seed", "steps", "time_s", "wrist", "arms", "fold", "wrist_condition", "frame_noise",
-            "wrist_point"]
+            "seed", "steps", "time_s", "wrist", "arms", "reach", "fold", "wrist_condition", "wrist_shift",
+            "frame_noise", "wrist_point"]
     if settings.get("objective") == "ml":
         keys += ["ml_steps", "ml_method", "trace", "probe"]
     else:
         keys += ["time_sampling"]
     return ", ".join(f"{k}={settings[k]}" for k in keys if k in settings)
+
+
+def _reused_text(reused: dict | None, template: str) -> str:
+    """``template`` filled with the factors a run copied (1-based) and where from; '' for a run that copied none."""
+    if not reused or not reused.get("factors"):
+        return ""
+    return template.format(", ".join(str(k + 1) for k in reused["factors"]), reused["from"])
 
 
 @click.command("info")
@@ -49,7 +56,8 @@ def command(model, show_all):
         c = m.start_flow.configs[0]
         click.echo(f"starts    a start flow draws refinement starts: width {c.width} x depth {c.depth}, "
                    f"{m.start_flow.n_parameters():,} parameters, {st.get('step') or 0:,} steps in "
-                   f"{format_duration(st.get('elapsed_s') or 0.0)}")
+                   f"{format_duration(st.get('elapsed_s') or 0.0)}"
+                   + _reused_text(st.get("reused"), " (factor(s) {} copied from {}, held fixed)"))
         if m.start_flow.factors != m.flow.factors:
             click.echo(f"          its own split: factors "
                        f"{' + '.join(str(len(f.joints)) for f in m.start_flow.factors)}")
@@ -63,6 +71,10 @@ def command(model, show_all):
     click.echo(f"          {t.get('step', 0):,} steps, {t.get('samples', 0):,} samples, "
                f"{format_duration(t.get('elapsed_s', 0.0))}, {t.get('world_size', 1)} rank(s) on "
                f"{t.get('device', '?')}, {'finished' if t.get('finished') else 'unfinished (checkpoint)'}")
+    reused = _reused_text(t.get("reused"), "          factor(s) {} copied from {} and held fixed; the steps "
+                                           "above trained the others")
+    if reused:
+        click.echo(reused)
     history = t.get("history", [])
     if history:
         shown = history if show_all else history[-5:]

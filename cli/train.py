@@ -66,12 +66,18 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @click.option("--fold/--no-fold", "fold", default=None,
               help="Fold joints wider than a full turn to one turn for the flow. [default: fold]")
 @_opt("--wrist-condition", str, "What a wrist factor sees of its target from its base link: the rotation, or "
-      "the whole pose (lets it place an offset tool; wants --frame-noise).", "rotation|pose")
+      "the whole pose (lets it pick the branch an offset wrist needs; wants --wrist-shift).", "rotation|pose")
 @click.option("--wrist-point/--no-wrist-point", "wrist_point", default=None,
               help="The factors above the wrists also see where each target puts its end effector's last joint "
                    "(the wrist centre of a spherical wrist). [default: wrist-point]")
 @_opt("--frame-noise", float, "Training: std of the noise on the joints that place each factor's frame, "
       "a fraction of the joint's half range (0: exact teacher forcing).")
+@_opt("--wrist-shift", float, "Training, with --wrist-condition pose: std in metres of a random shift of the "
+      "frame each wrist sees its target from, so that it uses the position only as far as the joints above it "
+      "place that frame at sampling (0: exact teacher forcing).", "METRES")
+@click.option("--reuse", type=click.Path(dir_okay=False), default=None,
+              help="New run: copy from this model the factors that are the same here (joints, condition, network) "
+                   "and keep them fixed; only the others train (e.g. one factor with another recipe).")
 @click.option("--data", type=click.Path(), default=None,
               help="Train on the shards in this directory (see `tinode data`) instead of fresh samples.")
 @click.option("--cache", type=click.Path(file_okay=False), default=None,
@@ -80,7 +86,7 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
               help="Continue the run saved in this model file (a larger --steps/--time extends it).")
 @device_option
 @click.option("--threads", type=int, default=None, help="CPU threads for torch.")
-def command(robot, ee, base, output, time_text, data, cache, resume, device, threads, **options):
+def command(robot, ee, base, output, time_text, data, cache, resume, reuse, device, threads, **options):
     """Train a conditional CNF for ROBOT and save it as a .tinode model file.
 
     ROBOT is a built-in name or a URDF path. A budget (--steps and/or --time)
@@ -115,12 +121,16 @@ def command(robot, ee, base, output, time_text, data, cache, resume, device, thr
         torch.set_num_threads(threads)
     if resume is None and given.get("steps") is None and "time_s" not in given:
         raise TinodeError("no training budget: give --steps N and/or --time DURATION (e.g. 20m)")
+    if reuse is not None and resume is not None:
+        raise TinodeError("--reuse: a resumed run keeps the factors it reused; give --reuse to a new run only")
     stored = read_model_file(resume) if resume is not None else None
+    reused = read_model_file(reuse) if reuse is not None else None
     settings = settings_for_run(given, stored)
     bot = load_robot(robot, ee=ee or None, base=base)
     with device_errors(device):
         world = World(device)
     try:
-        Trainer(bot, settings, out, world, data=data, cache=cache, resume=stored).run()
+        Trainer(bot, settings, out, world, data=data, cache=cache, resume=stored,
+                reuse=None if reused is None else (reuse, reused)).run()
     finally:
         world.close()

@@ -82,7 +82,8 @@ def test_recipe_quick_rows_per_case_and_variant(tmp_path):
     rows = data["rows"]
     assert {(r["case"], r["variant"]) for r in rows} == {(c, v) for c in ("panda", "tocabi-arm", "arm7")
                                                          for v in ("one-flow", "factorized")}
-    assert all(r["steps"] > 0 and r["mm_std0.5"] > 0 and 0 <= r["deg_std0.5"] <= 180 for r in rows)
+    assert all(r["steps"] > 0 and r["mm_p90_std0.5"] >= r["mm_std0.5"] > 0 and 0 <= r["deg_std0.5"] <= 180
+               for r in rows)
 
 
 def test_rawpath_quick_rows_per_robot_and_std(tmp_path):
@@ -118,6 +119,7 @@ def test_wrist_branches_quick_rows(tmp_path):
     assert rows["raw"]["targets"] == 20 and rows["best wrist branch"]["targets"] >= rows["own wrist, rotation exact"]["targets"]
     assert data["best_within_own"] is True  # the best branch is chosen among starts that include the own wrist
     assert data["wrist_joints"] == ["panda_joint5", "panda_joint6", "panda_joint7"]
+    assert all(0 <= r["far"] <= 1 for r in rows.values())  # each over the targets of its own row
 
 
 def test_tail_quick_sections(tmp_path):

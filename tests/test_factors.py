@@ -11,7 +11,8 @@ import yourdfpy
 
 from tinode import TinodeError, load_robot
 from tinode.chainflow import ChainFlow, ChainSampler, FlowInputs, configs_for
-from tinode.factors import conditions, describe, from_description, split, stages, wrist_offsets, wrist_points
+from tinode.factors import (conditions, describe, from_description, split, stages, wrist_offsets, wrist_points,
+                            wrists)
 from tinode.flow import log_prob
 from tinode.folding import TURN, FlowSpace, fold, unwrap
 from tinode.kernels import fk as kfk
@@ -152,6 +153,41 @@ def test_wrist_pose_condition_and_frame_noise(rng):
     np.testing.assert_array_equal(without[1], conds[1])       # no generator, no noise (sampling, evaluation)
     with pytest.raises(TinodeError, match="wrist condition"):
         split(robot, wrist_condition="position")
+
+
+def test_wrists_are_the_factors_holding_each_last_joint():
+    panda, tocabi = load_robot("panda"), load_robot("tocabi")
+    assert wrists(panda.chain, split(panda, reach=None)) == [2]
+    factors = split(tocabi, reach=None)
+    found = wrists(tocabi.chain, factors)
+    assert [joint_names(tocabi, factors[k])[-1] for k in found] == ["L_Wrist2_Joint", "R_Wrist2_Joint"]
+    assert wrists(panda.chain, split(panda, wrist=0)) == []
+
+
+def test_wrist_shift_moves_only_where_a_pose_wrist_sees_the_target(rng):
+    """The shift translates the wrist's frame: its rotation columns stay exact, its position and wrist point
+    move by one vector of the shift's std, and no other factor's condition changes."""
+    robot = load_robot("panda")
+    factors = split(robot, wrist_condition="pose", wrist_point=True, reach=None)
+    assert [f.condition for f in factors] == ["pose+wrist"] * 3
+    q = robot.uniform(4000, rng)
+    poses = robot.fk(q)
+    _, exact = FlowInputs(robot, FlowSpace.of(robot), factors)(q, poses)
+    shifted = FlowInputs(robot, FlowSpace.of(robot), factors, wrist_shift=0.03)
+    _, moved = shifted(q, poses, np.random.default_rng(4))
+    for k in (0, 1):
+        np.testing.assert_array_equal(moved[k], exact[k])
+    wrist_before, wrist_after = exact[2].astype(np.float64), moved[2].astype(np.float64)
+    np.testing.assert_allclose(wrist_after[:, 3:9], wrist_before[:, 3:9], atol=1e-6)   # rotation columns
+    shift = wrist_after[:, :3] - wrist_before[:, :3]
+    np.testing.assert_allclose(wrist_after[:, 9:12] - wrist_before[:, 9:12], shift, atol=1e-5)
+    assert np.std(shift) == pytest.approx(0.03, rel=0.05)                              # in the frame: a rotation
+    _, sampling = shifted(q, poses)
+    np.testing.assert_array_equal(sampling[2], exact[2])                               # no generator, no shift
+    rotation = split(robot, reach=None)
+    _, plain = FlowInputs(robot, FlowSpace.of(robot), rotation, wrist_shift=0.03)(q, poses, np.random.default_rng(4))
+    _, plain0 = FlowInputs(robot, FlowSpace.of(robot), rotation)(q, poses)
+    np.testing.assert_array_equal(plain[2], plain0[2])                                 # a rotation wrist: nothing
 
 
 @pytest.mark.parametrize("name", ["panda", "tocabi", str(ARM7)])

@@ -34,7 +34,9 @@ def files(tmp_path_factory):
     """(the shipped Panda model with a tiny start flow of its own split, the same without one, the tiny
     planar3 model)."""
     d = tmp_path_factory.mktemp("start")
-    small = _tiny("panda", d / "small.tinode", 8)  # the default split, the shipped model's
+    shipped = read_model_file(PANDA_MODEL)["training"]["settings"]
+    # The shipped model's split: its wrist condition (the rest of its split is the default).
+    small = _tiny("panda", d / "small.tinode", 8, wrist_condition=shipped["wrist_condition"])
     with_start = export_model(PANDA_MODEL, d / "with.tinode", start_flow=small)
     data = read_model_file(PANDA_MODEL)
     data.pop("start_flow", None)

@@ -158,6 +158,40 @@ def test_resume_with_a_larger_budget_extends_the_run(planar, tmp_path):
         resumed_settings(saved["training"]["settings"], {"width": 64})
 
 
+def test_reuse_trains_only_the_factors_it_does_not_have(tmp_path):
+    """--reuse copies the factors that match and holds them fixed, through a resume too; the rest train."""
+    panda = load_robot("panda")
+    small = dict(width=16, depth=1, batch=64, warmup=2, val_every="0", chunk=1000, val_targets=20, seed=5)
+    _train(panda, tmp_path / "first.tinode", **small, steps=3)
+    first = read_model_file(tmp_path / "first.tinode")
+    settings = TrainSettings(**small, steps=6, checkpoint_every="0", wrist_condition="pose",
+                             wrist_shift=0.03).validate()
+    out = tmp_path / "wrist.tinode"
+    trainer = Trainer(panda, settings, out, World("cpu"), reuse=(tmp_path / "first.tinode", first))
+    init = [p.detach().clone() for p in trainer.net.nets[2].parameters()]
+    trainer.run()
+    saved = read_model_file(out)
+    assert saved["training"]["reused"] == {"from": str(tmp_path / "first.tinode"), "factors": [0, 1]}
+    assert [f["condition"] for f in saved["flow"]["factors"]] == ["pose+wrist"] * 3
+    held = {k: v for k, v in first["weights"].items() if k.startswith(("nets.0.", "nets.1."))}
+    for weights in (saved["weights"], saved["resume"]["weights"]):
+        for k, v in held.items():
+            assert torch.equal(torch.as_tensor(weights[k]), torch.as_tensor(v)), k
+    assert any(not torch.equal(a, b) for a, b in zip(init, trainer.net.nets[2].parameters()))
+    resumed = Trainer(panda, resumed_settings(saved["training"]["settings"], {"steps": 8}).validate(), out,
+                      World("cpu"), resume=saved)
+    resumed.run()
+    again = read_model_file(out)
+    assert again["training"]["step"] == 8 and again["training"]["reused"] == saved["training"]["reused"]
+    for k, v in held.items():
+        assert torch.equal(torch.as_tensor(again["weights"][k]), torch.as_tensor(v)), k
+    assert any(not torch.equal(torch.as_tensor(again["weights"][k]), torch.as_tensor(saved["weights"][k]))
+               for k in saved["weights"] if k.startswith("nets.2."))
+    info = CliRunner().invoke(cli, ["info", str(out)])
+    assert info.exit_code == 0 and f"factor(s) 1, 2 copied from {tmp_path / 'first.tinode'}" in info.output
+    assert "wrist_condition=pose, wrist_shift=0.03" in info.output
+
+
 def test_runs_stored_before_the_automatic_reach_resume_with_their_own():
     # A run stored before --reach existed had none; one stored since kept a count, once as a number.
     stored = TrainSettings(steps=10).to_dict()
@@ -258,11 +292,18 @@ def bad_inputs(tmp_path_factory, planar):
     (["--reach", "-1"], "--reach: 'auto', 0 (none) or a joint count, got '-1'"),
     (["--reach", "three"], "--reach: 'auto', 0 (none) or a joint count, got 'three'"),
     (["--reach", "1"], "reach: the robot has no wrist factor to place"),
+    (["--wrist-shift", "0.02"], "--wrist-shift: moves the frame a wrist sees the target's position from"),
+    (["--reuse", "{d}/panda.tinode"], "--reuse: {d}/panda.tinode: the model was trained for robot 'panda'"),
+    (["--reuse", "{d}/planar.tinode"], "--reuse: {d}/planar.tinode has every factor of this run"),
+    (["--reuse", "{d}/planar.tinode", "--width", "16"], "none of its factors is the same as one of this run's"),
+    (["--reuse", "{d}/missing.tinode"], "no such model file"),
+    (["--reuse", "{d}/planar.tinode", "--no-fold"], "the model folds wide joints and this run does not"),
 ])
 def test_bad_train_input_gives_one_line_errors(bad_inputs, tmp_path, extra, message):
     args = ["train", "planar3", "--steps", "2", "--width", "8", "--depth", "1", "--batch", "16",
             "--val-targets", "10", "-o", str(tmp_path / "out.tinode")]
     extra = [e.format(d=bad_inputs) for e in extra]
+    message = message.format(d=bad_inputs)
     if "--resume" in extra:  # a resumed run takes its settings from the file
         args = ["train", "planar3", "-o", str(tmp_path / "out.tinode")]
     if "-o" in extra:
@@ -286,6 +327,12 @@ def test_library_errors_name_the_setting_and_the_cli_the_option():
         World("tpu")
     with pytest.raises(TinodeError, match="no training budget: set steps and/or time_s"):
         TrainSettings().validate()
+
+
+def test_reuse_is_for_a_new_run(bad_inputs, tmp_path):
+    result = CliRunner().invoke(cli, ["train", "planar3", "-o", str(tmp_path / "m.tinode"), "--resume",
+                                      str(bad_inputs / "planar.tinode"), "--reuse", str(bad_inputs / "planar.tinode")])
+    assert result.exit_code == 1 and result.stderr.startswith("error: --reuse: a resumed run keeps the factors")
 
 
 def test_no_budget_is_an_error(tmp_path):

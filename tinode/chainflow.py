@@ -53,18 +53,22 @@ class ChainFlow(nn.Module):
     def _parts(self, qn: torch.Tensor):
         return [qn[:, list(f.joints)] for f in self.factors]
 
-    def fm_loss(self, qn: torch.Tensor, conds: list, generator=None, time_sampling: str = "uniform"):
-        """Sum of the factors' flow-matching losses: qn (N, dof) normalized joints, conds per factor (N, cond_dim)."""
-        return sum(_flow.fm_loss(net, x, c, generator, time_sampling)
-                   for net, x, c in zip(self.nets, self._parts(qn), conds))
+    def _terms(self, qn: torch.Tensor, conds: list, only):
+        return [(self.nets[k], x, conds[k]) for k, x in enumerate(self._parts(qn)) if only is None or k in only]
 
-    def log_prob(self, qn: torch.Tensor, conds: list, **kw) -> torch.Tensor:
-        """(N,) log p(q | target) in normalized joint space: the sum of the factors' (see :func:`tinode.flow.log_prob`)."""
-        return sum(_flow.log_prob(net, x, c, **kw) for net, x, c in zip(self.nets, self._parts(qn), conds))
+    def fm_loss(self, qn: torch.Tensor, conds: list, generator=None, time_sampling: str = "uniform", only=None):
+        """Sum of the factors' flow-matching losses: qn (N, dof) normalized joints, conds per factor (N, cond_dim);
+        ``only``: the factor indices to include (default: all)."""
+        return sum(_flow.fm_loss(net, x, c, generator, time_sampling) for net, x, c in self._terms(qn, conds, only))
 
-    def ml_loss(self, qn: torch.Tensor, conds: list, **kw):
-        """-mean log p(q | target): the factors' maximum-likelihood losses summed."""
-        return -self.log_prob(qn, conds, **kw).mean()
+    def log_prob(self, qn: torch.Tensor, conds: list, only=None, **kw) -> torch.Tensor:
+        """(N,) log p(q | target) in normalized joint space: the sum of the factors' (see :func:`tinode.flow.log_prob`),
+        or of the ``only`` ones'."""
+        return sum(_flow.log_prob(net, x, c, **kw) for net, x, c in self._terms(qn, conds, only))
+
+    def ml_loss(self, qn: torch.Tensor, conds: list, only=None, **kw):
+        """-mean log p(q | target): the factors' (or the ``only`` ones') maximum-likelihood losses summed."""
+        return -self.log_prob(qn, conds, only, **kw).mean()
 
 
 def configs_for(robot, factors: tuple, width: int, depth: int, activation: str) -> list[NetworkConfig]:
@@ -85,13 +89,24 @@ class FlowInputs:
             upstream sample is off by the flow's error, so a factor that sees
             the relative position would be asked about poses it never saw.
             Noisy frames teach it to do its best from where upstream left it.
+        wrist_shift: std [m] of a random translation, in training, of the frame
+            each pose-conditioned wrist sees its target from. Its joints still
+            turn the target's rotation exactly (the frame keeps its rotation),
+            so it learns to take the position only as far as the upstream's
+            error lets it be trusted: enough to pick the branch an offset wrist
+            needs (docs/training.md, "The wrist branches"), without being asked
+            at sampling about a relative position it never saw.
     """
 
-    def __init__(self, robot, space, factors: tuple, frame_noise: float = 0.0):
+    def __init__(self, robot, space, factors: tuple, frame_noise: float = 0.0, wrist_shift: float = 0.0):
         self.robot, self.space, self.factors = robot, space, tuple(factors)
-        self.frame_noise = float(frame_noise)
+        self.frame_noise, self.wrist_shift = float(frame_noise), float(wrist_shift)
         self.frames_chain = _factors.frames_chain(robot.chain, self.factors)
         self.offsets = _factors.wrist_offsets(robot) if any(f.wrist_point for f in self.factors) else None
+        rows = {id(f): r for r, f in enumerate(_factors.framed(self.factors))}
+        # Frame rows of the wrists that see the target's position: the ones a shift moves.
+        self.shifted = [rows[id(self.factors[k])] for k in _factors.wrists(robot.chain, self.factors)
+                        if not self.factors[k].rotation_only and id(self.factors[k]) in rows]
 
     def frames(self, q):
         """(N, n_framed, 7) FK poses of the framed factors' links for (N, dof) joints (None: no such factor).
@@ -113,7 +128,10 @@ class FlowInputs:
         placed = q
         if rng is not None and self.frame_noise > 0 and self.frames_chain is not None:
             placed = self.space.denormalize(qn + self.frame_noise * rng.standard_normal(qn.shape))
-        conds = _factors.conditions(self.factors, poses, self.frames(placed), offsets=self.offsets)
+        frames = self.frames(placed)
+        if rng is not None and self.wrist_shift > 0 and self.shifted:
+            frames[:, self.shifted, :3] += self.wrist_shift * rng.standard_normal((len(q), len(self.shifted), 3))
+        conds = _factors.conditions(self.factors, poses, frames, offsets=self.offsets)
         return qn.astype(np.float32), [conds[k].astype(np.float32) for k in range(len(self.factors))]
 
 

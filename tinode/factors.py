@@ -298,6 +298,16 @@ def from_description(robot, described: list, where: str) -> tuple[Factor, ...]:
     return tuple(factors)
 
 
+def wrists(chain: _fk.Chain, factors) -> list[int]:
+    """Indices of the factors that hold their end effector's last joint (the wrists), in order."""
+    last = {}
+    for f in factors:
+        if f.ee is not None and f.ee not in last:
+            path = _path_nodes(chain, f.ee)
+            last[f.ee] = int([j for j in chain.node_int[path, _fk.I_QIDX] if j >= 0][-1])
+    return [k for k, f in enumerate(factors) if f.ee is not None and last[f.ee] in f.joints]
+
+
 def framed(factors) -> list[Factor]:
     """The factors whose condition is seen from a link's frame, in order (the rows of :func:`frames_chain`)."""
     return [f for f in factors if f.frame_node >= 0]

@@ -167,7 +167,8 @@ def start_flow_entry(data: dict, path: str | os.PathLike) -> dict:
                           f"robot, base and end effectors")
     t = other["training"]
     return {"flow": other["flow"], "weights": other["weights"], "source": Path(path).name,
-            "training": {key: t.get(key) for key in ("settings", "step", "elapsed_s", "samples", "n_parameters")}}
+            "training": {key: t.get(key) for key in ("settings", "step", "elapsed_s", "samples", "n_parameters",
+                                                     "reused")}}
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,8 @@ class TrainSettings:
     wrist_condition: what a wrist factor sees of its target: 'rotation' or 'pose'.
     frame_noise: std of the noise on the joints that place framed factors in
         training, in normalized joint units (tinode.chainflow.FlowInputs).
+    wrist_shift: std [m] of the random translation of a pose-conditioned wrist's
+        frame in training (tinode.chainflow.FlowInputs); needs wrist_condition 'pose'.
     wrist_point: the factors above the wrists also see each target's wrist
         point (tinode.factors.wrist_offsets); on by default since the
         equal-time study (docs/training.md): 7 % less raw position error on
@@ -92,6 +94,7 @@ class TrainSettings:
     fold: bool = True
     wrist_condition: str = "rotation"
     frame_noise: float = 0.0
+    wrist_shift: float = 0.0
     wrist_point: bool = True
 
     def __post_init__(self):
@@ -119,9 +122,12 @@ class TrainSettings:
         for name in ("lr",):
             if not self.lr > 0:
                 raise SettingError(name, f"must be positive, got {self.lr}")
-        for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise"):
+        for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise", "wrist_shift"):
             if getattr(self, name) < 0:
                 raise SettingError(name, f"must not be negative, got {getattr(self, name)}")
+        if self.wrist_shift > 0 and self.wrist_condition != "pose":
+            raise SettingError("wrist_shift", "moves the frame a wrist sees the target's position from; a wrist "
+                                              "that sees the rotation only needs --wrist-condition pose for it")
         if not 0 <= self.ema < 1:
             raise SettingError("ema", f"decay must be in [0, 1) (0 turns the average off), got {self.ema}")
         if not 0 <= self.lr_floor <= 1:

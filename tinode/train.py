@@ -67,12 +67,17 @@ class Trainer:
         data: a shard directory to train from (None: draw on the fly).
         cache: with on-the-fly data, a directory to save the drawn shards in.
         resume: a model dict (tinode.modelfile.read_model_file) to continue.
+        reuse: (path, model dict) of a model whose factors that are the same
+            here (joints, condition, network, folding) are copied and held
+            fixed, for a new run: only the other factors train. Teacher
+            forcing trains every factor on true joints, so a factor learns
+            the same alone as beside the others.
         progress: where status and log lines go (rank 0 only).
     """
 
     def __init__(self, robot, settings: TrainSettings, output: str | os.PathLike, world: World,
                  data: str | os.PathLike | None = None, cache: str | os.PathLike | None = None,
-                 resume: dict | None = None, progress: Progress | None = None):
+                 resume: dict | None = None, reuse: tuple | None = None, progress: Progress | None = None):
         import torch
 
         from .chainflow import ChainFlow, FlowInputs, configs_for
@@ -95,11 +100,21 @@ class Trainer:
         torch.manual_seed(settings.seed)
         self.net = ChainFlow(factors, configs_for(robot, factors, settings.width, settings.depth,
                                                   settings.activation)).to(device)
-        self.params = list(self.net.parameters())
+        # Factors held fixed: copied from a reused model now, or recorded by the run being resumed.
+        self.reused = self._reuse(*reuse) if reuse is not None else dict(
+            (resume or {}).get("training", {}).get("reused") or {"from": None, "factors": []})
+        self.trained = [k for k in range(len(factors)) if k not in self.reused["factors"]]
+        if not self.trained:
+            raise SettingError("reuse", f"{self.reused['from']} has every factor of this run; nothing is left "
+                                        "to train")
+        for k in self.reused["factors"]:
+            self.net.nets[k].requires_grad_(False)
+        self.params = self._trained_parameters(self.net)
         self.opt = torch.optim.AdamW(self.params, lr=settings.lr, weight_decay=settings.weight_decay)
         self.ema = None
         if settings.ema > 0:
             self.ema = copy.deepcopy(self.net).requires_grad_(False)
+            self.ema_params = self._trained_parameters(self.ema)
         self.step, self.elapsed_prior, self.samples = 0, 0.0, 0
         self.history: list[dict] = []
         self.metrics: dict = {}
@@ -112,7 +127,7 @@ class Trainer:
         if self.ema is not None:
             world.broadcast(self.ema)
 
-        inputs = FlowInputs(robot, self.space, factors, settings.frame_noise)
+        inputs = FlowInputs(robot, self.space, factors, settings.frame_noise, settings.wrist_shift)
         if self.data is not None:
             self.source = StoredSamples(robot, inputs, self.data, world, settings.seed)
         else:
@@ -124,13 +139,49 @@ class Trainer:
 
     # -- state -----------------------------------------------------------------------------------------
 
+    def _check_robot(self, data: dict, setting: str, where: str = "") -> None:
+        """SettingError naming ``setting`` unless the model dict was trained for this robot and end effectors."""
+        stored = data.get("robot", {})
+        if stored.get("fingerprint") != self.robot.fingerprint:
+            raise SettingError(setting, f"{where}the model was trained for robot {stored.get('name')!r} with end "
+                                        f"effector(s) {', '.join(stored.get('ee_links', []))}, not this "
+                                        f"{self.robot.name!r} with {', '.join(self.robot.ee_links)}")
+
+    def _trained_parameters(self, net) -> list:
+        """The parameters of the factors this run trains (the others stay as they are)."""
+        return [p for k in self.trained for p in net.nets[k].parameters()]
+
+    def _reuse(self, path, data: dict) -> dict:
+        """Copy the factors ``data`` (a model dict) shares with this run into its network; their record."""
+        import torch
+
+        from .modelfile import flow_description
+
+        self._check_robot(data, "reuse", f"{path}: ")
+        theirs, ours = data.get("flow") or {}, flow_description(self.net, self.robot, self.settings.fold)
+        if bool(theirs.get("fold")) != ours["fold"]:
+            raise SettingError("reuse", f"{path}: the model {'folds' if theirs.get('fold') else 'does not fold'} "
+                                        f"wide joints and this run {'does' if ours['fold'] else 'does not'}; "
+                                        "--fold must match")
+        pairs = list(zip(theirs.get("factors", []), theirs.get("networks", [])))
+        factors = []
+        for k, mine in enumerate(zip(ours["factors"], ours["networks"])):
+            if mine not in pairs:
+                continue
+            j = pairs.index(mine)
+            prefix = f"nets.{j}."
+            state = {name[len(prefix):]: torch.as_tensor(v) for name, v in data["weights"].items()
+                     if name.startswith(prefix)}
+            self.net.nets[k].load_state_dict(state)
+            factors.append(k)
+        if not factors:
+            raise SettingError("reuse", f"{path}: none of its factors is the same as one of this run's (joints, "
+                                        "condition and network must all match)")
+        return {"from": str(path), "factors": factors}
+
     def _restore(self, data: dict) -> None:
         """Load weights, optimizer, EMA, counters and history from a model dict."""
-        stored = data["robot"]
-        if stored.get("fingerprint") != self.robot.fingerprint:
-            raise SettingError("resume", f"the model was trained for robot {stored.get('name')!r} with end "
-                                         f"effector(s) {', '.join(stored.get('ee_links', []))}, not this "
-                                         f"{self.robot.name!r} with {', '.join(self.robot.ee_links)}")
+        self._check_robot(data, "resume")
         if data.get("flow") != self.flow_description():
             raise SettingError("resume", f"the model's flow {data.get('flow', data.get('network'))} differs from "
                                          f"{self.flow_description()}")
@@ -199,7 +250,8 @@ class Trainer:
                             "step": self.step, "elapsed_s": self.elapsed, "samples": self.samples,
                             "finished": finished, "world_size": self.world.size,
                             "device": self.world.device.type, "data": None if self.data is None else str(self.data),
-                            "n_parameters": self.net.n_parameters(), "torch": str(torch.__version__)},
+                            "n_parameters": self.net.n_parameters(), "torch": str(torch.__version__),
+                            "reused": dict(self.reused)},
                "metrics": dict(self.metrics)}
         if with_resume:
             out["resume"] = {"weights": _to_cpu(self.net.state_dict()),
@@ -216,11 +268,13 @@ class Trainer:
     # -- training --------------------------------------------------------------------------------------
 
     def loss(self, qn, cond):
-        """The objective's scalar loss on (N, dof) normalized joints and per-factor (N, cond_dim) conditions."""
+        """The objective's scalar loss on (N, dof) normalized joints and per-factor (N, cond_dim) conditions
+        (the trained factors' terms only)."""
         s = self.settings
+        only = None if len(self.trained) == len(self.net.nets) else self.trained
         if s.objective == "fm":
-            return self.net.fm_loss(qn, cond, self.gen, s.time_sampling)
-        return self.net.ml_loss(qn, cond, steps=s.ml_steps, method=s.ml_method, trace=s.trace,
+            return self.net.fm_loss(qn, cond, self.gen, s.time_sampling, only)
+        return self.net.ml_loss(qn, cond, only, steps=s.ml_steps, method=s.ml_method, trace=s.trace,
                                 generator=self.gen, probe=s.probe)
 
     def train_step(self, fraction: float):
@@ -244,7 +298,7 @@ class Trainer:
             # Bias-corrected warm-up: early on the average follows the weights closely.
             decay = min(s.ema, (1 + self.step) / (10 + self.step))
             with torch.no_grad():
-                torch._foreach_lerp_(list(self.ema.parameters()), self.params, 1 - decay)
+                torch._foreach_lerp_(self.ema_params, self.params, 1 - decay)
         self.step += 1
         self.samples += s.batch * self.world.size
         return loss.detach(), lr
@@ -312,6 +366,10 @@ class Trainer:
                f"{self.net.n_parameters():,} parameters, batch {s.batch}"
                f"{f' x {self.world.size} ranks' if self.world.size > 1 else ''}, on {self.world.selected}"
                f"{f', resuming at step {self.step}' if self.step else ''}")
+        if self.reused["factors"]:
+            p.line(f"factor(s) {', '.join(str(k + 1) for k in self.reused['factors'])} copied from "
+                   f"{self.reused['from']} and held fixed: only factor(s) {', '.join(str(k + 1) for k in self.trained)} "
+                   "train")
         with deferred_interrupt() as interrupted:
             while True:
                 fraction, stop = self.world.agree(self.fraction(), interrupted())
