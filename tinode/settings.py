@@ -127,7 +127,8 @@ class TrainSettings:
                 raise SettingError(name, f"must not be negative, got {getattr(self, name)}")
         if self.wrist_shift > 0 and self.wrist_condition != "pose":
             raise SettingError("wrist_shift", "moves the frame a wrist sees the target's position from; a wrist "
-                                              "that sees the rotation only needs --wrist-condition pose for it")
+                                              "that sees the rotation only has none (wrist_condition 'pose' gives "
+                                              "it one)")
         if not 0 <= self.ema < 1:
             raise SettingError("ema", f"decay must be in [0, 1) (0 turns the average off), got {self.ema}")
         if not 0 <= self.lr_floor <= 1:
