@@ -271,10 +271,9 @@ class Trainer:
         """The objective's scalar loss on (N, dof) normalized joints and per-factor (N, cond_dim) conditions
         (the trained factors' terms only)."""
         s = self.settings
-        only = None if len(self.trained) == len(self.net.nets) else self.trained
         if s.objective == "fm":
-            return self.net.fm_loss(qn, cond, self.gen, s.time_sampling, only)
-        return self.net.ml_loss(qn, cond, only, steps=s.ml_steps, method=s.ml_method, trace=s.trace,
+            return self.net.fm_loss(qn, cond, self.gen, s.time_sampling, self.trained)
+        return self.net.ml_loss(qn, cond, self.trained, steps=s.ml_steps, method=s.ml_method, trace=s.trace,
                                 generator=self.gen, probe=s.probe)
 
     def train_step(self, fraction: float):
