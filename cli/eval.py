@@ -27,7 +27,8 @@ from .options import backend_option, device_option, matmul_option, model_option,
 @click.option("--plot", type=click.Path(dir_okay=False), help="Histograms of the raw errors (PNG).")
 @click.option("--save", is_flag=True,
               help="Store the summary in the model file's metrics (the solver sizes its first "
-                   "round of refinement starts from the measured exact rate).")
+                   "round of refinement starts from the measured exact rate of the flow that draws "
+                   "them: the start flow's own where the model carries one).")
 @device_option
 def command(model, targets, samples, latent_std, steps, method, backend, matmul, seed, json_path, plot, save, device):
     """Raw errors, refinement, diversity and speed of a model, as a markdown table.
@@ -64,5 +65,9 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
         data = read_model_file(ik.path)
         data["metrics"] = {**data.get("metrics", {}), "eval": report,
                            "refined_exact_rate": report["refined"]["flow_starts"]["exact_rate"]}
+        start = report["refined"].get("start_flow_starts")
+        if start:
+            # Kept with the start flow, so a new one (`tinode export --start-flow`) comes without it.
+            data["start_flow"]["metrics"] = {"eval": start, "refined_exact_rate": start["exact_rate"]}
         save_model(ik.path, data)
         click.echo(f"eval: saved the summary into {ik.path}", err=True)

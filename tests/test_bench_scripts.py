@@ -13,9 +13,10 @@ from conftest import REPO
 from tinode.network import Dynamics, NetworkConfig
 
 
-def _run(script, tmp_path):
+def _run(script, tmp_path, *args):
     out = tmp_path / f"{script}.json"
-    proc = subprocess.run([sys.executable, str(REPO / "bench" / f"{script}.py"), "--quick", "--json", str(out)],
+    proc = subprocess.run([sys.executable, str(REPO / "bench" / f"{script}.py"), *map(str, args), "--quick",
+                           "--json", str(out)],
                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "|" in proc.stdout  # a markdown table
@@ -120,6 +121,21 @@ def test_wrist_branches_quick_rows(tmp_path):
     assert data["best_within_own"] is True  # the best branch is chosen among starts that include the own wrist
     assert data["wrist_joints"] == ["panda_joint5", "panda_joint6", "panda_joint7"]
     assert all(0 <= r["far"] <= 1 for r in rows.values())  # each over the targets of its own row
+
+
+def test_startflows_quick_alternates_the_models_on_every_job(tmp_path):
+    from tinode.modelfile import read_model_file, save_model
+
+    data = read_model_file(REPO / "robots" / "panda.tinode")
+    data.pop("start_flow")
+    own = save_model(tmp_path / "own-flow.tinode", data)
+    rows = _run("startflows", tmp_path, "panda", own)["rows"]
+    assert [(r["job"], r["start_flow"]) for r in rows] == [(job, s) for job in ("1 target", "10 targets", "20 x 5")
+                                                           for s in (True, False)]
+    for r in rows:
+        assert r["exact_rate"] >= 0.9 and r["starts_per_target"] >= r["per_target"] and r["median_ms"] > 0
+        assert ("diversity" in r) == (r["per_target"] > 1)
+    assert all(r["diversity"] > 0.5 for r in rows if r["per_target"] > 1)
 
 
 def test_tail_quick_sections(tmp_path):

@@ -109,11 +109,21 @@ def test_cli_table_json_and_save(tmp_path):
     assert "| raw position mm (mean / median / p90 / p98) |" in stdout and f"{median:.2f}" in stdout
     assert "half angle as NODE IK prints" in stdout
     # --save puts the summary into the model file, where the solver and `tinode info` find it.
-    saved = load_model(model).metrics
-    assert saved["eval"]["raw"] == data["raw"]
-    assert saved["refined_exact_rate"] == data["refined"]["flow_starts"]["exact_rate"]
+    saved = load_model(model)
+    assert saved.metrics["eval"]["raw"] == data["raw"]
+    assert saved.metrics["refined_exact_rate"] == data["refined"]["flow_starts"]["exact_rate"]
+    # The shipped model's start flow was measured as a solve draws from it, and that rate, kept with
+    # the start flow, is the one its solver sizes a first round by.
+    start = data["refined"]["start_flow_starts"]
+    assert start["starts"] == 10 * 5 and start["latent_std"] == 1.0 and start["integrator"] == "midpoint-2"
+    assert f"| refined start-flow starts exact (5 per target, midpoint-2, latent std 1" in stdout
+    assert saved.start_metrics["refined_exact_rate"] == start["exact_rate"]
+    from tinode.solver import IKSolver
+    assert IKSolver(saved).start_rate() == start["exact_rate"]
+    assert IKSolver(saved, start_flow=False).start_rate() == data["refined"]["flow_starts"]["exact_rate"]
     code, stdout, _ = run_cli("info", model)
     assert code == 0 and "eval      10 x 5" in stdout and f"raw median {median:.1f} mm" in stdout
+    assert f"its starts refine exactly {100 * start['exact_rate']:.1f} % of the time" in stdout
 
 
 def test_reports_written_before_starts_were_starts_read_the_same(report, tmp_path):
@@ -124,12 +134,14 @@ def test_reports_written_before_starts_were_starts_read_the_same(report, tmp_pat
     old = json.loads(json.dumps(new))
     old["refined"] = {old_name: {("seeds" if k == "starts" else k): v for k, v in new["refined"][name].items()}
                       for old_name, name in (("cnf_seeds", "flow_starts"), ("uniform_seeds", "uniform_starts"))}
+    old["refined"].update({k: v for k, v in new["refined"].items() if k not in ("flow_starts", "uniform_starts")})
     assert normalized(old) == json.loads(json.dumps(new)) and normalized(new) == new
     assert "cnf_seeds" in old["refined"]  # the old report itself is left as it was
     assert markdown(old) == markdown(new)
     for path in sorted((REPO / "docs").glob("eval-*.json")):
         refined = normalized(json.loads(path.read_text()))["refined"]
-        assert set(refined) == {"flow_starts", "uniform_starts"}, path
+        assert {"flow_starts", "uniform_starts"} <= set(refined) <= {"flow_starts", "uniform_starts",
+                                                                     "start_flow_starts"}, path
         assert refined["flow_starts"]["starts"] == refined["uniform_starts"]["starts"] > 0, path
     # A model file saved by an older `tinode eval --save` (like the shipped ones) shows the same eval line.
     from tinode.modelfile import read_model_file, save_model

@@ -150,3 +150,38 @@ def test_cli_export_info_and_solve_with_and_without_the_start_flow(files, tmp_pa
     result = CliRunner().invoke(cli, ["export", str(without), str(target), "--start-flow", str(planar)])
     assert result.exit_code == 1 and "its robot differs" in result.output and not target.exists()
     assert len(result.output.strip().splitlines()) == 1
+
+
+def test_a_first_round_is_sized_by_the_rate_of_the_flow_that_draws_its_starts(files, tmp_path):
+    from tinode.modelfile import save_model
+    from tinode.solver import DEFAULT_EXACT_RATE
+
+    with_start, _, _ = files
+    # A start flow fresh from `tinode export --start-flow` is unmeasured, whatever the model's own rate.
+    model = load_model(with_start)
+    assert model.start_metrics == {} and 0 < model.metrics["refined_exact_rate"] != DEFAULT_EXACT_RATE
+    assert IKSolver(model).start_rate() == DEFAULT_EXACT_RATE
+    assert IKSolver(model, start_flow=False).start_rate() == model.metrics["refined_exact_rate"]
+
+    robot = model.robot
+    T = robot.fk(robot.uniform(12, np.random.default_rng(4))).reshape(12, 7)
+    starts = {}
+    for rate in (0.25, 1.0):
+        data = read_model_file(with_start)
+        data["start_flow"]["metrics"] = {"refined_exact_rate": rate}
+        path = save_model(tmp_path / f"rate{rate}.tinode", data)
+        solver = IKSolver(load_model(path))
+        assert solver.start_rate() == rate
+        sol = solver.solve(T, n=1, seed=0)
+        assert sol.success.all()
+        starts[rate] = sol.starts
+    # At a quarter, the first round alone gives every target four starts or more.
+    assert (starts[0.25] >= 4).all() and starts[0.25].sum() > starts[1.0].sum()
+
+    # The rate belongs to its start flow: an export keeps it, a new start flow comes without it.
+    kept = export_model(tmp_path / "rate0.25.tinode", tmp_path / "kept.tinode")
+    assert load_model(kept).start_metrics == {"refined_exact_rate": 0.25}
+    small = tmp_path / "small2.tinode"
+    _tiny("panda", small, 8, wrist_condition=read_model_file(PANDA_MODEL)["training"]["settings"]["wrist_condition"])
+    replaced = export_model(tmp_path / "rate0.25.tinode", tmp_path / "replaced.tinode", start_flow=small)
+    assert load_model(replaced).start_metrics == {}

@@ -11,8 +11,9 @@ The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
      "training": {"settings", "history", "step", "elapsed_s", "samples", ...},
      "metrics":  evaluation summary (the last validation),
      "resume":   {"weights", "optimizer", ...},  # optional; `tinode export` drops it
-     "start_flow": {"flow", "weights", "training", "source"},  # optional: a cheaper flow of the
-                   # same robot, any split, for refinement starts (`tinode export --start-flow`)
+     "start_flow": {"flow", "weights", "training", "source",  # optional: a cheaper flow of the
+                    "metrics"},  # same robot, any split, for refinement starts (`tinode export
+                   # --start-flow`); its metrics, optional too, from `tinode eval --save`
      "checksum": sha256 of everything else (tensor bytes included)}
 
 :func:`load_model` turns a file (or a built-in robot's shipped model) into an
@@ -23,7 +24,7 @@ The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -186,7 +187,9 @@ class IKModel:
         resumable: whether the file still holds the state to continue training.
         start_flow, start_space: a second, cheaper ChainFlow of the same robot (its own
             split and folding) that draws refinement starts, and its FlowSpace (None where the file carries none;
-            `tinode export --start-flow`); start_training: its training summary.
+            `tinode export --start-flow`); start_training: its training summary;
+            start_metrics: what `tinode eval --save` measured of it (its per-start exact rate
+            under ``refined_exact_rate``; empty until then).
     """
 
     robot: object
@@ -200,6 +203,7 @@ class IKModel:
     start_flow: object = None
     start_space: object = None
     start_training: dict | None = None
+    start_metrics: dict = field(default_factory=dict)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -328,7 +332,8 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
     return IKModel(robot=robot, flow=flow, space=space, path=path, training=dict(data["training"]),
                    metrics=dict(data["metrics"]), version=int(data["version"]),
                    resumable=isinstance(data.get("resume"), dict), start_flow=start_flow, start_space=start_space,
-                   start_training=None if start is None else dict(start["training"]))
+                   start_training=None if start is None else dict(start["training"]),
+                   start_metrics={} if start is None else dict(start.get("metrics") or {}))
 
 
 def _check_integrator(stored, n_factors: int, where: str) -> None:

@@ -45,12 +45,14 @@ from .integration import DEFAULT as DEFAULT_RAW
 # two runs, 2026-12-16 and 2026-12-17, at equal wall time), and it lost more with
 # locked joints (joint 1 locked: 98.4 % against 99.8 %).
 START_INTEGRATOR = ("midpoint", 2)
-# Per-start exact rate assumed before a model's own is known (`tinode eval --save`
-# stores it; the shipped models measure 92 % and 99 %): two thirds, so an unmeasured
-# model's first round errs towards more starts. And the floor that keeps round sizes
-# finite on hard targets.
+# Per-start exact rate assumed before the rate of the flow that draws the starts is known
+# (`tinode eval --save` stores the model's and its start flow's): two thirds, so an
+# unmeasured flow's first round errs towards more starts. And the floor that keeps round
+# sizes finite on hard targets.
 DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
+# Latent std of a solve unless told (refinement starts: wide for diversity, still near).
+DEFAULT_LATENT_STD = 1.0
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
 NEAR_ROUNDS = 2
 # A round planned at this many starts or fewer costs its fixed part (launches, bookkeeping,
@@ -243,6 +245,13 @@ class IKSolver:
             return raw_integrator(self.model)
         return START_INTEGRATOR
 
+    def start_rate(self) -> float:
+        """The share of refinement starts expected to refine exactly, which sizes a solve's first
+        round: what `tinode eval --save` measured for the flow that draws them (the start flow's
+        own where it draws them), else :data:`DEFAULT_EXACT_RATE`."""
+        metrics = self.model.start_metrics if self.starter is not self.sampler else self.model.metrics
+        return float(metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE))
+
     def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None,
              held: dict | None = None) -> np.ndarray:
         """Raw joints: latents pushed through the flow, clamped to the limits.
@@ -264,7 +273,7 @@ class IKSolver:
         z = rng.standard_normal((int(np.sum(counts)), self.robot.dof), dtype=np.float32) * np.float32(latent_std)
         return self.flow(targets, z, integrator, repeats=counts, held=held)
 
-    def solve(self, targets, n: int = 1, latent_std: float = 1.0, refine: bool = True,
+    def solve(self, targets, n: int = 1, latent_std: float = DEFAULT_LATENT_STD, refine: bool = True,
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
               max_iters: int = 30, starts_per_solution: float | None = None,
               max_starts: int | None = None, near=None, min_distance: float = 0.0,
@@ -281,7 +290,7 @@ class IKSolver:
             tol_pos_mm, tol_rot_deg: the success thresholds.
             max_iters: refinement iterations per start.
             starts_per_solution: latents per wanted solution in the first round (default: sized
-                from the per-start exact rate `tinode eval --save` stored in the model, else 67 %).
+                from :meth:`start_rate`).
             max_starts: latents per target over all rounds at most (default max(32, 4 n),
                 twice that with ``min_distance``, three times with ``locked``:
                 a hard target near the joint limits may need a few dozen starts for one
@@ -354,9 +363,7 @@ class IKSolver:
                  torch.zeros((k, n), dtype=torch.bool, device=dev))
         starts = torch.zeros(k, dtype=torch.int64, device=dev)
         failures = []                                   # (target, score, slot values) per round
-        rate = (1.0 / starts_per_solution if starts_per_solution
-                else float(self.model.metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
-        rate = min(max(rate, MIN_RATE), 1.0)
+        rate = min(max(1.0 / starts_per_solution if starts_per_solution else self.start_rate(), MIN_RATE), 1.0)
         # Distinct solutions discard near-duplicates, so they get twice the starts; locked
         # joints three times, since the flow's starts do not know the lock (the same setting:
         # 97.8 % of targets solved at 32 starts, 99.6 % at 100 with n = 3).
