@@ -64,7 +64,8 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
     if save:
         data = read_model_file(ik.path)
         data["metrics"] = {**data.get("metrics", {}), "eval": report,
-                           "refined_exact_rate": report["refined"]["flow_starts"]["exact_rate"]}
+                           "refined_exact_rate": report["refined"]["flow_starts"]["exact_rate"],
+                           "start_exact_rate": report["refined"]["flow_solve_starts"]["exact_rate"]}
         start = report["refined"].get("start_flow_starts")
         if start:
             # Kept with the start flow, so a new one (`tinode export --start-flow`) comes without it.

@@ -120,7 +120,11 @@ def test_cli_table_json_and_save(tmp_path):
     assert saved.start_metrics["refined_exact_rate"] == start["exact_rate"]
     from tinode.solver import IKSolver
     assert IKSolver(saved).start_rate() == start["exact_rate"]
-    assert IKSolver(saved, start_flow=False).start_rate() == data["refined"]["flow_starts"]["exact_rate"]
+    own = data["refined"]["flow_solve_starts"]
+    assert own["starts"] == 10 * 5 and own["integrator"] == "midpoint-2" and own["latent_std"] == 1.0
+    assert "| refined CNF starts exact (5 per target, midpoint-2, latent std 1" in stdout
+    assert saved.metrics["start_exact_rate"] == own["exact_rate"]
+    assert IKSolver(saved, start_flow=False).start_rate() == own["exact_rate"]
     code, stdout, _ = run_cli("info", model)
     assert code == 0 and "eval      10 x 5" in stdout and f"raw median {median:.1f} mm" in stdout
     assert f"its starts refine exactly {100 * start['exact_rate']:.1f} % of the time" in stdout
@@ -141,7 +145,7 @@ def test_reports_written_before_starts_were_starts_read_the_same(report, tmp_pat
     for path in sorted((REPO / "docs").glob("eval-*.json")):
         refined = normalized(json.loads(path.read_text()))["refined"]
         assert {"flow_starts", "uniform_starts"} <= set(refined) <= {"flow_starts", "uniform_starts",
-                                                                     "start_flow_starts"}, path
+                                                                     "flow_solve_starts", "start_flow_starts"}, path
         assert refined["flow_starts"]["starts"] == refined["uniform_starts"]["starts"] > 0, path
     # A model file saved by an older `tinode eval --save` (like the shipped ones) shows the same eval line.
     from tinode.modelfile import read_model_file, save_model

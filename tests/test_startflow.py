@@ -161,7 +161,15 @@ def test_a_first_round_is_sized_by_the_rate_of_the_flow_that_draws_its_starts(fi
     model = load_model(with_start)
     assert model.start_metrics == {} and 0 < model.metrics["refined_exact_rate"] != DEFAULT_EXACT_RATE
     assert IKSolver(model).start_rate() == DEFAULT_EXACT_RATE
-    assert IKSolver(model, start_flow=False).start_rate() == model.metrics["refined_exact_rate"]
+    # Model-flow starts: the rate measured as a solve draws them, or in a file evaluated before
+    # that was measured, the one at the raw figures' conditions.
+    data = read_model_file(with_start)
+    data["metrics"].pop("start_exact_rate", None)
+    old = save_model(tmp_path / "old-metrics.tinode", data)
+    assert IKSolver(load_model(old), start_flow=False).start_rate() == data["metrics"]["refined_exact_rate"]
+    data["metrics"]["start_exact_rate"] = 0.5
+    new = save_model(tmp_path / "new-metrics.tinode", data)
+    assert IKSolver(load_model(new), start_flow=False).start_rate() == 0.5
 
     robot = model.robot
     T = robot.fk(robot.uniform(12, np.random.default_rng(4))).reshape(12, 7)

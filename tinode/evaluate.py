@@ -76,9 +76,10 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         device: where it runs ('auto', 'cpu', 'cuda', 'cuda:N'; default the process's choice,
             :func:`tinode.device.select`), named in the report's ``machine``.
     Returns:
-        a JSON-ready dict of every figure (errors in mm and degrees, times in ms); with a start
-        flow, ``refined.start_flow_starts`` is its own per-start exact rate, its starts drawn as a
-        solve draws them (:data:`START_FLOW_SAMPLES` per target);
+        a JSON-ready dict of every figure (errors in mm and degrees, times in ms);
+        ``refined.flow_solve_starts`` is the flow's per-start exact rate with its starts drawn as
+        a solve draws them (:data:`START_FLOW_SAMPLES` per target), and with a start flow
+        ``refined.start_flow_starts`` the same of the start flow;
         the raw errors themselves under the private keys '_pos_mm' and '_rot_deg' (targets, samples),
         the raw joints under '_raw' (targets, samples, dof), the targets under '_targets' (targets, n_ee, 7),
         the refined flow starts under '_refined' (targets, samples, dof) and whether each is exact
@@ -116,18 +117,26 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     # Which starts fail: near ones (the refinement) or far ones (the flow's tail).
     cnf["exact_by_start_error_mm"] = rate_by_bins(pos, refined_ok, START_ERROR_BINS_MM)
     uniform.pop("_q"), uniform.pop("_ok")
+    # Each flow that may draw a solve's starts, as a solve draws them (its integrator, the default
+    # latent std): the rates that size a solve's first round. Their own generator keeps the figures
+    # above as they were.
+    method, steps = solver.integrator(refine=True)
+    per = min(samples, START_FLOW_SAMPLES)
+    z = np.random.default_rng([seed, 1]).standard_normal((targets * per, robot.dof)).astype(np.float32)
+    z *= np.float32(DEFAULT_LATENT_STD)
+
+    def solve_starts(sampler) -> dict:
+        q = sampler.sample(poses, z, steps=steps, method=method, repeats=per)
+        rates = _refined(solver, q, np.repeat(poses, per, axis=0), tol_pos_mm, tol_rot_deg, max_iters)
+        rates.pop("_q"), rates.pop("_ok")
+        return {**rates, "samples": per, "latent_std": DEFAULT_LATENT_STD, "integrator": name((method, steps))}
+
+    say("refining the flow's starts as a solve draws them")
+    solve_flow = solve_starts(solver.sampler)
     start_flow = None
     if solver.starter is not solver.sampler:
-        # The start flow as a solve draws from it (its integrator, the default latent std): the
-        # rate that sizes a solve's first round. Its own generator keeps the figures above as they were.
-        say("refining from the start flow's starts (as a solve draws them)")
-        method, steps = solver.integrator(refine=True)
-        per = min(samples, START_FLOW_SAMPLES)
-        z = np.random.default_rng([seed, 1]).standard_normal((targets * per, robot.dof)).astype(np.float32)
-        q = solver.starter.sample(poses, z * np.float32(DEFAULT_LATENT_STD), steps=steps, method=method, repeats=per)
-        start_flow = _refined(solver, q, np.repeat(poses, per, axis=0), tol_pos_mm, tol_rot_deg, max_iters)
-        start_flow.pop("_q"), start_flow.pop("_ok")
-        start_flow.update(samples=per, latent_std=DEFAULT_LATENT_STD, integrator=name((method, steps)))
+        say("refining the start flow's starts (as a solve draws them)")
+        start_flow = solve_starts(solver.starter)
     div = {"raw": diversity(raw.reshape(targets, samples, -1)),
            "refined_exact": diversity(refined_q, refined_ok),
            "uniform": diversity(robot.uniform(targets * samples, rng).reshape(targets, samples, -1))}
@@ -155,7 +164,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
                            for e, link in enumerate(robot.ee_links)},
                 "within_1mm_1deg": float(((pos <= 1) & (rot <= 1)).mean()),
                 "within_10mm_10deg": float(((pos <= 10) & (rot <= 10)).mean())},
-        "refined": {"flow_starts": cnf, "uniform_starts": uniform,
+        "refined": {"flow_starts": cnf, "uniform_starts": uniform, "flow_solve_starts": solve_flow,
                     **({"start_flow_starts": start_flow} if start_flow else {})},
         "diversity_rad": div,
         "timing_ms": {"per_1000_raw": 1000 * raw_s / len(raw) * 1000,
@@ -208,11 +217,12 @@ def markdown(report: dict) -> str:
           else []),
         *([("refined CNF starts left inexact with a joint on its limit",
             f"{100 * cnf['inexact_on_a_limit']:.1f} %")] if cnf.get("inexact_on_a_limit") is not None else []),
-        *([(f"refined start-flow starts exact ({sf['samples']} per target, {sf['integrator']}, latent std "
+        *([(f"refined {which} starts exact ({sf['samples']} per target, {sf['integrator']}, latent std "
             f"{sf['latent_std']:g}, as a solve draws them)",
             f"{100 * sf['exact_rate']:.2f} % ({100 * sf['exact_within_10_iters']:.2f} % within 10 it), "
             f"mean {sf['mean_iterations']:.2f} it")
-           for sf in [report["refined"].get("start_flow_starts")] if sf]),
+           for which, key in (("CNF", "flow_solve_starts"), ("start-flow", "start_flow_starts"))
+           for sf in [report["refined"].get(key)] if sf]),
         ("refined uniform starts exact (reference)",
          f"{100 * uni['exact_rate']:.2f} % ({100 * uni['exact_within_10_iters']:.2f} % within 10 it), "
          f"mean {uni['mean_iterations']:.2f} it"),

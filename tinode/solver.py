@@ -247,10 +247,14 @@ class IKSolver:
 
     def start_rate(self) -> float:
         """The share of refinement starts expected to refine exactly, which sizes a solve's first
-        round: what `tinode eval --save` measured for the flow that draws them (the start flow's
-        own where it draws them), else :data:`DEFAULT_EXACT_RATE`."""
-        metrics = self.model.start_metrics if self.starter is not self.sampler else self.model.metrics
-        return float(metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE))
+        round: what `tinode eval --save` measured for the flow that draws them, its starts drawn
+        as a solve draws them (the start flow's own where it draws them), else
+        :data:`DEFAULT_EXACT_RATE`."""
+        if self.starter is not self.sampler:
+            return float(self.model.start_metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE))
+        # Files evaluated before 2026-12-18 hold only the rate at the raw figures' conditions.
+        metrics = self.model.metrics
+        return float(metrics.get("start_exact_rate", metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
 
     def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None,
              held: dict | None = None) -> np.ndarray:
