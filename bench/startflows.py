@@ -34,19 +34,6 @@ QUICK_JOBS = (("1 target", 1, 1, 2), ("10 targets", 10, 1, 2), ("20 x 5", 20, 5,
 DIVERSITY_TARGETS = 100
 
 
-def mean_distance(joints, success) -> float:
-    """Mean over targets of the mean pairwise joint distance [rad] of its exact solutions (targets with two or more)."""
-    import numpy as np
-
-    means = []
-    for q, ok in zip(joints, success):
-        q = q[ok]
-        if len(q) > 1:
-            d = np.linalg.norm(q[:, None] - q[None], axis=-1)
-            means.append(d[np.triu_indices(len(q), 1)].mean())
-    return float(np.mean(means)) if means else float("nan")
-
-
 def main(argv=None) -> int:
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("models", nargs="+", help="built-in model names or .tinode files, compared in this order")
@@ -57,6 +44,7 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
+    from tinode.metrics import diversity
     from tinode.modelfile import load_model
     from tinode.solver import IKSolver
 
@@ -87,7 +75,7 @@ def main(argv=None) -> int:
                    "starts_per_target": float(sol.starts.mean()), "sample_ms": 1000 * sol.timings["sample"],
                    "refine_ms": 1000 * sol.timings["refine"]}
             if n > 1:
-                row["diversity"] = mean_distance(sol.joints[:DIVERSITY_TARGETS], sol.success[:DIVERSITY_TARGETS])
+                row["diversity"] = diversity(sol.joints[:DIVERSITY_TARGETS], sol.success[:DIVERSITY_TARGETS])
             rows.append(row)
             print(f"{job} {model}: {row['median_ms']:.1f} ms, {100 * row['exact_rate']:.2f} % exact", file=sys.stderr)
     columns = ["job", "model", ("median_ms", "median ms"), ("exact_rate", "exact"),

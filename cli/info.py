@@ -61,10 +61,10 @@ def command(model, show_all):
         if m.start_flow.factors != m.flow.factors:
             click.echo(f"          its own split: factors "
                        f"{' + '.join(str(len(f.joints)) for f in m.start_flow.factors)}")
-        rate, how = m.start_metrics.get("refined_exact_rate"), m.start_metrics.get("eval")
+        rate, measured = m.start_metrics.get("refined_exact_rate"), m.start_metrics.get("eval")
         if rate is not None:
-            how = (f"`tinode eval --save`: {how['samples']} per target, {how['integrator']}, latent std "
-                   f"{how['latent_std']:g}" if how else "stored in the file")
+            how = (f"`tinode eval --save`: {measured['samples']} per target, {measured['integrator']}, latent std "
+                   f"{measured['latent_std']:g}" if measured else "stored in the file")
             click.echo(f"          its starts refine exactly {100 * rate:.1f} % of the time ({how}); a solve's "
                        f"first round is sized by it")
         else:
