@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from conftest import REPO, assert_one_line_error, run_cli
 from reference import yourdfpy_fk
 from tinode.pathspec import load_spec
 from tinode.pose import matrix_to_quat, pose_errors, quat_to_matrix
+from tinode.trajectory import FOLLOW_ANCHORS
 
 EXAMPLES = REPO / "examples"
 
@@ -98,8 +101,13 @@ def test_no_candidate_passes_gives_counts_and_hint(tmp_path, panda_model):
     out = tmp_path / "traj.csv"
     code, _, stderr = run_cli("path", "circle", EXAMPLES / "panda_circle.toml", "--max-step", "1e-5",
                               "--candidates", "4", "--rounds", "2", "-o", out)
-    assert_one_line_error(code, stderr, "no candidate passed", "8 candidates and 4 continuations",
-                          "rejected for a step", "--candidates", "--max-step")
+    assert_one_line_error(code, stderr, "no candidate passed", "rejected for a step", "--candidates", "--max-step")
+    # 4 candidates in each of 2 rounds, then a continuation from each exact first waypoint of the
+    # first round, at most FOLLOW_ANCHORS of them: how many are exact is the model's to decide.
+    tried = re.search(r"(\d+) candidates and (\d+) continuations?", stderr)
+    assert tried, stderr
+    assert int(tried.group(1)) == 8
+    assert 1 <= int(tried.group(2)) <= FOLLOW_ANCHORS
     assert not out.exists()
 
 
