@@ -339,7 +339,8 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                    q_out: ti.types.ndarray(ndim=2), pos_out: ti.types.ndarray(ndim=1),
                    rot_out: ti.types.ndarray(ndim=1), iters_out: ti.types.ndarray(ndim=1),
                    conv_out: ti.types.ndarray(ndim=1),
-                   max_iters: ti.i32, tol_pos: ti.f64, tol_rot: ti.f64, rot_weight: ti.f64,
+                   max_iters: ti.i32, give_up_after: ti.i32, give_up_pos: ti.f64,
+                   tol_pos: ti.f64, tol_rot: ti.f64, rot_weight: ti.f64,
                    lam0: ti.f64, lam_down: ti.f64, lam_up: ti.f64, lam_cost: ti.f64,
                    lam_min: ti.f64, lam_max: ti.f64, bounds: ti.types.ndarray(ndim=2),
                    dual: ti.template(), bounded: ti.template()):
@@ -380,6 +381,9 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                         lam = ti.min(lam * lam_up, lam_max)
                 if it >= max_iters or (pos_err <= tol_pos and rot_err <= tol_rot):
                     break
+                if give_up_after > 0 and it == give_up_after:
+                    if pos_err > give_up_pos:
+                        break
                 it += 1
                 step_ok = _trial_step(w, cur, trial, lam + lam_cost * cost, rot_weight, jac, res, qbuf,
                                       rvec, fix, G, A, b, dq, lower, upper, dual)
@@ -395,7 +399,8 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
            tol_rot: float = math.radians(0.1), max_iters: int = 30, rot_weight: float = 0.3,
            lam0: float = 1e-4, lam_down: float = 3.0, lam_up: float = 4.0,
            lam_cost: float = 0.1, lam_min: float = 1e-9, lam_max: float = 1e9,
-           workers: int | None = None, bounds=None) -> RefineResult:
+           workers: int | None = None, bounds=None, give_up_after: int = 0,
+           give_up_pos: float = math.inf) -> RefineResult:
     """Refine joint configurations towards target poses.
 
     Args:
@@ -423,14 +428,19 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
             seen from the target's frame, x, y, z [m] and rotation vector x, y, z
             [rad]; ``inf`` frees an axis (position only: 0, 0, 0, inf, inf, inf).
             See the module docstring.
+        give_up_after, give_up_pos: a sample still farther than ``give_up_pos`` [m]
+            from its target after ``give_up_after`` iterations stops there,
+            unconverged (0: never). A solve's rounds use it: such a start rarely
+            converges later, and a fresh one costs less than its remaining iterations.
     Returns:
         RefineResult; errors are worst over end effectors, and with bounds the
         norms of what lies beyond them.
     """
     ensure_init()
+    budget = (max_iters, give_up_after, give_up_pos)
+    params = (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max)
     if is_tensor(q0):
-        return _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, max_iters,
-                              (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max))
+        return _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, params)
     q0 = np.ascontiguousarray(q0, dtype=np.float64)
     targets = np.array(targets, dtype=np.float64, copy=True)
     n_ee, dof = chain.n_ee, chain.dof
@@ -449,8 +459,7 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
     upper = np.ascontiguousarray(upper, dtype=np.float64)
     if lower.shape != (dof,) or upper.shape != (dof,):
         raise ValueError(f"lower and upper must have shape ({dof},)")
-    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), max_iters,
-                   (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max))
+    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), budget, params)
 
 
 _NO_BOUNDS: dict = {}
@@ -467,7 +476,7 @@ def _bounds(bounds, n_ee: int) -> np.ndarray:
     return bounds
 
 
-def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, max_iters, params) -> RefineResult:
+def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, params) -> RefineResult:
     """:func:`refine` of torch tensors: checked and launched where they are, results beside them.
 
     The checks that would need the values on the host (finite, non-zero
@@ -488,14 +497,18 @@ def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, max_iters,
     lower, upper = (torch.as_tensor(v, dtype=torch.float64).to(q0.device).contiguous() for v in (lower, upper))
     if tuple(lower.shape) != (dof,) or tuple(upper.shape) != (dof,):
         raise ValueError(f"lower and upper must have shape ({dof},)")
-    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), max_iters, params)
+    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), budget, params)
 
 
-def _launch(chain, q0, targets, lower, upper, workers, bounds, max_iters, params) -> RefineResult:
-    """One launch of the kernel: scratch and outputs allocated beside ``q0`` (numpy or a tensor)."""
+def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params) -> RefineResult:
+    """One launch of the kernel: scratch and outputs allocated beside ``q0`` (numpy or a tensor).
+
+    ``budget``: (max_iters, give_up_after, give_up_pos) as :func:`refine` takes them.
+    """
     n_ee, dof, n = chain.n_ee, chain.dof, int(q0.shape[0])
-    if max_iters < 0:
-        raise ValueError("max_iters must be >= 0")
+    max_iters, give_up_after, give_up_pos = budget
+    if max_iters < 0 or give_up_after < 0:
+        raise ValueError("max_iters and give_up_after must be >= 0")
     if workers is None:
         workers = GPU_WORKERS if gpu_layout() else CPU_WORKERS
     # Kernel indices are 32-bit: the Jacobian buffer must stay below 2**31 entries.
@@ -518,6 +531,7 @@ def _launch(chain, q0, targets, lower, upper, workers, bounds, max_iters, params
               new((workers, k, k)), new((workers, m)), new((workers, m)),
               new((workers, dof), np.int32), new((workers, k, m + dof - k)), new((workers, dof)),
               q_out, pos_out, rot_out, iters_out, conv_out)
-    _refine_kernel(*(launchable(a) for a in arrays), int(max_iters), *(float(p) for p in params),
+    _refine_kernel(*(launchable(a) for a in arrays), int(max_iters), int(give_up_after), float(give_up_pos),
+                   *(float(p) for p in params),
                    launchable(beside(bounds, q0)), dual, bool(bounds.any()))
     return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0)

@@ -217,6 +217,26 @@ def test_unreachable_target_reports_its_error(panda, rng):
     assert np.all((res.q >= panda.lower) & (res.q <= panda.upper))
 
 
+def test_a_start_far_off_after_give_up_after_iterations_stops_there(panda, rng):
+    """Starts that converge by the check run as without it; the others still farther than
+    give_up_pos stop at give_up_after iterations, exactly where a run of that many would."""
+    q_true, targets, q0 = problems(panda, 200, rng, 60.0)
+    targets[:10, 0, :3] = [5.0, 0.0, 0.0]  # unreachable: always far off
+    full = run(panda, q0, targets, max_iters=30)
+    assert run(panda, q0, targets, max_iters=30, give_up_after=0, give_up_pos=0.0).iters.tolist() == full.iters.tolist()
+    short = run(panda, q0, targets, max_iters=6)
+    early = run(panda, q0, targets, max_iters=30, give_up_after=6, give_up_pos=3e-3)
+    stopped = (early.iters == 6) & ~early.converged
+    assert stopped[:10].all() and 10 < stopped.sum() < 200
+    np.testing.assert_array_equal(stopped, ~short.converged & (short.pos_err > 3e-3))
+    for part, ref in ((stopped, short), (~stopped, full)):
+        np.testing.assert_array_equal(early.q[part], ref.q[part])
+        np.testing.assert_array_equal(early.iters[part], ref.iters[part])
+        np.testing.assert_array_equal(early.pos_err[part], ref.pos_err[part])
+    with pytest.raises(ValueError, match="give_up_after"):
+        run(panda, q0, targets, give_up_after=-1)
+
+
 def test_limits_hold_when_the_target_needs_a_joint_beyond_them(panda, rng):
     q_true = panda.uniform(200, rng)
     q_true[:, 3] = panda.upper[3] + rng.uniform(0.3, 1.0, 200)  # joint 4 bent the wrong way

@@ -62,6 +62,8 @@ def test_unreachable_target_fails_loudly(solver, targets):
     assert not res.success[1].any()
     assert (res.pos_err_mm[1] > 1000).all()  # the error is reported, not hidden
     assert res.starts[1] == 6                  # the start budget bounds the work
+    # Its starts gave up early in their rounds; the least wrong were refined on to max_iters.
+    assert (res.iterations[1] == 30).all()
 
 
 def test_seed_repeats_and_quaternion_sign_is_irrelevant(solver, targets):
@@ -133,7 +135,9 @@ def test_near_returns_the_reference_when_it_already_reaches(solver):
 def test_distinct_solutions_are_far_apart_and_exact(solver, targets):
     robot = solver.robot
     res = solver.solve(targets, n=10, min_distance=0.5, seed=2)
-    assert res.targets_solved >= 0.9
+    # 92 % of these targets get their 10 within the start budget on average (seeds 0-5, 88-94 %
+    # each, the round sizing of 2026-12-18 and the one before alike).
+    assert res.targets_solved >= 0.85
     for t in range(len(targets)):
         q = res.joints[t, res.success[t]]
         pair = np.linalg.norm(q[:, None] - q[None], axis=2) + 10 * np.eye(len(q))
@@ -273,10 +277,12 @@ def test_old_names_still_work_with_a_deprecation_warning(panda_model, rng):
         solver.solve(targets, max_seed=4)
 
 
-@pytest.mark.parametrize("k, per_target", [(4, 9), (20, 6)])
-def test_small_rounds_are_sized_for_a_sure_finish(solver, targets, monkeypatch, k, per_target):
-    """At a 50 % exact rate, n = 2 plans (2 + 1) / 0.5 = 6 starts a target; a round of at most
-    SMALL_ROUND planned starts takes (2 + 2.33) / 0.5 -> 9 instead, a larger one keeps 6."""
+@pytest.mark.parametrize("k, n, starts_per_solution, per_target", [(4, 2, 2.0, 9), (20, 2, 2.0, 4), (50, 1, 1.2, 1)])
+def test_rounds_are_sized_at_the_mean_and_small_ones_for_a_sure_finish(solver, targets, monkeypatch, k, n,
+                                                                      starts_per_solution, per_target):
+    """At a 50 % exact rate, n = 2 plans 2 / 0.5 = 4 starts a target; a round of at most SMALL_ROUND
+    planned starts takes (2 + 2.33 sqrt(2 x 0.5)) / 0.5 -> 9 instead. n = 1 at 83 % plans one start
+    (the mean plus one deviation would have been two)."""
     from tinode import solver as solver_module
 
     sizes = []
@@ -286,7 +292,7 @@ def test_small_rounds_are_sized_for_a_sure_finish(solver, targets, monkeypatch, 
         sizes.append(len(q0))
         return refine(self, q0, *args, **kwargs)
     monkeypatch.setattr(IKSolver, "refine", counted)
-    assert 4 * 6 <= solver_module.SMALL_ROUND < 20 * 6
-    res = solver.solve(targets[:k], n=2, seed=3, starts_per_solution=2.0)
+    assert 4 * 4 <= solver_module.SMALL_ROUND < min(20 * 4, 50)
+    res = solver.solve(targets[:k], n=n, seed=3, starts_per_solution=starts_per_solution)
     assert sizes[0] == k * per_target
     assert res.targets_solved == 1.0

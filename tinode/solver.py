@@ -63,6 +63,14 @@ NEAR_ROUNDS = 2
 # needs a second round, and neither does the last round of a large one.
 SMALL_ROUND = 32
 SURE = 2.33
+# A solve's starts still farther than GIVE_UP_MM from their targets after GIVE_UP_AFTER
+# iterations stop there: a fresh start costs less than their remaining iterations. Panda
+# start-flow starts as a solve draws them (20,000, 2026-12-18): 15.9 % never converge in 30
+# iterations and take 55 % of all iterations; 14.5 % of starts give up at 15 iterations and
+# 3 mm, catching 87 % of the failures and 0.65 % of the starts that would have converged.
+# A target left without its n solutions has its least wrong starts refined on, to max_iters.
+GIVE_UP_AFTER = 15
+GIVE_UP_MM = 3.0
 
 
 def locked_limits(robot, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -380,12 +388,14 @@ class IKSolver:
             active = (deficit > 0) & (budget_left > 0)
             # The round's size is the one value each round reads back (twice for a small round):
             # it sizes the arrays.
-            # Enough starts that most targets finish this round at the exact rate
-            # seen so far: the mean plus one binomial deviation, rounded (n = 1
-            # at 80 % takes 2 starts and 96 % finish; at 95 % one start, and the
-            # 5 % left retry, which bench/solve.py measured 1.4x faster than
-            # giving every target a second start up front).
-            counts, total = _round_counts(deficit, rate, active, budget_left, 1.0, torch.round)
+            # The starts that meet each target's deficit on average at the exact rate
+            # seen so far, rounded: the targets left short retry in a smaller round.
+            # A large round's cost is its starts, so the fewest starts in all are
+            # the fastest: n = 1 at 84 % takes one start, not the two that the
+            # mean plus one binomial deviation (the rule until 2026-12-18) rounded
+            # to (50,000 Panda targets: 1.29 starts per target against 2.16 and
+            # 1.45x faster; 1000 x 100: 12 % faster; the same exact rates).
+            counts, total = _round_counts(deficit, rate, active, budget_left, 0.0, torch.round)
             if total == 0:
                 break
             if total <= SMALL_ROUND:
@@ -405,7 +415,7 @@ class IKSolver:
                 counts = counts + 1
             first = False
             ts = time.perf_counter()
-            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds)
+            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds, give_up=True)
             timings["refine"] += time.perf_counter() - ts
             starts += counts
             ok = res.ok
@@ -429,7 +439,10 @@ class IKSolver:
             t_f, score = torch.cat([f[0] for f in failures]), torch.cat([f[1] for f in failures])
             v_f = [torch.cat([f[2][i] for f in failures]) for i in range(len(slots))]
             order = _grouped(t_f, score)
-            _fill(slots, found, t_f[order], [v[order] for v in v_f], n - found)
+            taken = _fill(slots, found, t_f[order], [v[order] for v in v_f], n - found)
+            ts = time.perf_counter()
+            self._refine_on(T, slots, found, taken, (tol_pos_mm, tol_rot_deg, max_iters), limits, bounds)
+            timings["refine"] += time.perf_counter() - ts
 
         joints, iters, pos, rot, ok = slots
         if ref is not None:
@@ -446,7 +459,8 @@ class IKSolver:
         return Solutions(joints, pos, rot, ok, starts.cpu().numpy(), iters, timings)
 
     def refine(self, q0: np.ndarray, targets: np.ndarray, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
-               max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None) -> Refined:
+               max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None,
+               give_up: bool = False) -> Refined:
         """Starts refined towards their targets, judged by the one success rule (:class:`Refined`).
 
         Args:
@@ -455,12 +469,30 @@ class IKSolver:
             tol_pos_mm, tol_rot_deg: the tolerances; max_iters: iterations per start.
             limits: (lower, upper) (dof,) arrays, e.g. from :meth:`locked_limits` (default: the robot's).
             bounds: None or (n_ee, 6) per-axis bounds (:func:`as_bounds`).
+            give_up: stop a start still GIVE_UP_MM off after GIVE_UP_AFTER iterations
+                (a solve's rounds, which draw fresh starts for it).
         """
         lower, upper = limits if limits is not None else (self.robot.lower, self.robot.upper)
         res = _refine.refine(self.robot.chain, q0, targets, lower, upper, tol_pos=tol_pos_mm / 1000.0,
-                             tol_rot=math.radians(tol_rot_deg), max_iters=max_iters, bounds=bounds)
+                             tol_rot=math.radians(tol_rot_deg), max_iters=max_iters, bounds=bounds,
+                             give_up_after=GIVE_UP_AFTER if give_up else 0, give_up_pos=GIVE_UP_MM / 1000.0)
         pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
         return Refined(res.q, pos, rot, res.iters, self.exact(res.q, pos, rot, tol_pos_mm, tol_rot_deg))
+
+    def _refine_on(self, targets, slots, found, taken, tolerances, limits, bounds) -> None:
+        """Refine on, in place, the least wrong starts just put in free slots (``taken`` per target
+        after ``found``) that gave up early, so each has had its ``max_iters`` iterations."""
+        joints, iters, pos, rot, ok = slots
+        tol_pos_mm, tol_rot_deg, max_iters = tolerances
+        slot = torch.arange(joints.shape[1], device=joints.device)
+        mask = (slot >= found[:, None]) & (slot < (found + taken)[:, None]) & ~ok & (iters < max_iters)
+        t, j = torch.nonzero(mask, as_tuple=True)
+        if len(t) == 0:
+            return
+        left = int((max_iters - iters[t, j]).max())
+        res = self.refine(joints[t, j], targets[t], tol_pos_mm, tol_rot_deg, left, limits, bounds)
+        joints[t, j], pos[t, j], rot[t, j], ok[t, j] = res.q, res.pos_err_mm, res.rot_err_deg, res.ok
+        iters[t, j] += res.iters
 
     def _toward(self, ref, targets, slots, limits, bounds, tolerances) -> None:
         """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
