@@ -19,6 +19,7 @@ from tinode.flow import sample as torch_sample
 from tinode.kernels import concatsquash as kode
 from tinode.kernels.runtime import ensure_init
 from tinode.network import Dynamics, NetworkConfig
+from tinode import flow as flow_module
 from tinode import sampler as sampler_module
 from tinode.sampler import Sampler
 
@@ -117,6 +118,24 @@ def test_repeats_share_condition_rows(backend):
     assert float((sampler.sample(cond, z0, 2, "rk4", repeats=counts) - ref).abs().max()) < TOL
 
 
+def test_auto_runs_a_large_batch_in_pieces_of_the_backend_their_size_gets(monkeypatch):
+    """Pieces of 5 samples, boundaries inside the targets' runs: each piece through torch, the
+    result the whole batch's; on a GPU, one whole call."""
+    monkeypatch.setattr(sampler_module, "CPU_PIECE", 5)
+    net = make_net(40)
+    cond, z0 = inputs(net, 30, rows=6)
+    counts = torch.tensor([4, 9, 1, 0, 11, 5])
+    ref = reference(net, cond.repeat_interleave(counts, 0), z0, 2, "rk4")
+    calls = []
+    real = flow_module.sample
+    monkeypatch.setattr(flow_module, "sample", lambda net, c, z, *a: calls.append(len(z)) or real(net, c, z, *a))
+    monkeypatch.setitem(sampler_module.AUTO_CPU, 128, ((0, "taichi-fused"), (10_000, "torch")))  # no fused pieces
+    out = Sampler(net).sample(cond, z0, 2, "rk4", repeats=counts)
+    assert float((out - ref).abs().max()) < TOL
+    if ensure_init() == "cpu":
+        assert calls == [5] * 6
+
+
 @pytest.mark.parametrize("backend", TAICHI)
 def test_large_batches_run_in_chunks(backend, monkeypatch):
     # Chunks of 7 samples: boundaries inside and between the targets' runs of samples.
@@ -138,7 +157,9 @@ def test_auto_follows_the_rule_and_matches_torch(monkeypatch):
                                                 (600, 0, 1_000)):
         sampler = Sampler(make_net(width, depth=1))
         for n in (1, 2, 3, 4, 5, 8, 9, 16, 17, 100, 101, 1000, 1001, 10_000, 10_001):
-            expected = ("taichi-fused" if n <= largest_fused else "torch" if n <= largest_torch
+            # A batch beyond CPU_PIECE runs in pieces of that size, each as the rule says.
+            m = min(n, sampler_module.CPU_PIECE) if on_cpu else n
+            expected = ("taichi-fused" if m <= largest_fused else "torch" if m <= largest_torch
                         else "taichi-split")
             assert sampler.choose(n) == (expected if on_cpu else "taichi-fused"), (width, n)
             # Every batch auto gives the fused kernel on a CPU runs tile 1: no second variant to load.
@@ -271,7 +292,8 @@ def test_auto_with_bfloat16_products_follows_its_own_rule():
     for width, largest_fused, largest_torch in ((40, 16, 10_000), (512, 4, 100), (600, 0, 100)):
         sampler = Sampler(make_net(width, depth=1), matmul="bfloat16")
         for n in (1, 2, 4, 5, 16, 17, 100, 101, 1000, 10_000, 10_001):
-            expected = ("taichi-fused" if n <= largest_fused else "torch" if n <= largest_torch
+            m = min(n, sampler_module.CPU_PIECE) if on_cpu else n
+            expected = ("taichi-fused" if m <= largest_fused else "torch" if m <= largest_torch
                         else "taichi-split")
             assert sampler.choose(n) == (expected if on_cpu else "taichi-fused")
 

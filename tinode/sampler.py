@@ -14,9 +14,11 @@ Backends:
   torch operations, always with 1-sample tiles (each larger tile is another
   kernel to load in every process), torch from there on (MKL's matrix products
   use both cores with fused multiply-adds, which Taichi compiles without),
-  and the split kernel for the largest batches (torch's products without its
-  elementwise passes over memory). On a GPU: the fused kernel (not measured
-  here: one launch instead of hundreds).
+  and the split kernel for the largest batches of the widest networks
+  (torch's products without its elementwise passes). A batch larger than
+  :data:`CPU_PIECE` runs in pieces of that size, each as the table says for
+  it, so that its activations stay in cache. On a GPU: the fused kernel (not
+  measured here: one launch instead of hundreds), whole batches.
 
 The split backend's products between hidden layers run in bfloat16 where
 ``matmul`` says so: "auto" picks it on CPUs with AMX bfloat16 tiles, where
@@ -69,10 +71,18 @@ def resolve_matmul(matmul: str, device=None) -> str:
 # Samples per Taichi call at most: Taichi indexes arrays with 32-bit integers,
 # and the constants alone hold (4 + 2 k) x P floats for k conditions.
 CHUNK = 1 << 16
+# "auto" on a CPU integrates a larger batch in pieces of this many samples, each
+# with the backend of its size: a piece's activations stay in cache, where a whole
+# batch's stream through memory on every operation (65,536 start-flow starts of the
+# Panda, midpoint-2, one thread: 1.28 s in one split call, 0.78 s in torch pieces
+# of 2048-8192; its 256-wide model flow: torch 27.7 s whole, 9.6 s in pieces of
+# 2048, split 11.5 s whole; docs/sampling.md, "Pieces").
+CPU_PIECE = 4096
 
 # "auto" on a CPU, by hidden width (a network uses the first entry at least as
 # wide, else the last): (largest batch, backend) pairs in order, the split
-# kernel beyond the last. From bench/sample.py's grids on 2 threads of a quiet
+# kernel beyond the last. A batch is at most CPU_PIECE here (larger ones run in
+# pieces), so the 10,000 entries, measured on whole batches, mean "always". From bench/sample.py's grids on 2 threads of a quiet
 # machine: the backend with the best median at each batch (docs/sampling.md),
 # the fused kernel measured with AUTO_TILE. Its tiles of 2-16 are faster per
 # sample from 2 samples on, but each is a kernel of its own whose first call
@@ -170,6 +180,7 @@ class Sampler:
             if gpu_layout():
                 backend = "taichi-fused"
             else:
+                n = min(n, CPU_PIECE)
                 table = AUTO_CPU_BF16 if self.matmul == "bfloat16" else AUTO_CPU
                 widths = sorted(table)
                 width = next((w for w in widths if self.config.width <= w), widths[-1])
@@ -206,21 +217,25 @@ class Sampler:
             (N, dof) float32 normalized joints (not clamped).
         """
         cond, z0, rows = self._check(cond, z0, repeats)
-        backend, tile = self.plan(len(z0), tile)
         kode.tableau(method)
+        size = CPU_PIECE if self.backend == "auto" and not gpu_layout() else CHUNK
         with torch.inference_mode():
-            if backend == "torch":
-                full = cond if repeats is None else cond.index_select(0, rows.long())
-                return flow.sample(self.net, full, z0, steps, method)
-            if len(z0) <= CHUNK:
-                return self._taichi(backend, cond, z0, rows, steps, method, tile)
-            # Rows never decrease, so a chunk of samples uses one range of conditions.
+            if len(z0) <= size:
+                return self._piece(cond, z0, rows, repeats is None, steps, method, tile)
+            # Rows never decrease, so a piece of samples uses one range of conditions.
             parts = []
-            for a in range(0, len(z0), CHUNK):
-                r = rows[a:a + CHUNK]
+            for a in range(0, len(z0), size):
+                r = rows[a:a + size]
                 lo, hi = int(r[0]), int(r[-1]) + 1
-                parts.append(self._taichi(backend, cond[lo:hi], z0[a:a + CHUNK], r - lo, steps, method, tile))
+                parts.append(self._piece(cond[lo:hi], z0[a:a + size], r - lo, repeats is None, steps, method, tile))
             return torch.cat(parts)
+
+    def _piece(self, cond, z0, rows, one_each: bool, steps, method, tile) -> torch.Tensor:
+        """One call's worth of samples with the backend its size gets; ``one_each``: row i is sample i's."""
+        backend, tile = self.plan(len(z0), tile)
+        if backend == "torch":
+            return flow.sample(self.net, cond if one_each else cond.index_select(0, rows.long()), z0, steps, method)
+        return self._taichi(backend, cond, z0, rows, steps, method, tile)
 
     def _taichi(self, backend, cond, z0, rows, steps, method, tile) -> torch.Tensor:
         consts = self.constants(cond, method)
