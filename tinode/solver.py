@@ -5,10 +5,11 @@
     res.joints                               # (k, 10, dof)
 
 With refinement on, ``n`` asks for n exact solutions per reachable target. Starts
-that do not converge are replaced by fresh latents in further rounds, each
-round sized from the exact rate seen so far (a round of a few starts, whose
-cost is its fixed part, for a sure finish), until every target has its n or
-has used its retry budget; only those targets come back with failures.
+that do not converge (or give up early, still far off) are replaced by fresh
+latents in further rounds, each round sized at the mean from the exact rate
+seen so far (a round of a few starts, whose cost is its fixed part, for a sure
+finish), until every target has its n or has used its retry budget; only those
+targets come back with failures, their least wrong starts refined in full.
 
 Every per-start array (latents, conditions, raw joints, refinement state,
 errors, the kept slots) is a torch tensor on the solver's device from the
