@@ -62,8 +62,30 @@ def test_unreachable_target_fails_loudly(solver, targets):
     assert not res.success[1].any()
     assert (res.pos_err_mm[1] > 1000).all()  # the error is reported, not hidden
     assert res.starts[1] == 6                  # the start budget bounds the work
-    # Its starts gave up early in their rounds; the least wrong were refined on to max_iters.
-    assert (res.iterations[1] == 30).all()
+
+
+def test_starts_of_a_large_round_give_up_and_a_target_left_short_is_refined_in_full(solver, targets, monkeypatch):
+    from tinode import solver as solver_module
+
+    far = targets[:40].copy()
+    far[5, :3] = [3.0, 0.0, 0.5]          # unreachable
+    rounds = []
+    refine = IKSolver.refine
+
+    def recorded(self, q0, *args, **kwargs):
+        res = refine(self, q0, *args, **kwargs)
+        rounds.append((kwargs.get("give_up", False), res.iters.cpu().numpy() if hasattr(res.iters, "cpu") else res.iters))
+        return res
+    monkeypatch.setattr(IKSolver, "refine", recorded)
+    # One round of 80 starts (above SMALL_ROUND: its starts may give up), the whole budget.
+    res = solver.solve(far, n=1, seed=2, max_starts=2, starts_per_solution=2.0)
+    assert 2 * len(far) > solver_module.SMALL_ROUND
+    give_up, iters = rounds[0]
+    assert give_up and (iters[10:12] == solver_module.GIVE_UP_AFTER).all()   # target 5's two starts
+    # Its least wrong start was refined on, so it had the full 30 iterations; the error is reported.
+    assert not res.success[5, 0] and res.iterations[5, 0] == 30 and res.pos_err_mm[5, 0] > 1000
+    assert len(rounds) == 2 and not rounds[1][0]
+    assert res.success[np.arange(40) != 5].mean() > 0.9
 
 
 def test_seed_repeats_and_quaternion_sign_is_irrelevant(solver, targets):

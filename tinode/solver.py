@@ -70,6 +70,9 @@ SURE = 2.33
 # iterations and take 55 % of all iterations; 14.5 % of starts give up at 15 iterations and
 # 3 mm, catching 87 % of the failures and 0.65 % of the starts that would have converged.
 # A target left without its n solutions has its least wrong starts refined on, to max_iters.
+# Small rounds (SMALL_ROUND) do not give up: a hard target whose every start creeps (the
+# one-target row of bench/solve.py: all three starts 3.6-6.7 mm off at 15 iterations) took
+# 3-4 rounds and 11 ms instead of one round and 3.4 ms.
 GIVE_UP_AFTER = 15
 GIVE_UP_MM = 3.0
 
@@ -399,7 +402,8 @@ class IKSolver:
             counts, total = _round_counts(deficit, rate, active, budget_left, 0.0, torch.round)
             if total == 0:
                 break
-            if total <= SMALL_ROUND:
+            small = total <= SMALL_ROUND
+            if small:
                 counts, total = _round_counts(deficit, rate, active, budget_left, SURE, torch.ceil)
             idx = torch.repeat_interleave(torch.arange(k, device=dev), counts, output_size=total)
             at = torch.nonzero(active).squeeze(1)
@@ -416,7 +420,9 @@ class IKSolver:
                 counts = counts + 1
             first = False
             ts = time.perf_counter()
-            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds, give_up=True)
+            # A small round's starts never give up: it is sized for a sure finish, and another
+            # round would cost more than their remaining iterations.
+            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds, give_up=not small)
             timings["refine"] += time.perf_counter() - ts
             starts += counts
             ok = res.ok
