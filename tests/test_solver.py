@@ -74,7 +74,7 @@ def test_starts_of_a_large_round_give_up_and_a_target_left_short_is_refined_in_f
 
     def recorded(self, q0, *args, **kwargs):
         res = refine(self, q0, *args, **kwargs)
-        rounds.append((kwargs.get("give_up", False), res.iters.cpu().numpy() if hasattr(res.iters, "cpu") else res.iters))
+        rounds.append((kwargs.get("give_up", False), res.iters.cpu().numpy()))   # a solve's are tensors
         return res
     monkeypatch.setattr(IKSolver, "refine", recorded)
     # One round of 80 starts (above SMALL_ROUND: its starts may give up), the whole budget.

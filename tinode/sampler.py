@@ -82,9 +82,10 @@ CPU_PIECE = 4096
 # "auto" on a CPU, by hidden width (a network uses the first entry at least as
 # wide, else the last): (largest batch, backend) pairs in order, the split
 # kernel beyond the last. A batch is at most CPU_PIECE here (larger ones run in
-# pieces), so the 10,000 entries, measured on whole batches, mean "always". From bench/sample.py's grids on 2 threads of a quiet
-# machine: the backend with the best median at each batch (docs/sampling.md),
-# the fused kernel measured with AUTO_TILE. Its tiles of 2-16 are faster per
+# pieces), so the 10,000 entries, measured on whole batches, mean "always".
+# From bench/sample.py's grids on 2 threads of a quiet machine: the backend with
+# the best median at each batch (docs/sampling.md), the fused kernel measured with
+# AUTO_TILE. Its tiles of 2-16 are faster per
 # sample from 2 samples on, but each is a kernel of its own whose first call
 # costs every process 0.5-1.9 s even with Taichi's cache warm (2.2-2.8 s more
 # on a first solve of 10 targets), so auto's fused batches all run the one
