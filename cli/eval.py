@@ -69,6 +69,6 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
         start = report["refined"].get("start_flow_starts")
         if start:
             # Kept with the start flow, so a new one (`tinode export --start-flow`) comes without it.
-            data["start_flow"]["metrics"] = {"eval": start, "refined_exact_rate": start["exact_rate"]}
+            data["start_flow"]["metrics"] = {"eval": start, "start_exact_rate": start["exact_rate"]}
         save_model(ik.path, data)
         click.echo(f"eval: saved the summary into {ik.path}", err=True)

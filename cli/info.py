@@ -30,7 +30,7 @@ def command(model, show_all):
     """Describe MODEL (a .tinode file or a built-in robot's model): robot, joints,
     training settings, parameter count, training history and metrics.
     """
-    from ..modelfile import load_model
+    from ..modelfile import load_model, measured_start_rate
     from ..progress import format_duration
     from ..validation import format_raw
 
@@ -61,7 +61,7 @@ def command(model, show_all):
         if m.start_flow.factors != m.flow.factors:
             click.echo(f"          its own split: factors "
                        f"{' + '.join(str(len(f.joints)) for f in m.start_flow.factors)}")
-        rate, measured = m.start_metrics.get("refined_exact_rate"), m.start_metrics.get("eval")
+        rate, measured = measured_start_rate(m.start_metrics), m.start_metrics.get("eval")
         if rate is not None:
             how = (f"`tinode eval --save`: {measured['samples']} per target, {measured['integrator']}, latent std "
                    f"{measured['latent_std']:g}" if measured else "stored in the file")

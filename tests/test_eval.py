@@ -117,7 +117,7 @@ def test_cli_table_json_and_save(tmp_path):
     start = data["refined"]["start_flow_starts"]
     assert start["starts"] == 10 * 5 and start["latent_std"] == 1.0 and start["integrator"] == "midpoint-2"
     assert f"| refined start-flow starts exact (5 per target, midpoint-2, latent std 1" in stdout
-    assert saved.start_metrics["refined_exact_rate"] == start["exact_rate"]
+    assert saved.start_metrics["start_exact_rate"] == start["exact_rate"]
     from tinode.solver import IKSolver
     assert IKSolver(saved).start_rate() == start["exact_rate"]
     own = data["refined"]["flow_solve_starts"]

@@ -189,7 +189,8 @@ class IKModel:
             split and folding) that draws refinement starts, and its FlowSpace (None where the file carries none;
             `tinode export --start-flow`); start_training: its training summary;
             start_metrics: what `tinode eval --save` measured of it (its per-start exact rate
-            under ``refined_exact_rate``; empty until then).
+            under ``start_exact_rate``, ``refined_exact_rate`` in files saved before 2026-12-18
+            04:10Z; empty until then).
     """
 
     robot: object
@@ -307,6 +308,17 @@ def _model_file(name_or_path: str | os.PathLike) -> Path:
         raise TinodeError(f"{path}: no such model file, and not a built-in robot "
                           f"({', '.join(robots.names())})")
     return path
+
+
+def measured_start_rate(metrics: dict) -> float | None:
+    """The per-start exact rate `tinode eval --save` stored in a flow's metrics (a model's, or its
+    start flow's ``start_metrics``), None where it measured none."""
+    # A model's `start_exact_rate` dates from 2026-12-18 00:55Z, a start flow's from 04:10Z.
+    # Before, a model's metrics held only `refined_exact_rate`, its rate at the raw figures'
+    # conditions, and a start flow's (from 00:02Z) its solve-drawn rate under that name: the
+    # closest each file has.
+    rate = metrics.get("start_exact_rate", metrics.get("refined_exact_rate"))
+    return None if rate is None else float(rate)
 
 
 def load_model(name_or_path: str | os.PathLike) -> IKModel:

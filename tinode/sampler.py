@@ -74,9 +74,9 @@ CHUNK = 1 << 16
 # "auto" on a CPU integrates a larger batch in pieces of this many samples, each
 # with the backend of its size: a piece's activations stay in cache, where a whole
 # batch's stream through memory on every operation (65,536 start-flow starts of the
-# Panda, midpoint-2, one thread: 1.28 s in one split call, 0.78 s in torch pieces
-# of 2048-8192; its 256-wide model flow: torch 27.7 s whole, 9.6 s in pieces of
-# 2048, split 11.5 s whole; docs/sampling.md, "Pieces").
+# Panda, midpoint-2, one thread of the 2-core AMD VM, 2026-12-18: 1.28 s in one split
+# call, 0.78 s in torch pieces of 2048-8192; its 256-wide model flow: torch 27.7 s
+# whole, 9.6 s in pieces of 2048, split 11.5 s whole; docs/sampling.md, "Pieces").
 CPU_PIECE = 4096
 
 # "auto" on a CPU, by hidden width (a network uses the first entry at least as

@@ -34,6 +34,7 @@ from .kernels import refine as _refine
 from .pose import bounded_errors, pose_errors
 from .chainflow import ChainSampler
 from .integration import DEFAULT as DEFAULT_RAW
+from .modelfile import measured_start_rate
 
 # The integrator each job needs (docs/models.md, "Integrator per job"): raw
 # output is only as good as the integration, so the one measured per factor for
@@ -66,9 +67,10 @@ SMALL_ROUND = 32
 SURE = 2.33
 # A solve's starts still farther than GIVE_UP_MM from their targets after GIVE_UP_AFTER
 # iterations stop there: a fresh start costs less than their remaining iterations. Panda
-# start-flow starts as a solve draws them (20,000, 2026-12-18): 15.9 % never converge in 30
-# iterations and take 55 % of all iterations; 14.5 % of starts give up at 15 iterations and
-# 3 mm, catching 87 % of the failures and 0.65 % of the starts that would have converged.
+# start-flow starts as a solve draws them (20,000, a throwaway script, 2026-12-18, the 2-core
+# AMD VM): 15.9 % never converge in 30 iterations and take 55 % of all iterations; 14.5 % of
+# starts give up at 15 iterations and 3 mm, catching 87 % of the failures and 0.65 % of the
+# starts that would have converged.
 # A target left without its n solutions has its least wrong starts refined on, to max_iters.
 # Small rounds (SMALL_ROUND) do not give up: a hard target whose every start creeps (the
 # one-target row of bench/solve.py: all three starts 3.6-6.7 mm off at 15 iterations) took
@@ -262,11 +264,9 @@ class IKSolver:
         round: what `tinode eval --save` measured for the flow that draws them, its starts drawn
         as a solve draws them (the start flow's own where it draws them), else
         :data:`DEFAULT_EXACT_RATE`."""
-        if self.starter is not self.sampler:
-            return float(self.model.start_metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE))
-        # Files evaluated before 2026-12-18 hold only the rate at the raw figures' conditions.
-        metrics = self.model.metrics
-        return float(metrics.get("start_exact_rate", metrics.get("refined_exact_rate", DEFAULT_EXACT_RATE)))
+        rate = measured_start_rate(self.model.start_metrics if self.starter is not self.sampler
+                                   else self.model.metrics)
+        return DEFAULT_EXACT_RATE if rate is None else rate
 
     def flow(self, targets: np.ndarray, z: np.ndarray, integrator: tuple[str, int], repeats=None,
              held: dict | None = None) -> np.ndarray:
