@@ -58,6 +58,11 @@ def command(model, show_all):
                    f"{m.start_flow.n_parameters():,} parameters, {st.get('step') or 0:,} steps in "
                    f"{format_duration(st.get('elapsed_s') or 0.0)}"
                    + _reused_text(st.get("reused"), " (factor(s) {} copied from {}, held fixed)"))
+        taught = (st.get("settings") or {}).get("distill")
+        if taught is not None:
+            click.echo(f"          distilled from {taught}: trained on "
+                       f"{st['settings'].get('distill_pairs') or 0:,} of its latents and the joints its flow "
+                       f"carries them to")
         if m.start_flow.factors != m.flow.factors:
             click.echo(f"          its own split: factors "
                        f"{' + '.join(str(len(f.joints)) for f in m.start_flow.factors)}")

@@ -75,6 +75,11 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @_opt("--wrist-shift", float, "Training, with --wrist-condition pose: std in metres of a random shift of the "
       "frame each wrist sees its target from, so that it uses the position only as far as the joints above it "
       "place that frame at sampling (0: exact teacher forcing).", "METRES")
+@_opt("--distill", str, "Train on this model's own samples, each paired with the latent it came from (a built-in "
+      "name or a .tinode file of the same robot): a smaller flow learns where the model sends each latent, "
+      "e.g. a start flow (docs/training.md, \"Distilled start flows\").", "MODEL")
+@_opt("--distill-pairs", int, "With --distill: pairs drawn from the model, once, at the start of the run (and "
+      "again on --resume).")
 @click.option("--reuse", type=click.Path(dir_okay=False), default=None,
               help="New run: copy from this model the factors that are the same here (joints, condition, network) "
                    "and keep them fixed; only the others train (e.g. one factor with another recipe).")
@@ -115,6 +120,9 @@ def command(robot, ee, base, output, time_text, data, cache, resume, reuse, devi
         raise TinodeError(f"-o {output}: directory {out.parent} does not exist")
     if data is not None and cache is not None:
         raise TinodeError("--cache saves freshly drawn samples; it cannot be combined with --data")
+    if given.get("distill") is not None and (data is not None or cache is not None):
+        raise TinodeError(f"--distill trains on the model's samples; it cannot be combined with "
+                          f"{'--data' if data is not None else '--cache'}")
     if threads is not None:
         if threads < 1:
             raise TinodeError(f"--threads: must be at least 1, got {threads}")

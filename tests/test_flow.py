@@ -140,6 +140,19 @@ def test_fm_loss_of_the_oracle_field_is_its_offset_squared(gen):
     assert float(wrong) > 0.5
 
 
+def test_fm_loss_with_paired_latents_follows_their_coupling(gen):
+    """Latents given with q (a distillation's pairs) start each path: a field that knows the coupling
+    q = 2 z + 0.1 has no loss with them, and some with latents drawn independently of q."""
+    z = torch.randn(256, 3, generator=gen, dtype=torch.float64)
+    q = 2 * z + 0.1
+
+    def field(t, zt, cond):  # the velocity q - z = z + 0.1 at z_t = (1 + t) z + 0.1 t
+        return (zt - 0.1 * t) / (1 + t) + 0.1
+
+    assert float(fm_loss(field, q, q, generator=gen, z=z)) < 1e-20
+    assert float(fm_loss(field, q, q, generator=gen)) > 0.5
+
+
 def test_fm_loss_gradient_matches_finite_differences(gen):
     torch.manual_seed(2)
     net = Dynamics(NetworkConfig(dof=3, cond_dim=9, width=8, depth=1)).double()

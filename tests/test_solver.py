@@ -214,7 +214,10 @@ def test_position_only_bounds_reach_positions_with_any_rotation(solver):
     pos, rot = _independent_errors(robot, res.joints, targets)
     assert ((pos[:, 0] <= 0.1) & res.success[:, 0]).mean() >= 0.99
     assert (res.rot_err_deg == 0).all()                       # rotation is free: no error beyond it
-    assert np.median(rot) > 30                                 # and the random rotations were not met
+    # And the random rotations were not met: the starts lean towards them (the flow sees them; the
+    # distilled start flow of 2026-12-18 more than the one before: median 17.6 against over 30 deg),
+    # refinement does not pursue them.
+    assert (rot[:, 0] > 1.0).mean() > 0.8, np.median(rot)
     # Unbounded, most of those targets (position reachable, rotation not) fail.
     assert solver.solve(targets[:200], n=1, seed=0).exact_rate < 0.9
 
@@ -248,7 +251,7 @@ def test_bounds_per_end_effector_on_tocabi(tocabi_model):
     pos, rot = pose_errors(poses, reached)
     ok = res.success[:, 0]
     assert pos[ok].max() <= 0.1 and rot[ok, 1].max() <= 0.1
-    assert np.median(rot[:, 0]) > 30
+    assert (rot[:, 0] > 1.0).mean() > 0.8, np.median(rot[:, 0])    # the left arm's rotation was free
 
 
 def test_bad_bounds_are_refused(solver, targets):

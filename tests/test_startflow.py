@@ -131,6 +131,7 @@ def test_cli_export_info_and_solve_with_and_without_the_start_flow(files, tmp_pa
     with_start, without, planar = files
     out = CliRunner().invoke(cli, ["info", str(with_start)])
     assert out.exit_code == 0 and "starts    a start flow draws refinement starts: width 8 x depth 2" in out.stdout
+    assert "distilled from" not in out.stdout
     out = CliRunner().invoke(cli, ["info", str(without)])
     assert "starts    from the flow above (no start flow)" in out.stdout
 
@@ -193,3 +194,15 @@ def test_a_first_round_is_sized_by_the_rate_of_the_flow_that_draws_its_starts(fi
     _tiny("panda", small, 8, wrist_condition=read_model_file(PANDA_MODEL)["training"]["settings"]["wrist_condition"])
     replaced = export_model(tmp_path / "rate0.25.tinode", tmp_path / "replaced.tinode", start_flow=small)
     assert load_model(replaced).start_metrics == {}
+
+
+def test_a_distilled_start_flow_says_what_it_learned_from(files, tmp_path):
+    """`tinode train --distill MODEL` makes a start flow of MODEL's own pairs; `tinode info` names them."""
+    _, without, _ = files
+    shipped = read_model_file(PANDA_MODEL)["training"]["settings"]
+    student = _tiny("panda", tmp_path / "student.tinode", 8, wrist_condition=shipped["wrist_condition"],
+                    distill=str(without), distill_pairs=600)
+    out = CliRunner().invoke(cli, ["info", str(export_model(without, tmp_path / "m.tinode", start_flow=student))])
+    assert out.exit_code == 0, out.output
+    assert f"distilled from {without}: trained on 600 of its latents and the joints its flow carries them to" \
+        in out.stdout

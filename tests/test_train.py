@@ -18,12 +18,15 @@ from click.testing import CliRunner
 from tinode import TinodeError, load_robot
 from tinode.cli.main import cli
 from tinode.datasets.shards import shard_meta, write_dataset
-from tinode.modelfile import export_model, read_model_file
+from tinode.modelfile import export_model, load_model, read_model_file
 from tinode.pose import pose_errors
 from tinode.distributed import World
 from tinode.errors import SettingError
 from tinode.settings import TrainSettings, parse_duration, parse_interval, resumed_settings
+from tinode.chainflow import ChainSampler
+from tinode.solver import raw_integrator
 from tinode.train import Trainer
+from tinode.trainingdata import DistilledPairs
 
 torch.set_num_threads(1)
 
@@ -116,12 +119,15 @@ TINY = dict(width=32, depth=2, batch=128, steps=40, warmup=10, val_every="10", c
             seed=3)
 
 
-def test_interrupt_then_resume_continues_the_same_run(planar, tmp_path, monkeypatch):
-    straight = _train(planar, tmp_path / "straight.tinode", **TINY)
+@pytest.mark.parametrize("distill", [False, True], ids=["fresh", "distilled"])
+def test_interrupt_then_resume_continues_the_same_run(planar, tmp_path, monkeypatch, request, distill):
+    # A distillation's pairs are drawn again on resume: the same ones, so the same run.
+    tiny = dict(TINY, distill=str(request.getfixturevalue("distilled")[0]), distill_pairs=3000) if distill else TINY
+    straight = _train(planar, tmp_path / "straight.tinode", **tiny)
     path = tmp_path / "run.tinode"
     _interrupt_at(monkeypatch, 17)
     with pytest.raises(KeyboardInterrupt):
-        _train(planar, path, **TINY)
+        _train(planar, path, **tiny)
     monkeypatch.undo()
     saved = read_model_file(path)
     assert saved["training"]["step"] == 17 and saved["training"]["finished"] is False
@@ -190,6 +196,59 @@ def test_reuse_trains_only_the_factors_it_does_not_have(tmp_path):
     info = CliRunner().invoke(cli, ["info", str(out)])
     assert info.exit_code == 0 and f"factor(s) 1, 2 copied from {tmp_path / 'first.tinode'}" in info.output
     assert "wrist_condition=pose, wrist_shift=0.03" in info.output
+
+
+@pytest.fixture(scope="module")
+def distilled(planar, tmp_path_factory):
+    """A barely trained planar3 model (its map is its own, far from the data's) and two students of
+    it, one on its pairs, one on fresh samples, same settings otherwise."""
+    d = tmp_path_factory.mktemp("distill")
+    _train(planar, d / "teacher.tinode", width=64, depth=2, batch=512, lr=5e-3, warmup=20, steps=30, seed=1,
+           val_every="0", val_targets=50)
+    common = dict(width=32, depth=2, batch=512, lr=5e-3, warmup=20, steps=150, seed=3, val_every="0",
+                  val_targets=50)
+    return (d / "teacher.tinode",
+            _train(planar, d / "student.tinode", distill=str(d / "teacher.tinode"), distill_pairs=20000,
+                   chunk=7000, **common),
+            _train(planar, d / "plain.tinode", **common))
+
+
+def test_distilled_pairs_are_the_models_own_samples(planar, distilled):
+    teacher_path, student, _ = distilled
+    pairs = student.source
+    assert isinstance(pairs, DistilledPairs) and pairs.n == 20000 and pairs.poses.shape == (20000, 1, 7)
+    z = pairs.z.numpy()
+    assert abs(z.mean()) < 0.02 and abs(z.std() - 1) < 0.02
+    # Each latent's joints are where the model's own sampler, with its raw integrator, carries it.
+    teacher = load_model(teacher_path)
+    method, steps = raw_integrator(teacher)
+    want = ChainSampler(planar, teacher.space, teacher.flow, backend="torch").sample(
+        pairs.poses[:500].astype(np.float64), z[:500], steps, method)
+    got = student.space.denormalize(pairs.qn[:500].double().numpy())
+    assert np.abs(got - want).max() < 1e-4
+    # Its poses are the run's shards' (three chunks of 7000, 7000 and 6000), not one draw repeated.
+    assert len(np.unique(pairs.poses.reshape(20000, -1), axis=0)) == 20000
+    saved = read_model_file(student.output)["training"]["settings"]
+    assert saved["distill"] == str(teacher_path) and saved["distill_pairs"] == 20000
+
+
+def test_distillation_learns_where_the_model_sends_each_latent(planar, distilled):
+    """The student of a model's pairs goes where the model goes for a latent; one of fresh samples,
+    trained alike, where the data lies (the model here is far from both)."""
+    teacher_path, student, plain = distilled
+    teacher = load_model(teacher_path)
+    rng = np.random.default_rng(5)
+    pose = planar.fk(planar.uniform(500, rng))
+    z = rng.standard_normal((500, planar.dof)).astype(np.float32)
+
+    def joints(space, flow):
+        return ChainSampler(planar, space, flow, backend="torch").sample(pose, z, 8, "rk4")
+
+    want = joints(teacher.space, teacher.flow)
+    off = {name: float(np.abs(joints(t.space, t.inference_net) - want).mean())
+           for name, t in (("student", student), ("plain", plain))}
+    # Threshold: measured 0.29 against 0.87 rad (2026-12-18); the student at most half the other's.
+    assert off["student"] < 0.5 * off["plain"], off
 
 
 def test_runs_stored_before_the_automatic_reach_resume_with_their_own():
@@ -298,6 +357,12 @@ def bad_inputs(tmp_path_factory, planar):
     (["--reuse", "{d}/planar.tinode", "--width", "16"], "none of its factors is the same as one of this run's"),
     (["--reuse", "{d}/missing.tinode"], "no such model file"),
     (["--reuse", "{d}/planar.tinode", "--no-fold"], "the model folds wide joints and this run does not"),
+    (["--distill", "{d}/panda.tinode"], "--distill: {d}/panda.tinode: the model was trained for robot 'panda'"),
+    (["--distill", "{d}/missing.tinode"], "--distill: {d}/missing.tinode: no such model file"),
+    (["--distill", "{d}/planar.tinode", "--objective", "ml"], "--distill: pairs a latent with the joints"),
+    (["--distill", "{d}/planar.tinode", "--data", "{d}/empty"], "--distill trains on the model's samples; it "
+                                                                "cannot be combined with --data"),
+    (["--distill-pairs", "0"], "--distill-pairs: must be at least 1, got 0"),
 ])
 def test_bad_train_input_gives_one_line_errors(bad_inputs, tmp_path, extra, message):
     args = ["train", "planar3", "--steps", "2", "--width", "8", "--depth", "1", "--batch", "16",

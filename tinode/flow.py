@@ -60,7 +60,7 @@ def sample_times(n: int, like: torch.Tensor, time_sampling: str = "uniform",
 
 
 def fm_loss(net: Dynamics, q: torch.Tensor, cond: torch.Tensor, generator: torch.Generator | None = None,
-            time_sampling: str = "uniform") -> torch.Tensor:
+            time_sampling: str = "uniform", z: torch.Tensor | None = None) -> torch.Tensor:
     """Conditional flow-matching loss (scalar): mean over samples of |h(z_t, c, t) - (q - z)|².
 
     Args:
@@ -69,8 +69,12 @@ def fm_loss(net: Dynamics, q: torch.Tensor, cond: torch.Tensor, generator: torch
         cond: (N, cond_dim) condition features of q's poses.
         generator: torch RNG for z ~ N(0, I) and t (on q's device).
         time_sampling: how t is drawn, see :func:`sample_times`.
+        z: (N, dof) latents paired with q, e.g. the ones another flow carried to q
+            (a distillation, :class:`tinode.trainingdata.DistilledPairs`); default
+            drawn from N(0, I), independent of q.
     """
-    z = torch.randn(q.shape, generator=generator, device=q.device, dtype=q.dtype)
+    if z is None:
+        z = torch.randn(q.shape, generator=generator, device=q.device, dtype=q.dtype)
     t = sample_times(q.shape[0], q, time_sampling, generator)
     zt = (1 - t) * z + t * q
     residual = net(t, zt, cond) - (q - z)

@@ -56,6 +56,10 @@ class TrainSettings:
         equal-time study (docs/training.md): 7 % less raw position error on
         the Panda at two seeds, where the point equals the target (TOCABI) a
         redundant feature.
+    distill: a model (built-in name or file) whose flow's samples the run trains on, each
+        paired with the latent it came from (tinode.trainingdata.DistilledPairs), instead
+        of fresh configurations with independent latents; None: no such model.
+    distill_pairs: how many such pairs are drawn, once, at the start of the run.
     """
 
     objective: str = "fm"
@@ -96,6 +100,8 @@ class TrainSettings:
     frame_noise: float = 0.0
     wrist_shift: float = 0.0
     wrist_point: bool = True
+    distill: str | None = None
+    distill_pairs: int = 131072
 
     def __post_init__(self):
         if self.objective in DEFAULT_BATCH and self.batch == 0:
@@ -116,7 +122,7 @@ class TrainSettings:
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise SettingError(name, f"unknown value {getattr(self, name)!r}; choose one of {', '.join(allowed)}")
-        for name in ("width", "depth", "batch", "ml_steps", "chunk", "val_targets", "val_steps"):
+        for name in ("width", "depth", "batch", "ml_steps", "chunk", "val_targets", "val_steps", "distill_pairs"):
             if int(getattr(self, name)) < 1:
                 raise SettingError(name, f"must be at least 1, got {getattr(self, name)}")
         for name in ("lr",):
@@ -129,6 +135,9 @@ class TrainSettings:
             raise SettingError("wrist_shift", "moves the frame a wrist sees the target's position from; a wrist "
                                               "that sees the rotation only has none (wrist_condition 'pose' gives "
                                               "it one)")
+        if self.distill is not None and self.objective != "fm":
+            raise SettingError("distill", "pairs a latent with the joints a model carries it to, which flow "
+                                          "matching trains on; objective 'ml' has no latents to pair")
         if not 0 <= self.ema < 1:
             raise SettingError("ema", f"decay must be in [0, 1) (0 turns the average off), got {self.ema}")
         if not 0 <= self.lr_floor <= 1:

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .trainingdata import FreshSamples, StoredSamples
+from .trainingdata import DistilledPairs, FreshSamples, StoredSamples
 from .distributed import World
-from .errors import SettingError
+from .errors import SettingError, TinodeError
 from .progress import Progress, format_duration
 from .runcontrol import Every, RunningMean, deferred_interrupt
 from .settings import TrainSettings
@@ -128,7 +128,10 @@ class Trainer:
             world.broadcast(self.ema)
 
         inputs = FlowInputs(robot, self.space, factors, settings.frame_noise, settings.wrist_shift)
-        if self.data is not None:
+        if settings.distill is not None:
+            self.source = DistilledPairs(robot, inputs, self._distilled(settings.distill), settings.seed,
+                                         settings.distill_pairs, settings.chunk, world, self.progress)
+        elif self.data is not None:
             self.source = StoredSamples(robot, inputs, self.data, world, settings.seed)
         else:
             self.source = FreshSamples(robot, inputs, settings.seed, settings.chunk, world,
@@ -150,6 +153,21 @@ class Trainer:
     def _trained_parameters(self, net) -> list:
         """The parameters of the factors this run trains (the others stay as they are)."""
         return [p for k in self.trained for p in net.nets[k].parameters()]
+
+    def _distilled(self, name: str):
+        """The model a distillation learns from: loaded, and checked to be of the run's robot."""
+        from .modelfile import load_model
+
+        try:
+            model = load_model(name)
+        except SettingError:
+            raise
+        except TinodeError as exc:
+            raise SettingError("distill", str(exc)) from None
+        bot = model.robot
+        self._check_robot({"robot": {"fingerprint": bot.fingerprint, "name": bot.name, "ee_links": bot.ee_links}},
+                          "distill", f"{model.path}: ")
+        return model
 
     def _reuse(self, path, data: dict) -> dict:
         """Copy the factors ``data`` (a model dict) shares with this run into its network; their record."""
@@ -267,12 +285,12 @@ class Trainer:
 
     # -- training --------------------------------------------------------------------------------------
 
-    def loss(self, qn, cond):
+    def loss(self, qn, cond, z=None):
         """The objective's scalar loss on (N, dof) normalized joints and per-factor (N, cond_dim) conditions
-        (the trained factors' terms only)."""
+        (the trained factors' terms only); ``z``: (N, dof) latents paired with qn (a distillation's)."""
         s = self.settings
         if s.objective == "fm":
-            return self.net.fm_loss(qn, cond, self.gen, s.time_sampling, self.trained)
+            return self.net.fm_loss(qn, cond, self.gen, s.time_sampling, self.trained, z)
         return self.net.ml_loss(qn, cond, self.trained, steps=s.ml_steps, method=s.ml_method, trace=s.trace,
                                 generator=self.gen, probe=s.probe)
 
@@ -285,8 +303,7 @@ class Trainer:
         for group in self.opt.param_groups:
             group["lr"] = lr
         self.gen.manual_seed(_seed(s.seed, self.world.rank, self.step))
-        qn, cond = self.source.batch(self.step, s.batch, self.gen)
-        loss = self.loss(qn, cond)
+        loss = self.loss(*self.source.batch(self.step, s.batch, self.gen))
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.world.average_gradients(self.params)
@@ -369,6 +386,9 @@ class Trainer:
             p.line(f"factor(s) {', '.join(str(k + 1) for k in self.reused['factors'])} copied from "
                    f"{self.reused['from']} and held fixed: only factor(s) {', '.join(str(k + 1) for k in self.trained)} "
                    "train")
+        if s.distill is not None:
+            p.line(f"distilling {s.distill}: {self.source.n:,} pairs of its latents and the joints its flow "
+                   f"carries them to")
         with deferred_interrupt() as interrupted:
             while True:
                 fraction, stop = self.world.agree(self.fraction(), interrupted())

@@ -1,9 +1,10 @@
-"""Where training batches come from: fresh FK samples drawn on the fly, or stored data shards.
+"""Where training batches come from: fresh FK samples drawn on the fly, stored data shards, or
+another model's samples paired with their latents.
 
-Both give (normalized joints, [condition of each factor]) float32 tensors on
-the training device (see :class:`tinode.chainflow.FlowInputs`); both are fixed
-by (seed, rank, step), which is what makes a resumed run continue the exact
-stream (see :mod:`tinode.train`).
+Each gives (normalized joints, [condition of each factor]) float32 tensors on
+the training device (see :class:`tinode.chainflow.FlowInputs`), the pairs their
+latents too; each is fixed by (seed, rank, step), which is what makes a resumed
+run continue the exact stream (see :mod:`tinode.train`).
 """
 
 from __future__ import annotations
@@ -15,8 +16,12 @@ import numpy as np
 from .distributed import World
 from .errors import SettingError
 
-# Keeps the frame noise's random stream apart from the shards' (seeded by (seed, index)).
+# Keep the frame noise's and the paired latents' random streams apart from the shards' (seeded by
+# (seed, index)).
 _NOISE_STREAM = 7
+_LATENT_STREAM = 11
+# Pairs a model samples per call while drawing them: a progress update every few seconds.
+_PAIRS_AT_ONCE = 8192
 
 
 def prepare(inputs, q: np.ndarray, pose: np.ndarray, device, rng: np.random.Generator):
@@ -97,3 +102,75 @@ class StoredSamples:
 
         idx = torch.randint(0, self.n, (size,), generator=generator, device=self.qn.device)
         return self.qn[idx], [c[idx] for c in self.conds]
+
+
+class DistilledPairs:
+    """Another model's samples, each with the latent it came from: a distillation's training pairs.
+
+    Flow matching on independent pairs (a configuration, a fresh latent) learns
+    where configurations lie, and a step of its integrator averages over all
+    the configurations a latent might go to. Pairs of a trained model's own map
+    (latent z, the joints its flow carries z to for a target) give every latent
+    one destination, so a smaller network learns where the model sends it and
+    paths that cross less, which few integration steps follow (docs/training.md,
+    "Distilled start flows").
+
+    The ``n`` targets are the poses of the run's shards (index ``j * world + rank``
+    for this rank's j-th chunk, as :class:`FreshSamples` draws them), the latents
+    z ~ N(0, I), and the model samples them with its measured raw integrator,
+    all drawn once, here; each step then draws a batch with replacement. The
+    factors' conditions are computed from the model's joints, so each factor of
+    the run is taught where the model goes from where the model's joints above it went.
+
+    Args:
+        robot, inputs: the run's Robot and FlowInputs.
+        model: the IKModel whose flow is distilled (the same robot).
+        seed, n, chunk, world: the run's seed, pairs per rank, samples per draw, World.
+        progress: where the drawing reports (a tinode.progress.Progress), or None.
+
+    Attributes:
+        qn, conds, z: the pairs' normalized joints, conditions and latents, tensors on the
+            training device; poses: their (n, n_ee, 7) float32 targets; n: their count.
+    """
+
+    def __init__(self, robot, inputs, model, seed: int, n: int, chunk: int, world: World, progress=None):
+        import torch
+
+        from .chainflow import ChainSampler
+        from .datasets.shards import draw
+        from .solver import raw_integrator
+
+        dev = world.device
+        on_cpu = dev.type == "cpu"
+        # On a CPU the kernels and pieces of "auto"; elsewhere the networks run where training does.
+        sampler = ChainSampler(model.robot, model.space, model.flow if on_cpu else model.flow.to(dev),
+                               backend="auto" if on_cpu else "torch")
+        method, steps = raw_integrator(model)
+        q_all, pose_all, z_all = [], [], []
+        done, j = 0, 0
+        while done < n:
+            index = j * world.size + world.rank
+            _, pose = draw(robot.uniform, robot.chain, seed, index, min(chunk, n - done))
+            z = np.random.default_rng((seed, index, _LATENT_STREAM)).standard_normal(
+                (len(pose), robot.dof)).astype(np.float32)
+            for a in range(0, len(pose), _PAIRS_AT_ONCE):
+                part = slice(a, a + _PAIRS_AT_ONCE)
+                q_all.append(sampler.sample(pose[part].astype(np.float64), z[part], steps, method))
+                pose_all.append(pose[part])
+                z_all.append(z[part])
+                done += len(z_all[-1])
+                if progress is not None:
+                    progress.status(f"distill {progress.bar(done / n)} {done:,}/{n:,} pairs from {model.path.name}")
+            j += 1
+        q, pose, z = np.concatenate(q_all), np.concatenate(pose_all), np.concatenate(z_all)
+        self.qn, self.conds = prepare(inputs, q, pose, dev, np.random.default_rng((seed, _NOISE_STREAM)))
+        self.z = torch.from_numpy(z).to(dev)
+        self.poses = pose                    # (n, n_ee, 7) float32, the targets of the pairs, host memory
+        self.n = len(q)
+
+    def batch(self, step: int, size: int, generator):
+        """``size`` pairs drawn with ``generator`` (seeded per step by the trainer): (qn, conds, z) tensors."""
+        import torch
+
+        idx = torch.randint(0, self.n, (size,), generator=generator, device=self.qn.device)
+        return self.qn[idx], [c[idx] for c in self.conds], self.z[idx]
