@@ -53,22 +53,23 @@ class ChainFlow(nn.Module):
     def _parts(self, qn: torch.Tensor):
         return [qn[:, list(f.joints)] for f in self.factors]
 
-    def _terms(self, qn: torch.Tensor, conds: list, only):
-        return [(self.nets[k], x, conds[k]) for k, x in enumerate(self._parts(qn)) if only is None or k in only]
+    def _terms(self, qn: torch.Tensor, conds: list, only, z: torch.Tensor | None = None):
+        """(network, joints, condition, paired latents or None) of each factor in ``only`` (default: all)."""
+        zs = [None] * len(self.factors) if z is None else self._parts(z)
+        return [(self.nets[k], x, conds[k], zs[k]) for k, x in enumerate(self._parts(qn)) if only is None or k in only]
 
     def fm_loss(self, qn: torch.Tensor, conds: list, generator=None, time_sampling: str = "uniform", only=None,
                 z: torch.Tensor | None = None):
         """Sum of the factors' flow-matching losses: qn (N, dof) normalized joints, conds per factor (N, cond_dim);
         ``only``: the factor indices to include (default: all); ``z``: (N, dof) latents paired with qn,
         joint order, as :meth:`ChainSampler.sample` takes them (default: drawn independently)."""
-        zs = [None] * len(self.factors) if z is None else self._parts(z)
-        return sum(_flow.fm_loss(self.nets[k], x, conds[k], generator, time_sampling, zs[k])
-                   for k, x in enumerate(self._parts(qn)) if only is None or k in only)
+        return sum(_flow.fm_loss(net, x, c, generator, time_sampling, zk)
+                   for net, x, c, zk in self._terms(qn, conds, only, z))
 
     def log_prob(self, qn: torch.Tensor, conds: list, only=None, **kw) -> torch.Tensor:
         """(N,) log p(q | target) in normalized joint space: the sum of the factors' (see :func:`tinode.flow.log_prob`),
         or of the ``only`` ones'."""
-        return sum(_flow.log_prob(net, x, c, **kw) for net, x, c in self._terms(qn, conds, only))
+        return sum(_flow.log_prob(net, x, c, **kw) for net, x, c, _ in self._terms(qn, conds, only))
 
     def ml_loss(self, qn: torch.Tensor, conds: list, only=None, **kw):
         """-mean log p(q | target): the factors' (or the ``only`` ones') maximum-likelihood losses summed."""

@@ -59,7 +59,7 @@ class TrainSettings:
     distill: a model (built-in name or file) whose flow's samples the run trains on, each
         paired with the latent it came from (tinode.trainingdata.DistilledPairs), instead
         of fresh configurations with independent latents; None: no such model.
-    distill_pairs: how many such pairs are drawn, once, at the start of the run.
+    distill_pairs: how many such pairs each rank draws, once, at the start of the run.
     """
 
     objective: str = "fm"

@@ -160,8 +160,6 @@ class Trainer:
 
         try:
             model = load_model(name)
-        except SettingError:
-            raise
         except TinodeError as exc:
             raise SettingError("distill", str(exc)) from None
         bot = model.robot

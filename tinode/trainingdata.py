@@ -147,21 +147,19 @@ class DistilledPairs:
                                backend="auto" if on_cpu else "torch")
         method, steps = raw_integrator(model)
         q_all, pose_all, z_all = [], [], []
-        done, j = 0, 0
-        while done < n:
+        for j, a in enumerate(range(0, n, chunk)):
             index = j * world.size + world.rank
-            _, pose = draw(robot.uniform, robot.chain, seed, index, min(chunk, n - done))
+            _, pose = draw(robot.uniform, robot.chain, seed, index, min(chunk, n - a))
             z = np.random.default_rng((seed, index, _LATENT_STREAM)).standard_normal(
                 (len(pose), robot.dof)).astype(np.float32)
-            for a in range(0, len(pose), _PAIRS_AT_ONCE):
-                part = slice(a, a + _PAIRS_AT_ONCE)
+            pose_all.append(pose)
+            z_all.append(z)
+            for b in range(0, len(pose), _PAIRS_AT_ONCE):
+                part = slice(b, b + _PAIRS_AT_ONCE)
                 q_all.append(sampler.sample(pose[part].astype(np.float64), z[part], steps, method))
-                pose_all.append(pose[part])
-                z_all.append(z[part])
-                done += len(z_all[-1])
                 if progress is not None:
+                    done = a + min(b + _PAIRS_AT_ONCE, len(pose))
                     progress.status(f"distill {progress.bar(done / n)} {done:,}/{n:,} pairs from {model.path.name}")
-            j += 1
         q, pose, z = np.concatenate(q_all), np.concatenate(pose_all), np.concatenate(z_all)
         self.qn, self.conds = prepare(inputs, q, pose, dev, np.random.default_rng((seed, _NOISE_STREAM)))
         self.z = torch.from_numpy(z).to(dev)
