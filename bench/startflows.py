@@ -12,7 +12,12 @@ starts per target, the sample / refine split of the last call, and for
 n = 100 the mean pairwise joint distance of the first 100 targets' exact
 solutions [rad].
 
+With ``--every-round-alike``, each model also runs as it would without the
+distilled first round (tinode.solver.DISTILLED_FIRST_ROUND), every round at
+midpoint-2: the A/B of that rule, one model.
+
     python bench/startflows.py robots/panda.tinode /tmp/panda-other-start.tinode [--threads 0]
+    python bench/startflows.py panda --every-round-alike
     python bench/startflows.py panda panda --quick     # seconds, for the tests
 """
 
@@ -39,6 +44,8 @@ def main(argv=None) -> int:
     ap.add_argument("models", nargs="+", help="built-in model names or .tinode files, compared in this order")
     ap.add_argument("--seed", type=int, default=7, help="target seed; call r of every model uses latent seed r + 1")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (default 0: torch's own, one per core)")
+    ap.add_argument("--every-round-alike", action="store_true",
+                    help="also run each model with its first round drawn like the later ones (midpoint-2)")
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -50,7 +57,13 @@ def main(argv=None) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    solvers = [IKSolver(load_model(m)) for m in args.models]
+    names, solvers = list(args.models), [IKSolver(load_model(m)) for m in args.models]
+    if args.every_round_alike:
+        for m in args.models:
+            alike = IKSolver(load_model(m))
+            alike.starter_distilled = False
+            names.append(f"{m} (every round midpoint-2)")
+            solvers.append(alike)
     robot = solvers[0].robot
     if any(s.robot.describe() != robot.describe() for s in solvers):
         ap.error("the models must be for the same robot")
@@ -68,7 +81,7 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 last[i] = solver.solve(targets[:k], n=n, seed=call + 1)
                 times[i].append(time.perf_counter() - t0)
-        for model, solver, t, sol in zip(args.models, solvers, times, last):
+        for model, solver, t, sol in zip(names, solvers, times, last):
             row = {"job": job, "model": model, "start_flow": solver.starter is not solver.sampler,
                    "targets": k, "per_target": n, "calls": calls, "median_ms": 1000 * float(np.median(t)),
                    "exact_rate": float(sol.success.mean()), "targets_solved": sol.targets_solved,

@@ -30,7 +30,9 @@ def command(model, show_all):
     """Describe MODEL (a .tinode file or a built-in robot's model): robot, joints,
     training settings, parameter count, training history and metrics.
     """
+    from ..integration import name as integrator_name
     from ..modelfile import load_model, measured_start_rate
+    from ..solver import DISTILLED_FIRST_ROUND, START_INTEGRATOR
     from ..progress import format_duration
     from ..validation import format_raw
 
@@ -62,7 +64,8 @@ def command(model, show_all):
         if taught is not None:
             click.echo(f"          distilled from {taught}: trained on "
                        f"{st['settings'].get('distill_pairs') or 0:,} of its latents and the joints its flow "
-                       f"carries them to")
+                       f"carries them to; a solve's first round draws from it with "
+                       f"{integrator_name(DISTILLED_FIRST_ROUND)}, later rounds with {integrator_name(START_INTEGRATOR)}")
         if m.start_flow.factors != m.flow.factors:
             click.echo(f"          its own split: factors "
                        f"{' + '.join(str(len(f.joints)) for f in m.start_flow.factors)}")
@@ -118,11 +121,10 @@ def command(model, show_all):
         click.echo("raw       integrator rk4-8 (not measured for this model: `tinode tune`)")
     if metrics.get("eval"):
         from ..evaluate import normalized
-        from ..integration import name
 
         e = normalized(metrics["eval"])
         p, cnf, uni = e["protocol"], e["refined"]["flow_starts"], e["refined"]["uniform_starts"]
-        click.echo(f"eval      {p['targets']} x {p['samples']}, {name((p['method'], p['steps']))}, latent std "
+        click.echo(f"eval      {p['targets']} x {p['samples']}, {integrator_name((p['method'], p['steps']))}, latent std "
                    f"{p['latent_std']:g} ({e['machine']['date']}): raw median {e['raw']['position_mm']['median']:.1f} "
                    f"mm / {e['raw']['rotation_deg']['median']:.2f} deg; refined starts exact {100 * cnf['exact_rate']:.1f} %"
                    f" (uniform starts {100 * uni['exact_rate']:.1f} %)")

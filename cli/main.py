@@ -51,8 +51,47 @@ _register()
 
 
 def main(argv=None):
-    """Console entry point."""
-    return cli.main(args=argv, prog_name="tinode")
+    """Console entry point: runs the command, then ends the process (:func:`_quick_exit`)."""
+    try:
+        cli.main(args=argv, prog_name="tinode")
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        click.echo(code, err=True)
+        code = 1
+    _quick_exit(code)
+
+
+def _quick_exit(code: int) -> None:
+    """End the process without the interpreter's teardown, which took 0.5 s of every command
+    (unloading torch and Taichi; a one-pose solve, 2026-12-18, the 2-core AMD VM: 4.36 s wall
+    against 3.80 s). What the teardown would have done that matters is done first: Taichi's
+    reset writes the kernels this process compiled into its offline cache, logging and the
+    standard streams are flushed. Every output file was already closed and renamed into place
+    by the command. A process that started others (Ray, torch.distributed, multiprocessing)
+    takes the normal exit, whose handlers stop them."""
+    import logging
+    import os
+
+    started_others = "ray" in sys.modules or (
+        "multiprocessing" in sys.modules and bool(sys.modules["multiprocessing"].active_children()))
+    if "torch" in sys.modules:
+        dist = sys.modules["torch"].distributed
+        started_others = started_others or (dist.is_available() and dist.is_initialized())
+    if started_others:
+        sys.exit(code)
+    if "taichi" in sys.modules:
+        sys.modules["taichi"].reset()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`tinode ... | head`): nothing more to say
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -129,9 +129,11 @@ def test_startflows_quick_alternates_the_models_on_every_job(tmp_path):
     data = read_model_file(REPO / "robots" / "panda.tinode")
     data.pop("start_flow")
     own = save_model(tmp_path / "own-flow.tinode", data)
-    rows = _run("startflows", tmp_path, "panda", own)["rows"]
-    assert [(r["job"], r["start_flow"]) for r in rows] == [(job, s) for job in ("1 target", "10 targets", "20 x 5")
-                                                           for s in (True, False)]
+    rows = _run("startflows", tmp_path, "panda", own, "--every-round-alike")["rows"]
+    alike = ["panda (every round midpoint-2)", f"{own} (every round midpoint-2)"]
+    assert [(r["job"], r["model"], r["start_flow"]) for r in rows] == [
+        (job, m, s) for job in ("1 target", "10 targets", "20 x 5")
+        for m, s in zip(["panda", str(own), *alike], (True, False, True, False))]
     for r in rows:
         assert r["exact_rate"] >= 0.9 and r["starts_per_target"] >= r["per_target"] and r["median_ms"] > 0
         assert ("diversity" in r) == (r["per_target"] > 1)

@@ -194,11 +194,34 @@ def test_one_pose_output_is_the_same_cold_and_warm(tmp_path):
     one = tmp_path / "one.csv"
     one.write_text("\n".join((REPO / "examples" / "panda_poses.csv").read_text().splitlines()[:2]) + "\n")
     env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": str(tmp_path / "ticache"), "ENABLE_TAICHI_HEADER_PRINT": "0"}
-    outputs = []
+    outputs, cached = [], []
     for run in ("cold", "warm"):
         proc = subprocess.run([sys.executable, "-m", "tinode.cli", "solve", str(one), "--seed", "3", "-n", "2"],
                               capture_output=True, env=env, timeout=600)
         assert proc.returncode == 0, proc.stderr.decode()[-2000:]
         outputs.append(proc.stdout)
-    assert (tmp_path / "ticache").is_dir()
+        cached.append(sorted(p.name for p in (tmp_path / "ticache").glob("*.tic")))
     assert outputs[0] == outputs[1] and outputs[0].count(b"\n") == 3  # header and two solutions
+    # The process ends without the interpreter's teardown, but not before Taichi wrote the kernels
+    # it compiled into the cache: the warm run found them all there and compiled none.
+    assert cached[0] and cached[1] == cached[0]
+
+
+def test_a_quick_exit_keeps_the_exit_code_the_error_and_a_file_output(tmp_path):
+    """`tinode` ends its process with os._exit after the command: stderr, the code and the output survive."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,y,z,qw,qx,qy,qz\n0.3,0,0.5,1,0,0\n")
+    proc = subprocess.run([sys.executable, "-m", "tinode.cli", "solve", str(bad)], capture_output=True, env=env,
+                          timeout=600)
+    assert proc.returncode == 1 and proc.stderr.decode().startswith(f"error: {bad}")
+    joints, out = tmp_path / "joints.csv", tmp_path / "fk.csv"
+    joints.write_text(",".join(f"panda_joint{i}" for i in range(1, 8)) + "\n0,0,0,-1.5,0,1.5,0.7\n")
+    proc = subprocess.run([sys.executable, "-m", "tinode.cli", "fk", "panda", str(joints), "-o", str(out)],
+                          capture_output=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+    assert out.read_text().splitlines()[0].startswith("x,y,z,qw,qx,qy,qz") and len(out.read_text().splitlines()) == 2

@@ -112,11 +112,14 @@ def test_cli_table_json_and_save(tmp_path):
     saved = load_model(model)
     assert saved.metrics["eval"]["raw"] == data["raw"]
     assert saved.metrics["refined_exact_rate"] == data["refined"]["flow_starts"]["exact_rate"]
-    # The shipped model's start flow was measured as a solve draws from it, and that rate, kept with
-    # the start flow, is the one its solver sizes a first round by.
+    # The shipped model's start flow was measured as a solve's first round draws from it (distilled:
+    # Euler-2), and that rate, kept with the start flow, is the one its solver sizes a first round by;
+    # the model's own flow, trained on fresh samples, draws with midpoint-2.
     start = data["refined"]["start_flow_starts"]
-    assert start["starts"] == 10 * 5 and start["latent_std"] == 1.0 and start["integrator"] == "midpoint-2"
-    assert f"| refined start-flow starts exact (5 per target, midpoint-2, latent std 1" in stdout
+    assert start["starts"] == 10 * 5 and start["latent_std"] == 1.0 and start["integrator"] == "euler-2"
+    assert data["protocol"]["solve_first_round_integrator"] == ["euler", 2]
+    assert data["protocol"]["solve_integrator"] == ["midpoint", 2]
+    assert f"| refined start-flow starts exact (5 per target, euler-2, latent std 1" in stdout
     assert saved.start_metrics["start_exact_rate"] == start["exact_rate"]
     from tinode.solver import IKSolver
     assert IKSolver(saved).start_rate() == start["exact_rate"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 import tinode
 from tinode import TinodeError
@@ -86,6 +87,34 @@ def test_starts_of_a_large_round_give_up_and_a_target_left_short_is_refined_in_f
     assert not res.success[5, 0] and res.iterations[5, 0] == 30 and res.pos_err_mm[5, 0] > 1000
     assert len(rounds) == 2 and not rounds[1][0]
     assert res.success[np.arange(40) != 5].mean() > 0.9
+
+
+def test_a_target_whose_flow_starts_keep_failing_gets_uniform_starts(panda_model, targets):
+    """A flow that sends every latent to the joints' lower limits solves nothing itself; once a
+    target's starts have failed (UNIFORM_BELOW), its later starts are uniform within the limits."""
+    solver = IKSolver(panda_model)
+    robot = solver.robot
+    drawn = []
+
+    def astray(targets, z, **kwargs):
+        drawn.append(len(z))
+        return torch.as_tensor(np.tile(robot.lower, (len(z), 1)))
+    solver.starter.sample = astray
+    res = solver.solve(targets[:20], n=1, seed=5)
+    assert res.targets_solved >= 0.95
+    pos, rot = _independent_errors(robot, res.joints, targets[:20])
+    assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
+    # The flow drew the first rounds, up to the point each target counted as astray; no start of
+    # the lower limits is exact, so every exact solution came from a uniform start.
+    assert 0 < sum(drawn) < res.starts.sum()
+    assert (res.starts <= 32).all()
+    # The same targets through the shipped flow: every start is the flow's.
+    drawn.clear()
+    fair = IKSolver(panda_model)
+    inner = fair.starter.sample
+    fair.starter.sample = lambda *a, **kw: drawn.append(len(a[1])) or inner(*a, **kw)
+    res = fair.solve(targets[:20], n=1, seed=5)
+    assert res.targets_solved == 1.0 and sum(drawn) == res.starts.sum()
 
 
 def test_seed_repeats_and_quaternion_sign_is_irrelevant(solver, targets):

@@ -204,5 +204,33 @@ def test_a_distilled_start_flow_says_what_it_learned_from(files, tmp_path):
                     distill=str(without), distill_pairs=600)
     out = CliRunner().invoke(cli, ["info", str(export_model(without, tmp_path / "m.tinode", start_flow=student))])
     assert out.exit_code == 0, out.output
-    assert f"distilled from {without}: trained on 600 of its latents and the joints its flow carries them to" \
-        in out.stdout
+    assert (f"distilled from {without}: trained on 600 of its latents and the joints its flow carries them to; "
+            f"a solve's first round draws from it with euler-2, later rounds with midpoint-2") in out.stdout
+
+
+def test_a_distilled_start_flow_draws_the_first_round_with_euler_2_and_later_rounds_with_midpoint_2(files):
+    """Euler-2 follows a distilled flow's paths; the targets its starts miss are retried at midpoint-2.
+    A start flow trained on fresh samples, the model's own flow and the caller's choice keep theirs."""
+    with_start, _, _ = files
+    shipped = load_model(PANDA_MODEL)
+    assert shipped.start_training["settings"]["distill"] is not None
+    robot = shipped.robot
+    # Enough targets that some start of the first round fails and a second round follows.
+    targets = robot.fk(robot.uniform(300, np.random.default_rng(6))).reshape(300, 7)
+    cases = ((IKSolver(shipped), ["euler-2", "midpoint-2"]),
+             (IKSolver(shipped, start_flow=False), ["midpoint-2", "midpoint-2"]),
+             (IKSolver(load_model(with_start)), ["midpoint-2", "midpoint-2"]),
+             (IKSolver(shipped, method="rk4", steps=4), ["rk4-4", "rk4-4"]))
+    for solver, (first, later) in cases:
+        used = []
+        inner = solver.starter.sample
+
+        def sample(*args, steps, method, **kw):
+            used.append(f"{method}-{steps}")
+            return inner(*args, steps=steps, method=method, **kw)
+        solver.starter.sample = sample
+        res = solver.solve(targets, n=1, seed=2)
+        assert len(used) >= 2 and used[0] == first and set(used[1:]) == {later}, used
+        assert res.success.mean() >= 0.99
+        pos, rot = _independent_errors(robot, res.joints, targets)
+        assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()

@@ -78,7 +78,7 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     Returns:
         a JSON-ready dict of every figure (errors in mm and degrees, times in ms);
         ``refined.flow_solve_starts`` is the flow's per-start exact rate with its starts drawn as
-        a solve draws them (:data:`START_FLOW_SAMPLES` per target), and with a start flow
+        a solve's first round draws them (:data:`START_FLOW_SAMPLES` per target), and with a start flow
         ``refined.start_flow_starts`` the same of the start flow;
         the raw errors themselves under the private keys '_pos_mm' and '_rot_deg' (targets, samples),
         the raw joints under '_raw' (targets, samples, dof), the targets under '_targets' (targets, n_ee, 7),
@@ -117,26 +117,28 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     # Which starts fail: near ones (the refinement) or far ones (the flow's tail).
     cnf["exact_by_start_error_mm"] = rate_by_bins(pos, refined_ok, START_ERROR_BINS_MM)
     uniform.pop("_q"), uniform.pop("_ok")
-    # Each flow that may draw a solve's starts, as a solve draws them (its integrator, the default
-    # latent std): the rates that size a solve's first round. Their own generator keeps the figures
+    # Each flow that may draw a solve's starts, as a solve's first round draws them (its integrator,
+    # the default latent std): the rates that size that round. Their own generator keeps the figures
     # above as they were.
-    method, steps = solver.integrator(refine=True)
     per = min(samples, START_FLOW_SAMPLES)
     z = np.random.default_rng([seed, 1]).standard_normal((targets * per, robot.dof)).astype(np.float32)
     z *= np.float32(DEFAULT_LATENT_STD)
 
-    def solve_starts(sampler) -> dict:
-        q = sampler.sample(poses, z, steps=steps, method=method, repeats=per)
+    def solve_starts(drawing) -> dict:
+        method, steps = drawing.integrator(refine=True, first_round=True)
+        q = drawing.starter.sample(poses, z, steps=steps, method=method, repeats=per)
         rates = _refined(solver, q, np.repeat(poses, per, axis=0), tol_pos_mm, tol_rot_deg, max_iters)
         rates.pop("_q"), rates.pop("_ok")
         return {**rates, "samples": per, "latent_std": DEFAULT_LATENT_STD, "integrator": name((method, steps))}
 
     say("refining the flow's starts as a solve draws them")
-    solve_flow = solve_starts(solver.sampler)
+    own = solver if solver.starter is solver.sampler else IKSolver(
+        model, backend=backend, steps=steps, method=method, matmul=matmul, device=device, start_flow=False)
+    solve_flow = solve_starts(own)
     start_flow = None
     if solver.starter is not solver.sampler:
         say("refining the start flow's starts (as a solve draws them)")
-        start_flow = solve_starts(solver.starter)
+        start_flow = solve_starts(solver)
     div = {"raw": diversity(raw.reshape(targets, samples, -1)),
            "refined_exact": diversity(refined_q, refined_ok),
            "uniform": diversity(robot.uniform(targets * samples, rng).reshape(targets, samples, -1))}
@@ -154,7 +156,8 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         "parameters": model.n_parameters, "width": model.flow.configs[0].width, "depth": model.flow.configs[0].depth, "factors": len(model.factors),
         "protocol": {"targets": targets, "samples": samples, "latent_std": latent_std,
                      "steps": _plain(integrator[1]), "method": _plain(integrator[0]), "integrator": name(integrator),
-                     "solve_integrator": list(solver.integrator(True)), "seed": seed,
+                     "solve_integrator": list(solver.integrator(True)),
+                     "solve_first_round_integrator": list(solver.integrator(True, first_round=True)), "seed": seed,
                      "solve_start_flow": solver.starter is not solver.sampler,
                      "backend": solver.sampler.choose(len(raw)), "matmul": solver.sampler.matmul,
                      "tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters},
@@ -218,7 +221,7 @@ def markdown(report: dict) -> str:
         *([("refined CNF starts left inexact with a joint on its limit",
             f"{100 * cnf['inexact_on_a_limit']:.1f} %")] if cnf.get("inexact_on_a_limit") is not None else []),
         *([(f"refined {which} starts exact ({sf['samples']} per target, {sf['integrator']}, latent std "
-            f"{sf['latent_std']:g}, as a solve draws them)",
+            f"{sf['latent_std']:g}, as a solve's first round draws them)",
             f"{100 * sf['exact_rate']:.2f} % ({100 * sf['exact_within_10_iters']:.2f} % within 10 it), "
             f"mean {sf['mean_iterations']:.2f} it")
            for which, key in (("CNF", "flow_solve_starts"), ("start-flow", "start_flow_starts"))

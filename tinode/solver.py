@@ -47,6 +47,17 @@ from .modelfile import measured_start_rate
 # two runs, 2026-12-16 and 2026-12-17, at equal wall time), and it lost more with
 # locked joints (joint 1 locked: 98.4 % against 99.8 %).
 START_INTEGRATOR = ("midpoint", 2)
+# A distilled flow (`tinode train --distill`) learnt one destination per latent, along
+# paths that cross less, so two Euler steps land nearly where midpoint-2 does: its first
+# round draws with Euler-2, half the network evaluations, and the few hard targets its
+# starts miss are retried by later rounds at START_INTEGRATOR. The shipped Panda start
+# flow against midpoint-2 in every round (`python bench/startflows.py robots/panda.tinode
+# --every-round-alike`, 2026-12-18 07:30Z, the 2-core AMD VM; docs/latency.md): 1000 x 100
+# 1.11 against 1.37 s (3.61 against 3.76 rad), 200,000 targets 2.42 against 2.82 s, as many
+# targets left inexact (13 against 10 of 24,000 at 1000 a call); Euler-2 in every round
+# left more (200 x 100: 380 against 297 of 80,000 solutions). Not for a flow trained on
+# fresh samples: its Euler-2 starts were less diverse (2.85 rad at 200 x 100, under 3.0).
+DISTILLED_FIRST_ROUND = ("euler", 2)
 # Per-start exact rate assumed before the rate of the flow that draws the starts is known
 # (`tinode eval --save` stores the model's and its start flow's): two thirds, so an
 # unmeasured flow's first round errs towards more starts. And the floor that keeps round
@@ -77,6 +88,16 @@ SURE = 2.33
 # 3-4 rounds and 11 ms instead of one round and 3.4 ms.
 GIVE_UP_AFTER = 15
 GIVE_UP_MM = 3.0
+# A target whose own starts have refined exactly less often than this, counting one exact
+# start in two in advance ((exact + 1) / (starts + 2): after four failures and no success),
+# lies where the flow sends its latents astray: its later starts are uniform within the
+# limits (the locked ones included), which fail independently of the flow. The shipped
+# Panda model (a throwaway script, calls alternating, one thread of the 2-core AMD VM,
+# 2026-12-18 07:50Z): targets left inexact 14 -> 1 of 15,000 (1000 per call), 21 -> 8 of
+# 60,000, 387 -> 297 of 80,000 solutions (200 x 100); with a joint locked, n = 3 on 1000
+# targets: 99.56 -> 99.72 % (joint 1), 99.79 -> 99.94 % (joint 4), 7-15 % faster; times
+# otherwise within the spread.
+UNIFORM_BELOW = 0.2
 
 
 def locked_limits(robot, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -96,6 +117,12 @@ def locked_limits(robot, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
             raise TinodeError(f"locked: {name} = {value} is outside its limits [{lower[j]:g}, {upper[j]:g}]")
         lower[j] = upper[j] = min(max(value, robot.lower[j]), robot.upper[j])
     return lower, upper, {names.index(name): float(lower[names.index(name)]) for name in locked}
+
+
+def distilled(training: dict | None) -> bool:
+    """Whether a flow was trained by distillation, from its training summary (a model's
+    ``training`` or ``start_training``)."""
+    return ((training or {}).get("settings") or {}).get("distill") is not None
 
 
 def raw_integrator(model) -> tuple:
@@ -246,23 +273,26 @@ class IKSolver:
         # The sampler of refinement starts: the start flow's, else the model's own.
         self.starter = (ChainSampler(model.robot, model.start_space, model.start_flow.to(dev), backend=backend,
                                      matmul=matmul, device=dev) if use_start else self.sampler)
+        # Whether the flow that draws the starts is distilled (see DISTILLED_FIRST_ROUND).
+        self.starter_distilled = distilled(model.start_training if use_start else model.training)
         self.steps = steps
         self.method = method
 
-    def integrator(self, refine: bool) -> tuple:
+    def integrator(self, refine: bool, first_round: bool = False) -> tuple:
         """(method, steps) for a job: the caller's choice; else for raw output the model's
         measured integrator (methods and steps, tuples of one per factor; RK4-8 if it has
-        none), midpoint-2 for refinement starts."""
+        none), for refinement starts midpoint-2, or Euler-2 in a solve's first round where
+        a distilled flow draws them (:data:`DISTILLED_FIRST_ROUND`)."""
         if self.method or self.steps:
             return self.method or DEFAULT_RAW[0], int(self.steps or DEFAULT_RAW[1])
         if not refine:
             return raw_integrator(self.model)
-        return START_INTEGRATOR
+        return DISTILLED_FIRST_ROUND if first_round and self.starter_distilled else START_INTEGRATOR
 
     def start_rate(self) -> float:
         """The share of refinement starts expected to refine exactly, which sizes a solve's first
         round: what `tinode eval --save` measured for the flow that draws them, its starts drawn
-        as a solve draws them (the start flow's own where it draws them), else
+        as a solve's first round draws them (the start flow's own where it draws them), else
         :data:`DEFAULT_EXACT_RATE`."""
         rate = measured_start_rate(self.model.start_metrics if self.starter is not self.sampler
                                    else self.model.metrics)
@@ -354,15 +384,13 @@ class IKSolver:
         gen = torch.Generator(device=dev)
         gen.manual_seed(torch_seed(seed))
         timings = {"sample": 0.0, "refine": 0.0}
-        integrator = self.integrator(refine)
-
-        def draw(at, counts, total, sampler):
+        def draw(at, counts, total, sampler, integrator):
             z = torch.randn(total, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std
             return sampler.sample(T[at], z, steps=integrator[1], method=integrator[0], repeats=counts, held=hold)
 
         if not refine:
             ts = time.perf_counter()
-            q = draw(slice(None), n, k * n, self.sampler).cpu().numpy()
+            q = draw(slice(None), n, k * n, self.sampler, self.integrator(False)).cpu().numpy()
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
@@ -378,6 +406,7 @@ class IKSolver:
                  torch.zeros((k, n), dtype=torch.float64, device=dev),
                  torch.zeros((k, n), dtype=torch.bool, device=dev))
         starts = torch.zeros(k, dtype=torch.int64, device=dev)
+        exact = torch.zeros(k, dtype=torch.int64, device=dev)     # exact starts per target, kept or not
         failures = []                                   # (target, score, slot values) per round
         rate = min(max(1.0 / starts_per_solution if starts_per_solution else self.start_rate(), MIN_RATE), 1.0)
         # Distinct solutions discard near-duplicates, so they get twice the starts; locked
@@ -390,8 +419,8 @@ class IKSolver:
             deficit = n - found
             budget_left = budget - starts
             active = (deficit > 0) & (budget_left > 0)
-            # The round's size is the one value each round reads back (twice for a small round):
-            # it sizes the arrays.
+            # The round's size is the one value each round reads back (twice for a small round),
+            # with how many of its starts the flow draws: they size the arrays.
             # The starts that meet each target's deficit on average at the exact rate
             # seen so far, rounded: the targets left short retry in a smaller round.
             # A large round's cost is its starts, so the fewest starts in all are
@@ -409,7 +438,22 @@ class IKSolver:
             at = torch.nonzero(active).squeeze(1)
 
             ts = time.perf_counter()
-            q0 = draw(at, counts[at], total, self.starter)
+            # A target whose flow starts keep failing lies where the flow sends its latents
+            # astray; from then on its starts are uniform within the limits, which fail
+            # independently of the flow (UNIFORM_BELOW).
+            astray = (exact + 1) / (starts + 2) < UNIFORM_BELOW
+            flowing = ~astray[idx]
+            n_flow = int(flowing.sum())
+            integrator = self.integrator(True, first_round=first)
+            if n_flow == total:
+                q0 = draw(at, counts[at], total, self.starter, integrator)
+            else:
+                q0 = torch.empty((total, dof), dtype=torch.float64, device=dev)
+                q0[~flowing] = limits[0] + (limits[1] - limits[0]) * torch.rand(
+                    total - n_flow, dof, generator=gen, device=dev, dtype=torch.float64)
+                if n_flow:
+                    at_flow = at[~astray[at]]
+                    q0[flowing] = draw(at_flow, counts[at_flow], n_flow, self.starter, integrator)
             timings["sample"] += time.perf_counter() - ts
             if ref is not None and first:
                 # The references join the first round, each as its target's first start.
@@ -426,6 +470,7 @@ class IKSolver:
             timings["refine"] += time.perf_counter() - ts
             starts += counts
             ok = res.ok
+            exact += torch.bincount(idx[ok], minlength=k)
             rate = min(max(float(ok.double().mean()), MIN_RATE), 1.0)
             values = (res.q, res.iters, res.pos_err_mm, res.rot_err_deg, ok)
             # Exact starts fill free slots in draw order, so the kept set is as
