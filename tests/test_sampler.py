@@ -129,7 +129,7 @@ def test_auto_runs_a_large_batch_in_pieces_of_the_backend_their_size_gets(monkey
     calls = []
     real = flow_module.sample
     monkeypatch.setattr(flow_module, "sample", lambda net, c, z, *a: calls.append(len(z)) or real(net, c, z, *a))
-    monkeypatch.setitem(sampler_module.AUTO_CPU, 128, ((0, "taichi-fused"), (10_000, "torch")))  # no fused pieces
+    monkeypatch.setitem(sampler_module.AUTO_CPU, 64, ((0, "taichi-fused"), (10_000, "torch")))  # no fused pieces
     out = Sampler(net).sample(cond, z0, 2, "rk4", repeats=counts)
     assert float((out - ref).abs().max()) < TOL
     if ensure_init() == "cpu":
@@ -152,11 +152,11 @@ def test_large_batches_run_in_chunks(backend, monkeypatch):
 
 def test_auto_follows_the_rule_and_matches_torch(monkeypatch):
     on_cpu = ensure_init() == "cpu"
-    # Width 40 follows the 128 entry of AUTO_CPU, 200 the 256 one, 600 the 1024 one.
-    for width, largest_fused, largest_torch in ((40, 16, 10_000), (200, 8, 10_000), (512, 4, 1_000),
-                                                (600, 0, 1_000)):
+    # Width 40 follows the 64 entry of AUTO_CPU, 100 the 128 one, 200 the 256 one, 600 the 1024 one.
+    for width, largest_fused, largest_torch in ((40, 32, 10_000), (100, 16, 10_000), (200, 8, 10_000),
+                                                (512, 4, 1_000), (600, 0, 1_000)):
         sampler = Sampler(make_net(width, depth=1))
-        for n in (1, 2, 3, 4, 5, 8, 9, 16, 17, 100, 101, 1000, 1001, 10_000, 10_001):
+        for n in (1, 2, 3, 4, 5, 8, 9, 16, 17, 32, 33, 100, 101, 1000, 1001, 10_000, 10_001):
             # A batch beyond CPU_PIECE runs in pieces of that size, each as the rule says.
             m = min(n, sampler_module.CPU_PIECE) if on_cpu else n
             expected = ("taichi-fused" if m <= largest_fused else "torch" if m <= largest_torch
@@ -289,9 +289,9 @@ def test_cpu_flag_reader_matches_proc_cpuinfo():
 
 def test_auto_with_bfloat16_products_follows_its_own_rule():
     on_cpu = ensure_init() == "cpu"
-    for width, largest_fused, largest_torch in ((40, 16, 10_000), (512, 4, 100), (600, 0, 100)):
+    for width, largest_fused, largest_torch in ((40, 32, 10_000), (100, 16, 10_000), (512, 4, 100), (600, 0, 100)):
         sampler = Sampler(make_net(width, depth=1), matmul="bfloat16")
-        for n in (1, 2, 4, 5, 16, 17, 100, 101, 1000, 10_000, 10_001):
+        for n in (1, 2, 4, 5, 16, 17, 32, 33, 100, 101, 1000, 10_000, 10_001):
             m = min(n, sampler_module.CPU_PIECE) if on_cpu else n
             expected = ("taichi-fused" if m <= largest_fused else "torch" if m <= largest_torch
                         else "taichi-split")

@@ -89,9 +89,11 @@ CPU_PIECE = 4096
 # sample from 2 samples on, but each is a kernel of its own whose first call
 # costs every process 0.5-1.9 s even with Taichi's cache warm (2.2-2.8 s more
 # on a first solve of 10 targets), so auto's fused batches all run the one
-# variant a batch of one needs.
+# variant a batch of one needs. The 64 entry: the grids of 2026-12-18 (midpoint-2 and
+# Euler-2, bench/results/sample-tile1-w64-*.json; tile 1 ahead to 32 samples, even at 48).
 AUTO_TILE = 1
 AUTO_CPU = {
+    64: ((32, "taichi-fused"), (10_000, "torch")),
     128: ((16, "taichi-fused"), (10_000, "torch")),
     256: ((8, "taichi-fused"), (10_000, "torch")),
     512: ((4, "taichi-fused"), (1_000, "torch")),
@@ -102,6 +104,7 @@ AUTO_CPU = {
 # and loses at 256 (bench/results/sample-bf16-*.json, docs/sampling.md); the
 # fused kernel's float32 batches as above.
 AUTO_CPU_BF16 = {
+    64: ((32, "taichi-fused"), (10_000, "torch")),
     128: ((16, "taichi-fused"), (10_000, "torch")),
     256: ((8, "taichi-fused"), (10_000, "torch")),
     512: ((4, "taichi-fused"), (100, "torch")),
