@@ -78,11 +78,11 @@ def test_starts_of_a_large_round_give_up_and_a_target_left_short_is_refined_in_f
         rounds.append((kwargs.get("give_up", False), res.iters.cpu().numpy()))   # a solve's are tensors
         return res
     monkeypatch.setattr(IKSolver, "refine", recorded)
-    # One round of 80 starts (above SMALL_ROUND: its starts may give up), the whole budget.
-    res = solver.solve(far, n=1, seed=2, max_starts=2, starts_per_solution=2.0)
-    assert 2 * len(far) > solver_module.SMALL_ROUND
+    # One round of 160 starts (above SMALL_ROUND: its starts may give up), the whole budget.
+    res = solver.solve(far, n=1, seed=2, max_starts=4, starts_per_solution=4.0)
+    assert 4 * len(far) > solver_module.SMALL_ROUND
     give_up, iters = rounds[0]
-    assert give_up and (iters[10:12] == solver_module.GIVE_UP_AFTER).all()   # target 5's two starts
+    assert give_up and (iters[20:24] == solver_module.GIVE_UP_AFTER).all()   # target 5's four starts
     # Its least wrong start was refined on, so it had the full 30 iterations; the error is reported.
     assert not res.success[5, 0] and res.iterations[5, 0] == 30 and res.pos_err_mm[5, 0] > 1000
     assert len(rounds) == 2 and not rounds[1][0]
@@ -331,8 +331,8 @@ def test_old_names_still_work_with_a_deprecation_warning(panda_model, rng):
         solver.solve(targets, max_seed=4)
 
 
-@pytest.mark.parametrize("k, n, starts_per_solution, per_target", [(4, 2, 2.0, 9), (20, 2, 2.0, 4), (50, 1, 1.2, 1)])
-def test_rounds_are_sized_at_the_mean_and_small_ones_for_a_sure_finish(solver, targets, monkeypatch, k, n,
+@pytest.mark.parametrize("k, n, starts_per_solution, per_target", [(4, 2, 2.0, 9), (40, 2, 2.0, 4), (200, 1, 1.2, 1)])
+def test_rounds_are_sized_at_the_mean_and_small_ones_for_a_sure_finish(solver, monkeypatch, k, n,
                                                                       starts_per_solution, per_target):
     """At a 50 % exact rate, n = 2 plans 2 / 0.5 = 4 starts a target; a round of at most SMALL_ROUND
     planned starts takes (2 + 2.33 sqrt(2 x 0.5)) / 0.5 -> 9 instead. n = 1 at 83 % plans one start
@@ -346,7 +346,9 @@ def test_rounds_are_sized_at_the_mean_and_small_ones_for_a_sure_finish(solver, t
         sizes.append(len(q0))
         return refine(self, q0, *args, **kwargs)
     monkeypatch.setattr(IKSolver, "refine", counted)
-    assert 4 * 4 <= solver_module.SMALL_ROUND < min(20 * 4, 50)
-    res = solver.solve(targets[:k], n=n, seed=3, starts_per_solution=starts_per_solution)
+    assert 4 * 4 <= solver_module.SMALL_ROUND < min(40 * 4, 200)
+    robot = solver.robot
+    targets = robot.fk(robot.uniform(k, np.random.default_rng(7))).reshape(k, 7)
+    res = solver.solve(targets, n=n, seed=3, starts_per_solution=starts_per_solution)
     assert sizes[0] == k * per_target
     assert res.targets_solved == 1.0

@@ -69,12 +69,16 @@ DEFAULT_LATENT_STD = 1.0
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
 NEAR_ROUNDS = 2
 # A round planned at this many starts or fewer costs its fixed part (launches, bookkeeping,
-# the sampler's floor: 3-12 ms on a 2-core CPU), not its starts (bench/sample.py, midpoint-2
-# on a 128-wide flow: the fused kernel at tile 1 takes 1 to 16 rows in 0.9-2.7 ms, torch 17
-# to 32 in about 4.4 ms), so it is sized for a sure finish instead: enough starts that a target
-# gets its solutions with 99 % (SURE deviations above the mean). A small job then rarely
-# needs a second round, and neither does the last round of a large one.
-SMALL_ROUND = 32
+# the sampler's floor: 3-12 ms on a 2-core CPU) more than its starts (bench/sample.py,
+# midpoint-2 on a 128-wide flow: the fused kernel at tile 1 takes 1 to 16 rows in 0.9-2.7 ms,
+# torch 17 to 32 in about 4.4 ms, a 64-wide one 64 rows in 3.0 ms), so it is sized for a sure
+# finish instead: enough starts that a target gets its solutions with 99 % (SURE deviations
+# above the mean). A small job then rarely needs a second round, and neither does the last
+# round of a large one. 128 rather than 32 (a throwaway script, calls alternating, 2026-12-18
+# 08:56Z, the 2-core AMD VM, nothing else running): 30 targets x 4 15.1 -> 11.2 ms (Panda),
+# 26.1 -> 18.0 ms (TOCABI); 100 targets 16.9 -> 16.2 and 31.2 -> 27.8 ms; 200 and 1000
+# targets the same within the spread.
+SMALL_ROUND = 128
 SURE = 2.33
 # A solve's starts still farther than GIVE_UP_MM from their targets after GIVE_UP_AFTER
 # iterations stop there: a fresh start costs less than their remaining iterations. Panda
