@@ -55,6 +55,34 @@ def test_raw_mode_is_clamped_and_honest(solver, targets):
     np.testing.assert_array_equal(res.success, (pos <= 0.1) & (rot <= 0.1))
 
 
+def test_raw_samples_beyond_a_limit_are_drawn_again(solver):
+    """The flow's samples clamped onto a joint limit are redrawn from fresh latents (REDRAWS); the others stay."""
+    from tinode.solver import raw_integrator
+
+    robot, integrator = solver.robot, raw_integrator(solver.model)
+    poses = robot.fk(robot.uniform(50, np.random.default_rng(0)))
+
+    def on_a_limit(q, joints=slice(None)):
+        q = q[..., joints]
+        return ((q <= robot.lower[joints]) | (q >= robot.upper[joints])).any(-1)
+    z = np.random.default_rng(5).standard_normal((1000, 7), dtype=np.float32)
+    clamped = solver.flow(poses, z, integrator, repeats=20)
+    redrawn = solver.sample_raw(poses, np.full(50, 20), 1.0, np.random.default_rng(5), integrator)
+    assert on_a_limit(clamped).mean() > 0.05 and on_a_limit(redrawn).mean() < 0.01
+    kept = ~on_a_limit(clamped)
+    np.testing.assert_array_equal(redrawn[kept], clamped[kept])    # the same latents, the same samples
+    assert robot.within_limits(redrawn).all()
+    # The raw output of a solve is redrawn alike; a locked joint on its limit is no reason to redraw.
+    res = solver.solve(poses.reshape(50, 7), n=20, refine=False, seed=1)
+    assert on_a_limit(res.joints).mean() < 0.01
+    others = [0, 1, 2, 4, 5, 6]
+    held = solver.flow(poses, z[:200], integrator, repeats=4, held={3: float(robot.lower[3])})
+    locked = solver.solve(poses.reshape(50, 7), n=4, refine=False, seed=1,
+                          locked={"panda_joint4": float(robot.lower[3])})
+    assert (locked.joints[..., 3] == robot.lower[3]).all()
+    assert on_a_limit(locked.joints, others).mean() < on_a_limit(held, others).mean() / 2
+
+
 def test_unreachable_target_fails_loudly(solver, targets):
     far = targets[:2].copy()
     far[1, :3] = [3.0, 0.0, 0.5]          # 3 m away: outside the Panda's reach
@@ -162,9 +190,10 @@ def test_bfloat16_products_still_give_exact_solutions(panda_model, targets):
     assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
     # The raw starts move by bfloat16 rounding only [rad]: typically ~1e-3, well
     # below the flow's own error (a 40 mm median is ~0.05 rad of joint motion).
-    raw16 = half.solve(targets, n=5, seed=0, refine=False).joints
-    raw32 = full.solve(targets, n=5, seed=0, refine=False).joints
-    moved = np.abs(raw16 - raw32)
+    # The same latents through both (a raw solve's redraws would pick different rows to redraw).
+    z = np.random.default_rng(0).standard_normal((len(targets) * 5, 7), dtype=np.float32)
+    poses, integrator = as_targets(targets, 1), full.integrator(refine=False)
+    moved = np.abs(half.flow(poses, z, integrator, repeats=5) - full.flow(poses, z, integrator, repeats=5))
     # A few may move further: in the factorized flow a wrist reads its frame from the upstream
     # sample, and near a wrist singularity or a +-pi seam a tiny change there picks another branch.
     assert 0 < np.median(moved) < 5e-3 and np.quantile(moved, 0.99) < 0.05

@@ -31,6 +31,7 @@ from .device import select as select_device
 from .errors import TinodeError
 from .kernels import fk as _fk
 from .kernels import refine as _refine
+from .kernels.runtime import is_tensor
 from .pose import bounded_errors, pose_errors
 from .chainflow import ChainSampler
 from .integration import DEFAULT as DEFAULT_RAW
@@ -102,6 +103,16 @@ GIVE_UP_MM = 3.0
 # targets: 99.56 -> 99.72 % (joint 1), 99.79 -> 99.94 % (joint 4), 7-15 % faster; times
 # otherwise within the spread.
 UNIFORM_BELOW = 0.2
+# A raw sample that the flow carried beyond a joint limit (clamped onto it) is drawn again
+# from a fresh latent, up to REDRAWS times, then kept clamped: the flow's mass outside the
+# limits is its error, and raw output is its density within them. The shipped Panda model,
+# 400 targets x 100 at latent std 0.5 (a throwaway script, 2026-12-18 09:07Z, one thread of
+# the 2-core AMD VM): 12.8 % of its samples had a joint on a limit, and those refined exactly
+# 84.9 % of the time against 96.9 %; redrawn (12.8 -> 3.4 -> 1.2 -> 0.6 -> 0.3 % still out),
+# the raw median fell 9.48 -> 8.84 mm, and the per-start exact rate rose 95.38 -> 96.63 %
+# (diversity 3.15 -> 2.97 rad: mass no longer piled on the limits). A solve's refinement
+# starts are not redrawn: a start that fails is replaced by the next round's.
+REDRAWS = 4
 
 
 def locked_limits(robot, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -319,9 +330,39 @@ class IKSolver:
 
     def sample_raw(self, targets: np.ndarray, counts: np.ndarray, latent_std: float,
                    rng: np.random.Generator, integrator: tuple[str, int], held: dict | None = None) -> np.ndarray:
-        """Raw joints for ``counts[i]`` fresh latents per target (k, n_ee, 7): (sum(counts), dof), target-major."""
-        z = rng.standard_normal((int(np.sum(counts)), self.robot.dof), dtype=np.float32) * np.float32(latent_std)
-        return self.flow(targets, z, integrator, repeats=counts, held=held)
+        """Raw joints for ``counts[i]`` fresh latents per target (k, n_ee, 7): (sum(counts), dof), target-major;
+        a sample beyond a joint limit is drawn again (:data:`REDRAWS`)."""
+        def fresh(m):
+            return rng.standard_normal((m, self.robot.dof), dtype=np.float32) * np.float32(latent_std)
+        q = self.flow(targets, fresh(int(np.sum(counts))), integrator, repeats=counts, held=held)
+        return self.within_limits(q, np.repeat(targets, counts, axis=0), fresh, integrator, held)
+
+    def within_limits(self, q, targets, fresh, integrator: tuple, held: dict | None = None):
+        """Raw joints with each row the flow carried beyond a joint limit (clamped onto it: an
+        unfolded, unheld joint exactly on a limit) drawn again from a fresh latent, up to
+        :data:`REDRAWS` times; what is still beyond then stays clamped.
+
+        Args:
+            q: (M, dof) raw joints from :meth:`flow` (numpy, or a tensor on the device), changed in place.
+            targets: (M, n_ee, 7) each row's target, of q's kind.
+            fresh: ``fresh(m)`` -> (m, dof) float32 latents (scaled by the latent std), of q's kind.
+        Returns:
+            q.
+        """
+        robot = self.robot
+        free = ~self.model.space.folded & (robot.lower < robot.upper)
+        free[list(held or {})] = False
+        if is_tensor(q):
+            lower, upper, free = (torch.as_tensor(a, device=q.device) for a in (robot.lower, robot.upper, free))
+        else:
+            lower, upper = robot.lower, robot.upper
+        for _ in range(REDRAWS):
+            beyond = (((q <= lower) | (q >= upper)) & free).any(1)
+            rows = torch.nonzero(beyond).squeeze(1) if is_tensor(q) else np.flatnonzero(beyond)
+            if len(rows) == 0:
+                break
+            q[rows] = self.flow(targets[rows], fresh(len(rows)), integrator, held=held)
+        return q
 
     def solve(self, targets, n: int = 1, latent_std: float = DEFAULT_LATENT_STD, refine: bool = True,
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
@@ -335,7 +376,8 @@ class IKSolver:
             n: solutions per target (>= 1).
             latent_std: standard deviation s of the latents z ~ N(0, s²I); smaller is more
                 accurate raw, larger more diverse.
-            refine: run the LM refinement; False returns the raw flow output clamped to limits.
+            refine: run the LM refinement; False returns the raw flow output, a sample beyond a
+                joint limit drawn again (:data:`REDRAWS`), then clamped to the limits.
             seed: seeds the latents, so a call is repeatable.
             tol_pos_mm, tol_rot_deg: the success thresholds.
             max_iters: refinement iterations per start.
@@ -394,7 +436,10 @@ class IKSolver:
 
         if not refine:
             ts = time.perf_counter()
-            q = draw(slice(None), n, k * n, self.sampler, self.integrator(False)).cpu().numpy()
+            raw = self.integrator(False)
+            q = draw(slice(None), n, k * n, self.sampler, raw)
+            q = self.within_limits(q, T.repeat_interleave(n, 0), lambda m: torch.randn(
+                m, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std, raw, hold).cpu().numpy()
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
