@@ -106,8 +106,9 @@ UNIFORM_BELOW = 0.2
 # A raw sample that the flow carried beyond a joint limit (clamped onto it) is drawn again
 # from a fresh latent, up to REDRAWS times, then kept clamped: the flow's mass outside the
 # limits is its error, and raw output is its density within them. The shipped Panda model,
-# 400 targets x 100 at latent std 0.5 (a throwaway script, 2026-12-18 09:07Z, one thread of
-# the 2-core AMD VM): 12.8 % of its samples had a joint on a limit, and those refined exactly
+# 400 targets x 100 at latent std 0.5 (a throwaway script, 2026-12-18 09:03-09:05Z, one
+# thread of the 2-core AMD VM, nothing else running; `tinode eval --save` after it: 95.00 ->
+# 96.42 %, docs/models.md): 12.8 % of its samples had a joint on a limit, and those refined exactly
 # 84.9 % of the time against 96.9 %; redrawn (12.8 -> 3.4 -> 1.2 -> 0.6 -> 0.3 % still out),
 # the raw median fell 9.48 -> 8.84 mm, and the per-start exact rate rose 95.38 -> 96.63 %
 # (diversity 3.15 -> 2.97 rad: mass no longer piled on the limits). A solve's refinement
@@ -430,16 +431,18 @@ class IKSolver:
         gen = torch.Generator(device=dev)
         gen.manual_seed(torch_seed(seed))
         timings = {"sample": 0.0, "refine": 0.0}
+        def latents(m):
+            return torch.randn(m, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std
+
         def draw(at, counts, total, sampler, integrator):
-            z = torch.randn(total, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std
-            return sampler.sample(T[at], z, steps=integrator[1], method=integrator[0], repeats=counts, held=hold)
+            return sampler.sample(T[at], latents(total), steps=integrator[1], method=integrator[0], repeats=counts,
+                                  held=hold)
 
         if not refine:
             ts = time.perf_counter()
             raw = self.integrator(False)
             q = draw(slice(None), n, k * n, self.sampler, raw)
-            q = self.within_limits(q, T.repeat_interleave(n, 0), lambda m: torch.randn(
-                m, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std, raw, hold).cpu().numpy()
+            q = self.within_limits(q, T.repeat_interleave(n, 0), latents, raw, hold).cpu().numpy()
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
