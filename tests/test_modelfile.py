@@ -153,7 +153,9 @@ def test_bad_files_are_refused_without_running_them(trained, tmp_path):
     (tmp_path / "truncated.tinode").write_bytes(blob[: len(blob) // 2])
     cases["truncated.tinode"] = "not a readable tinode model"
     (tmp_path / "text.tinode").write_text("hello\n")
-    cases["text.tinode"] = "not a readable tinode model"
+    cases["text.tinode"] = r"not a readable tinode model \(not the zip archive"
+    (tmp_path / "robot.urdf").write_text('<?xml version="1.0"?>\n<robot name="r"></robot>\n')
+    cases["robot.urdf"] = r"not a readable tinode model \(it is XML, a URDF\?"
     torch.save({"layers.0.weight": torch.zeros(2)}, tmp_path / "foreign.tinode")
     cases["foreign.tinode"] = "not a tinode model file"
     marker = tmp_path / "executed"

@@ -120,6 +120,13 @@ def read_model_file(path: str | os.PathLike) -> dict:
     path = Path(path)
     if not path.is_file():
         raise TinodeError(f"{path}: no such model file")
+    with open(path, "rb") as f:
+        head = f.read(512)
+    if not head.startswith(b"PK\x03\x04"):
+        # torch.save writes a zip archive; anything else is refused before torch reads it.
+        what = ("it is XML, a URDF? `tinode train` makes a model of one" if head.lstrip().startswith(b"<")
+                else "not the zip archive a model file is")
+        raise TinodeError(f"{path}: not a readable tinode model ({what})")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, AttributeError,
