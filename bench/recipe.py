@@ -9,10 +9,15 @@ the position error at std 0.5 (the far tail), with the steps it made.
 
 Cases: ``panda``; ``tocabi-arm`` (TOCABI's left arm with the waist,
 L_Wrist2_Link, 11 joints); ``arm7`` (examples/arm7_wide.urdf, four ±2 pi
-joints). Variants (TrainSettings overrides): ``one-flow`` (one network over
+joints, a spherical wrist); ``arm6`` (examples/arm6_offset.urdf, six joints
+with a UR5's offsets: no redundancy, an offset wrist). Variants
+(TrainSettings overrides): ``one-flow`` (one network over
 all joints, no folding: the first-round recipe), ``factorized`` (the
 defaults: chain split, folding, since 2026-12-16's study the wrist
-point, and since 2026-12-17's the automatic reach factor), ``no-reach`` (the
+point, since 2026-12-17's the automatic reach factor, since 2026-12-18 an
+offset wrist that sees the pose, its frame shifted 5 % of the reach),
+``rotation-wrist`` (the defaults before that: every wrist sees the rotation
+alone), ``no-reach`` (the
 defaults before the reach), ``no-wrist-point`` (the defaults before the wrist point
 as well), ``unfolded`` (split, no folding),
 ``w512`` (factorized at width 512), ``logit-normal`` (factorized, fm times
@@ -21,7 +26,8 @@ too, exact teacher forcing), ``wrist-pose-noise`` / ``wrist-pose-noise10``
 (the same with frame noise 0.03 / 0.1 of each joint's half range),
 ``wrist-point`` (the factors above the wrists also see each target's wrist
 point, tinode.factors.wrist_offsets), ``reach3`` (three joints above each
-wrist a factor of their own, explicitly), ``wrist-shift`` (the defaults with the
+wrist a factor of their own, explicitly); these and the ones below keep
+the rotation wrist of their time; ``wrist-shift`` (the defaults with the
 wrist seeing the relative position, its frame shifted by 0.03 m in training:
 ``--wrist-condition pose --wrist-shift 0.03``). The variants below change one thing from
 the defaults as they were before the wrist point became one, so they keep it
@@ -59,23 +65,26 @@ CASES = {
     "panda": ("panda", None),
     "tocabi-arm": ("tocabi", "L_Wrist2_Link"),
     "arm7": (str(REPO / "examples" / "arm7_wide.urdf"), None),
+    "arm6": (str(REPO / "examples" / "arm6_offset.urdf"), None),
 }
 # The variants that change one thing from an earlier set of defaults keep the rest of those defaults.
-BEFORE_REACH = {"reach": "0"}
+BEFORE_AUTO_WRIST = {"wrist_condition": "rotation"}
+BEFORE_REACH = {**BEFORE_AUTO_WRIST, "reach": "0"}
 BEFORE_WRIST_POINT = {**BEFORE_REACH, "wrist_point": False}
 VARIANTS = {
     "one-flow": {"wrist": "0", "fold": False},
     "factorized": {},
+    "rotation-wrist": BEFORE_AUTO_WRIST,
     "no-reach": BEFORE_REACH,
     "unfolded": {**BEFORE_WRIST_POINT, "fold": False},
     "w512": {**BEFORE_WRIST_POINT, "width": 512},
     "logit-normal": {**BEFORE_WRIST_POINT, "time_sampling": "logit-normal"},
-    "wrist-pose": {**BEFORE_WRIST_POINT, "wrist_condition": "pose"},
-    "wrist-pose-noise": {**BEFORE_WRIST_POINT, "wrist_condition": "pose", "frame_noise": 0.03},
-    "wrist-pose-noise10": {**BEFORE_WRIST_POINT, "wrist_condition": "pose", "frame_noise": 0.1},
+    "wrist-pose": {**BEFORE_WRIST_POINT, "wrist_condition": "pose", "wrist_shift": 0.0},
+    "wrist-pose-noise": {**BEFORE_WRIST_POINT, "wrist_condition": "pose", "wrist_shift": 0.0, "frame_noise": 0.03},
+    "wrist-pose-noise10": {**BEFORE_WRIST_POINT, "wrist_condition": "pose", "wrist_shift": 0.0, "frame_noise": 0.1},
     "wrist-point": {**BEFORE_REACH, "wrist_point": True},
     "no-wrist-point": BEFORE_WRIST_POINT,
-    "reach3": {"reach": "3"},
+    "reach3": {**BEFORE_AUTO_WRIST, "reach": "3"},
     "wrist-shift": {"wrist_condition": "pose", "wrist_shift": 0.03},
     "lr3e-3": {**BEFORE_WRIST_POINT, "lr": 3e-3},
     "lr3e-4": {**BEFORE_WRIST_POINT, "lr": 3e-4},

@@ -65,16 +65,17 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
       "auto|0|K")
 @click.option("--fold/--no-fold", "fold", default=None,
               help="Fold joints wider than a full turn to one turn for the flow. [default: fold]")
-@_opt("--wrist-condition", str, "What a wrist factor sees of its target from its base link: the rotation, or "
-      "the whole pose (lets it pick the branch an offset wrist needs; wants --wrist-shift).", "rotation|pose")
+@_opt("--wrist-condition", str, "What a wrist factor sees of its target from its base link: the rotation, "
+      "the whole pose (lets it pick the branch an offset wrist needs), or auto: the pose where the wrist's axes "
+      "miss a common point, the rotation for a spherical wrist (docs/training.md).", "auto|rotation|pose")
 @click.option("--wrist-point/--no-wrist-point", "wrist_point", default=None,
               help="The factors above the wrists also see where each target puts its end effector's last joint "
                    "(the wrist centre of a spherical wrist). [default: wrist-point]")
 @_opt("--frame-noise", float, "Training: std of the noise on the joints that place each factor's frame, "
       "a fraction of the joint's half range (0: exact teacher forcing).")
-@_opt("--wrist-shift", float, "Training, with --wrist-condition pose: std in metres of a random shift of the "
-      "frame each wrist sees its target from, so that it uses the position only as far as the joints above it "
-      "place that frame at sampling (0: exact teacher forcing).", "METRES")
+@_opt("--wrist-shift", float, "Training, for a wrist that sees the pose: std in metres of a random shift of the "
+      "frame it sees its target from, so that it uses the position only as far as the joints above it place "
+      "that frame at sampling (0: exact teacher forcing). [default: 5 % of the robot's reach]", "METRES")
 @_opt("--distill", str, "Train on this model's own samples, each paired with the latent it came from (a built-in "
       "name or a .tinode file of the same robot): a smaller flow learns where the model sends each latent, "
       "e.g. a start flow (docs/training.md, \"Distilled start flows\").", "MODEL")

@@ -70,9 +70,9 @@ def test_train_quick_rows_for_both_objectives(tmp_path):
         assert r["steps_per_s"] > 0
         assert r["samples_per_s"] == pytest.approx(r["steps_per_s"] * r["batch"])
         # The default Panda flow: joint 1 given the pose and the wrist point, the reach 2-4 given both seen from
-        # link 1, the wrist 5-7 given the relative rotation.
+        # link 1, the offset wrist 5-7 given both seen from link 4 (the automatic wrist since 2026-12-18).
         parts = [Dynamics(NetworkConfig(dof=d, cond_dim=c, width=r["width"], depth=4))
-                 for d, c in ((1, 12), (3, 12), (3, 6))]
+                 for d, c in ((1, 12), (3, 12), (3, 12))]
         assert r["parameters"] == sum(net.n_parameters() for net in parts)
     accuracy = [r for r in data["rows"] if r["part"] == "accuracy"]
     assert accuracy and all(r["mm_std1"] > 0 and r["deg_std0.5"] >= 0 for r in accuracy)
@@ -81,7 +81,7 @@ def test_train_quick_rows_for_both_objectives(tmp_path):
 def test_recipe_quick_rows_per_case_and_variant(tmp_path):
     data = _run("recipe", tmp_path)
     rows = data["rows"]
-    assert {(r["case"], r["variant"]) for r in rows} == {(c, v) for c in ("panda", "tocabi-arm", "arm7")
+    assert {(r["case"], r["variant"]) for r in rows} == {(c, v) for c in ("panda", "tocabi-arm", "arm7", "arm6")
                                                          for v in ("one-flow", "factorized")}
     assert all(r["steps"] > 0 and r["mm_p90_std0.5"] >= r["mm_std0.5"] > 0 and 0 <= r["deg_std0.5"] <= 180
                for r in rows)

@@ -11,16 +11,19 @@ import yourdfpy
 
 from tinode import TinodeError, load_robot
 from tinode.chainflow import ChainFlow, ChainSampler, FlowInputs, configs_for
-from tinode.factors import (conditions, describe, from_description, split, stages, wrist_offsets, wrist_points,
-                            wrists)
+from tinode.factors import (SPHERICAL_SHARE, WRIST_SHIFT_SHARE, axes_offset, conditions, describe, from_description,
+                            robot_reach, split, stages, wrist_offsets, wrist_points, wrists)
 from tinode.flow import log_prob
+from tinode.errors import SettingError
 from tinode.folding import TURN, FlowSpace, fold, unwrap
 from tinode.kernels import fk as kfk
+from tinode.settings import TrainSettings
 
 from conftest import REPO, upstream
 from reference import pose_matrices, yourdfpy_fk
 
 ARM7 = REPO / "examples" / "arm7_wide.urdf"
+ARM6 = REPO / "examples" / "arm6_offset.urdf"
 
 
 def joint_names(robot, factor):
@@ -153,6 +156,60 @@ def test_wrist_pose_condition_and_frame_noise(rng):
     np.testing.assert_array_equal(without[1], conds[1])       # no generator, no noise (sampling, evaluation)
     with pytest.raises(TinodeError, match="wrist condition"):
         split(robot, wrist_condition="position")
+
+
+def _axes_miss_by_yourdfpy(robot, joints, q) -> float:
+    """axes_offset's figure from yourdfpy's joint frames: per configuration the least-squares point of
+    the axis lines (sum over axes of (I - a a^T) (c - p) = 0) and its largest distance from one, median."""
+    with tempfile.NamedTemporaryFile("w", suffix=".urdf") as fh:
+        fh.write(robot.urdf_text)
+        fh.flush()
+        urdf = yourdfpy.URDF.load(fh.name, load_meshes=False, build_collision_scene_graph=False)
+        axis = {j.name: np.asarray(j.axis, dtype=float) for j in urdf.robot.joints}
+    frames = child_link_poses(robot, joints, q)                         # a joint's frame is its child link's
+    miss = []
+    for per_config in frames:
+        points = per_config[:, :3, 3]
+        axes = np.stack([T[:3, :3] @ axis[robot.joint_names[j]] for T, j in zip(per_config, joints)])
+        axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+        P = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
+        c = np.linalg.lstsq(P.sum(0), np.einsum("kij,kj->i", P, points), rcond=None)[0]
+        miss.append(max(np.linalg.norm(Pk @ (c - p)) for Pk, p in zip(P, points)))
+    return float(np.median(miss))
+
+
+@pytest.mark.parametrize("name, spherical", [(str(ARM7), True), (str(ARM6), False), ("panda", False)])
+def test_auto_wrist_sees_the_pose_where_its_axes_miss_a_common_point(name, spherical):
+    """axes_offset against yourdfpy's joint axes; 'auto' gives the spherical wrist the rotation, an offset one the pose."""
+    robot = load_robot(name)
+    factors = split(robot, wrist_condition="auto", wrist_point=True, reach=None)
+    wrist = factors[wrists(robot.chain, factors)[0]]
+    q = robot.uniform(64, np.random.default_rng(0))                    # axes_offset's configurations
+    ref = _axes_miss_by_yourdfpy(robot, wrist.joints, q)
+    assert axes_offset(robot, wrist.ee, wrist.joints) == pytest.approx(ref, abs=1e-6)
+    reach = robot_reach(robot)
+    # The limits of the rule's threshold, far from these robots: 0.0002 m against 0.047-0.053 m.
+    assert (ref < 0.1 * SPHERICAL_SHARE * reach) if spherical else (ref > 3 * SPHERICAL_SHARE * reach)
+    assert wrist.rotation_only == spherical and wrist.condition == ("rotation" if spherical else "pose+wrist")
+    assert [f.rotation_only for f in split(robot, wrist_condition="rotation", reach=None)] == [
+        f is wrist for f in factors]                                    # 'rotation' as before, whatever the wrist
+    # The reach: largest base-to-tool distance over the same kind of sample, within the arm's link lengths.
+    assert np.linalg.norm(robot.fk(q)[..., :3], axis=-1).max() <= reach < 1.3
+
+
+def test_automatic_wrist_shift_is_a_share_of_the_reach():
+    panda, arm7 = load_robot("panda"), load_robot(str(ARM7))
+    auto = TrainSettings(steps=1).validate()
+    assert auto.wrist_condition == "auto" and auto.wrist_shift is None
+    pose = split(panda, wrist_condition="auto", wrist_point=True, reach=None)
+    assert auto.shift_for(panda, pose) == pytest.approx(WRIST_SHIFT_SHARE * robot_reach(panda), abs=5e-4)
+    assert 0.05 < auto.shift_for(panda, pose) < 0.07               # the 0.06 m the shipped wrists trained with
+    assert auto.shift_for(arm7, split(arm7, wrist_condition="auto", reach=None)) == 0.0   # a spherical wrist: none
+    assert TrainSettings(steps=1, wrist_shift=0.02).shift_for(panda, pose) == 0.02
+    with pytest.raises(SettingError, match="wrist_shift: no wrist of arm7_wide sees the pose"):
+        TrainSettings(steps=1, wrist_shift=0.02).shift_for(arm7, split(arm7, wrist_condition="auto", reach=None))
+    with pytest.raises(SettingError, match="wrist_shift: moves the frame"):
+        TrainSettings(steps=1, wrist_condition="rotation", wrist_shift=0.02).validate()
 
 
 def test_wrists_are_the_factors_holding_each_last_joint():
@@ -389,7 +446,11 @@ def test_log_prob_is_the_sum_of_the_factors(rng):
 
 
 def test_short_training_learns_rotation_only_when_factorized(tmp_path):
-    """Panda, equal steps: the factorized flow orients the hand, one flow over all joints does not (yet)."""
+    """Panda, equal steps: the factorized flow orients the hand, one flow over all joints does not (yet).
+
+    The wrist sees the rotation alone here: the automatic pose wrist, its frame shifted, orients the hand
+    more slowly in the first few hundred steps (64 against 45 deg at these 600) and catches up within
+    minutes (docs/training.md, "The automatic wrist": 1.15 against 1.21 deg at ten)."""
     from tinode.distributed import World
     from tinode.progress import Progress
     from tinode.settings import TrainSettings
@@ -401,7 +462,7 @@ def test_short_training_learns_rotation_only_when_factorized(tmp_path):
     for wrist in ("auto", "0"):
         settings = TrainSettings(width=64, depth=3, batch=1024, steps=600, warmup=50, lr=2e-3, val_every="0",
                                  checkpoint_every="0", val_targets=300, val_stds=(0.5,), chunk=65536,
-                                 wrist=wrist).validate()
+                                 wrist=wrist, wrist_condition="rotation").validate()
         trainer = Trainer(robot, settings, tmp_path / f"{wrist}.tinode", World("cpu"))
         trainer.progress = Progress(enabled=False)
         trainer.run()

@@ -381,3 +381,28 @@ def test_rounds_are_sized_at_the_mean_and_small_ones_for_a_sure_finish(solver, m
     res = solver.solve(targets, n=n, seed=3, starts_per_solution=starts_per_solution)
     assert sizes[0] == k * per_target
     assert res.targets_solved == 1.0
+
+
+def test_an_arm_without_redundancy_gets_its_isolated_solutions_exactly(tmp_path):
+    """examples/arm6_offset.urdf (a UR5's offsets, five +-2 pi joints, up to eight isolated solutions a
+    target), a flow trained for a few steps: every answer exact by yourdfpy and within the limits, four of
+    them pairwise 0.5 rad apart (other branches, or the same one a turn away)."""
+    from tinode.distributed import World
+    from tinode.settings import TrainSettings
+    from tinode.train import Trainer
+
+    urdf = REPO / "examples" / "arm6_offset.urdf"
+    robot = tinode.load_robot(str(urdf))
+    settings = TrainSettings(width=16, depth=2, batch=64, steps=20, val_every="0", checkpoint_every="0",
+                             val_targets=20, chunk=512).validate()
+    Trainer(robot, settings, tmp_path / "arm6.tinode", World("cpu")).run()
+    s = IKSolver(tinode.load_model(tmp_path / "arm6.tinode"))
+    targets = robot.fk(robot.uniform(12, np.random.default_rng(3))).reshape(12, 7)
+    res = s.solve(targets, n=4, seed=0, min_distance=0.5)
+    assert res.targets_solved >= 11 / 12 and robot.within_limits(res.joints).all()
+    pos, rot = independent_errors(urdf, robot, res.joints, targets)
+    assert (pos[res.success] <= 0.1).all() and (rot[res.success] <= 0.1).all()
+    for joints, ok in zip(res.joints, res.success):
+        q = joints[ok]
+        gaps = np.linalg.norm(q[:, None] - q[None], axis=-1)[np.triu_indices(len(q), 1)]
+        assert (gaps >= 0.5 - 1e-9).all()

@@ -168,7 +168,7 @@ def test_reuse_trains_only_the_factors_it_does_not_have(tmp_path):
     """--reuse copies the factors that match and holds them fixed, through a resume too; the rest train."""
     panda = load_robot("panda")
     small = dict(width=16, depth=1, batch=64, warmup=2, val_every="0", chunk=1000, val_targets=20, seed=5)
-    _train(panda, tmp_path / "first.tinode", **small, steps=3)
+    _train(panda, tmp_path / "first.tinode", **small, steps=3, wrist_condition="rotation")
     first = read_model_file(tmp_path / "first.tinode")
     settings = TrainSettings(**small, steps=6, checkpoint_every="0", wrist_condition="pose",
                              wrist_shift=0.03).validate()
@@ -346,12 +346,14 @@ def bad_inputs(tmp_path_factory, planar):
     (["--resume", "{d}/planar.tinode", "--width", "64"], "--width: 64 differs from the resumed run's 8"),
     (["-o", "{d}/no/such/dir/m.tinode"], "does not exist"),
     (["--device", "tpu"], "--device: 'tpu' is not one of auto, cpu, cuda, cuda:N"),
-    (["--wrist-condition", "position"], "--wrist-condition: unknown value 'position'; choose one of rotation, pose"),
+    (["--wrist-condition", "position"], "--wrist-condition: unknown value 'position'; choose one of auto, rotation, pose"),
     (["--frame-noise", "-0.1"], "--frame-noise: must not be negative"),
     (["--reach", "-1"], "--reach: 'auto', 0 (none) or a joint count, got '-1'"),
     (["--reach", "three"], "--reach: 'auto', 0 (none) or a joint count, got 'three'"),
     (["--reach", "1"], "reach: the robot has no wrist factor to place"),
-    (["--wrist-shift", "0.02"], "--wrist-shift: moves the frame a wrist sees the target's position from"),
+    (["--wrist-condition", "rotation", "--wrist-shift", "0.02"],
+     "--wrist-shift: moves the frame a wrist sees the target's position from"),
+    (["--wrist-shift", "0.02"], "--wrist-shift: no wrist of planar3 sees the pose"),
     (["--reuse", "{d}/panda.tinode"], "--reuse: {d}/panda.tinode: the model was trained for robot 'panda'"),
     (["--reuse", "{d}/planar.tinode"], "--reuse: {d}/planar.tinode has every factor of this run"),
     (["--reuse", "{d}/planar.tinode", "--width", "16"], "none of its factors is the same as one of this run's"),
@@ -426,3 +428,24 @@ def test_bench_quick_reports_every_configuration(tmp_path):
         assert r["train_s"] >= 1.2 and r["steps"] >= 1 and r["samples"] == r["steps"] * r["batch"]
         assert 0 < r["mm_std0.5"] < 5000 and 0 <= r["deg_std1"] <= 180
     assert "| speed | fm | 16 |" in proc.stdout
+
+
+def test_a_default_run_records_its_automatic_wrist(tmp_path):
+    """`tinode train` with the defaults: the Panda's offset wrist sees the pose, its frame shifted 5 % of the
+    reach; the banner says so and the model file keeps the shift in metres, which a resume then keeps."""
+    from tinode.factors import WRIST_SHIFT_SHARE, robot_reach
+
+    out = tmp_path / "p.tinode"
+    args = ["train", "panda", "-o", str(out), "--width", "16", "--depth", "1", "--batch", "64", "--chunk", "1000",
+            "--val-targets", "20", "--val-every", "0", "--checkpoint-every", "0"]
+    result = CliRunner().invoke(cli, args + ["--steps", "2"])
+    assert result.exit_code == 0, result.output
+    shift = round(WRIST_SHIFT_SHARE * robot_reach(load_robot("panda")), 3)
+    assert f"factors 1 + 3 + 3 (wrist pose, shifted {shift:g} m)" in result.stderr
+    saved = read_model_file(out)
+    assert saved["training"]["settings"]["wrist_condition"] == "auto"
+    assert saved["training"]["settings"]["wrist_shift"] == shift
+    assert [f["condition"] for f in saved["flow"]["factors"]] == ["pose+wrist"] * 3
+    again = CliRunner().invoke(cli, args + ["--steps", "3", "--resume", str(out)])
+    assert again.exit_code == 0, again.output
+    assert read_model_file(out)["training"]["settings"]["wrist_shift"] == shift

@@ -48,7 +48,16 @@ from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
 WRIST_JOINTS = 3
 # Joints of an automatic reach factor: three place a point (split's reach).
 AUTO_REACH = 3
-WRIST_CONDITIONS = ("rotation", "pose")
+WRIST_CONDITIONS = ("auto", "rotation", "pose")
+# A wrist whose axes pass within this share of the robot's reach of one point is
+# spherical: a rotation then gives the tool's position too, and the wrist sees the
+# rotation alone under "auto" (offsets: Panda 0.053 m, TOCABI 0.026 m, a UR-like
+# arm 0.047 m, all 4-5 % of their reach; examples/arm7_wide.urdf 0.0002 m).
+SPHERICAL_SHARE = 0.01
+# The automatic wrist shift as a share of the robot's reach: 0.059 m on the Panda,
+# 0.057-0.060 m on TOCABI's arms, the 0.06 m their shipped wrists were trained with.
+WRIST_SHIFT_SHARE = 0.05
+_REACH_SAMPLES = 256
 # Features of a wrist factor's condition: the first two columns of the relative rotation.
 WRIST_FEATURES = 6
 # Smallest singular value of the wrist's angular Jacobian, median over random
@@ -131,6 +140,34 @@ def _spans_rotation(robot, e: int, joints: tuple[int, ...]) -> bool:
     return float(np.median(smallest)) > _RANK_TOL
 
 
+def robot_reach(robot) -> float:
+    """The robot's reach [m]: the largest distance of an end effector from the base over seeded uniform
+    configurations, the length scale of the automatic settings that need one."""
+    poses = robot.fk(robot.uniform(_REACH_SAMPLES, np.random.default_rng(0)))
+    return float(np.linalg.norm(poses[..., :3], axis=-1).max())
+
+
+def axes_offset(robot, e: int, joints: tuple[int, ...]) -> float:
+    """How far [m] revolute ``joints``' axes miss a common point, median over random configurations:
+    0 for a spherical wrist, of the order of the wrist's offsets otherwise.
+
+    Per configuration, the point nearest every axis in the least-squares sense,
+    and its largest distance from one: a point c lies on axis i (unit direction
+    w_i, Jacobian column v_i = w_i x (p_ee - p_i) at the end effector p_ee) when
+    w_i x (c - p_ee) = -v_i, and |w_i x (c - p_ee) + v_i| is its distance from it.
+    """
+    jac = robot.jacobian(robot.uniform(_RANK_SAMPLES, np.random.default_rng(0)))[:, e][..., list(joints)]
+    lin, ang = np.moveaxis(jac[:, :3], 2, 1), np.moveaxis(jac[:, 3:], 2, 1)      # (N, k, 3) each
+    x, y, z = ang[..., 0], ang[..., 1], ang[..., 2]
+    zero = np.zeros_like(x)
+    cross = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
+    A = cross.reshape(len(jac), -1, 3)                                                 # (N, 3k, 3)
+    b = -lin.reshape(len(jac), -1)
+    c = np.linalg.pinv(A) @ b[..., None]                                              # (N, 3, 1): c - p_ee
+    miss = np.linalg.norm((A @ c)[..., 0].reshape(len(jac), -1, 3) + lin, axis=-1)   # distance from each axis
+    return float(np.median(miss.max(axis=1)))
+
+
 def _frame_before(chain: _fk.Chain, e: int, joints) -> int:
     """The path node just above the first node of end effector e's path that moves one of ``joints`` (-1: the base)."""
     nodes = _path_nodes(chain, e)
@@ -165,9 +202,11 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
             and is an error where an end effector cannot have one.
         arms: split a multi-end-effector robot's upstream joints per end effector.
         wrist_condition: what a wrist factor sees of its target from its frame:
-            'rotation', or 'pose' (the relative position too, which lets it pick
+            'rotation', 'pose' (the relative position too, which lets it pick
             the wrist branch that also places an offset tool; see
-            :class:`tinode.chainflow.FlowInputs` for the frame noise it needs).
+            :class:`tinode.chainflow.FlowInputs` for the frame shift it needs), or
+            'auto': 'rotation' for a spherical wrist, 'pose' for one whose axes
+            miss a common point by more than :data:`SPHERICAL_SHARE` of the reach.
         wrist_point: the factors above the wrists (and a pose-conditioned wrist)
             also see each target's wrist point (:func:`wrist_offsets`).
         reach: k > 0 makes, per end effector with a wrist, the k joints just above
@@ -191,6 +230,7 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
     if reach is not None and reach < 0:
         raise TinodeError(f"reach: must be 0 (none), a joint count, or automatic, got {reach}")
     size = WRIST_JOINTS if wrist is None else int(wrist)
+    spherical_within = SPHERICAL_SHARE * robot_reach(robot) if wrist_condition == "auto" else None
     wrists = []
     for e, link in enumerate(robot.ee_links):
         found = _wrist(robot, e, size)
@@ -201,7 +241,8 @@ def split(robot, wrist: int | None = None, arms: bool = True, wrist_condition: s
         joints, frame = found
         if wrist is None and not _spans_rotation(robot, e, joints):
             continue
-        rotation = wrist_condition == "rotation"
+        rotation = wrist_condition == "rotation" or (
+            spherical_within is not None and axes_offset(robot, e, joints) <= spherical_within)
         wrists.append(Factor(joints, e, rotation, frame, wrist_point and not rotation))
     taken = {j for f in wrists for j in f.joints}
     # Only factors above a wrist see the wrist point: with no wrist there are none.

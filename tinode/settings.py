@@ -46,11 +46,15 @@ class TrainSettings:
         seen from the link above them (tinode.factors.split): 'auto' (three joints
         wherever they fit), '0' (none) or a joint count for every wrist.
     fold: fold joints wider than a turn to one turn for the flow (tinode.folding).
-    wrist_condition: what a wrist factor sees of its target: 'rotation' or 'pose'.
+    wrist_condition: what a wrist factor sees of its target: 'rotation', 'pose', or
+        'auto' (the default since 2026-12-18: the pose for a wrist whose axes miss a common
+        point, the rotation for a spherical one; tinode.factors.split).
     frame_noise: std of the noise on the joints that place framed factors in
         training, in normalized joint units (tinode.chainflow.FlowInputs).
     wrist_shift: std [m] of the random translation of a pose-conditioned wrist's
-        frame in training (tinode.chainflow.FlowInputs); needs wrist_condition 'pose'.
+        frame in training (tinode.chainflow.FlowInputs); None: automatic,
+        tinode.factors.WRIST_SHIFT_SHARE of the robot's reach where a wrist sees
+        the pose (:meth:`shift_for`). A shift needs a wrist that sees the pose.
     wrist_point: the factors above the wrists also see each target's wrist
         point (tinode.factors.wrist_offsets); on by default since the
         equal-time study (docs/training.md): 7 % less raw position error on
@@ -96,9 +100,9 @@ class TrainSettings:
     arms: bool = True
     reach: str = "auto"
     fold: bool = True
-    wrist_condition: str = "rotation"
+    wrist_condition: str = "auto"
     frame_noise: float = 0.0
-    wrist_shift: float = 0.0
+    wrist_shift: float | None = None
     wrist_point: bool = True
     distill: str | None = None
     distill_pairs: int = 131072
@@ -129,9 +133,9 @@ class TrainSettings:
             if not self.lr > 0:
                 raise SettingError(name, f"must be positive, got {self.lr}")
         for name in ("warmup", "weight_decay", "clip", "seed", "frame_noise", "wrist_shift"):
-            if getattr(self, name) < 0:
+            if getattr(self, name) is not None and getattr(self, name) < 0:
                 raise SettingError(name, f"must not be negative, got {getattr(self, name)}")
-        if self.wrist_shift > 0 and self.wrist_condition != "pose":
+        if (self.wrist_shift or 0) > 0 and self.wrist_condition == "rotation":
             raise SettingError("wrist_shift", "moves the frame a wrist sees the target's position from; a wrist "
                                               "that sees the rotation only has none (wrist_condition 'pose' gives "
                                               "it one)")
@@ -162,6 +166,20 @@ class TrainSettings:
     def wrist_size(self) -> int | None:
         """The ``wrist`` argument of :func:`tinode.factors.split` (None: automatic)."""
         return None if self.wrist == "auto" else int(self.wrist)
+
+    def shift_for(self, robot, factors) -> float:
+        """The wrist shift [m] a run on ``robot`` with ``factors`` trains with: the given one, else
+        automatic where a wrist sees the pose (none where every wrist sees the rotation alone)."""
+        from .factors import WRIST_SHIFT_SHARE, robot_reach, wrists
+
+        rotation_only = all(factors[k].rotation_only for k in wrists(robot.chain, factors))
+        if self.wrist_shift is not None:
+            if self.wrist_shift > 0 and rotation_only:
+                raise SettingError("wrist_shift", f"no wrist of {robot.name} sees the pose (a spherical wrist sees "
+                                                  "the rotation alone, wrist_condition 'pose' makes one see it), "
+                                                  "so there is no frame to shift")
+            return float(self.wrist_shift)
+        return 0.0 if rotation_only else round(WRIST_SHIFT_SHARE * robot_reach(robot), 3)
 
     @property
     def reach_size(self) -> int | None:

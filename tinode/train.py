@@ -22,6 +22,7 @@ fully by its deadline; with both budgets the further-along one rules.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import time
@@ -84,7 +85,7 @@ class Trainer:
         from .factors import split
         from .folding import FlowSpace
 
-        self.robot, self.settings, self.world = robot, settings, world
+        self.robot, self.world = robot, world
         self.output = Path(output)
         self.data = None if data is None else Path(data)
         self.progress = progress or Progress(enabled=world.main)
@@ -94,9 +95,14 @@ class Trainer:
         if device.type == "cuda":
             torch.set_float32_matmul_precision("high")
 
+        if resume is not None:
+            # Before anything is built from the resumed run's settings for this robot.
+            self._check_robot(resume, "resume")
         self.space = FlowSpace.of(robot, settings.fold)
         factors = split(robot, settings.wrist_size, settings.arms, settings.wrist_condition, settings.wrist_point,
                         settings.reach_size)
+        # The model file records the shift the run trains with, automatic or not.
+        self.settings = settings = dataclasses.replace(settings, wrist_shift=settings.shift_for(robot, factors))
         torch.manual_seed(settings.seed)
         self.net = ChainFlow(factors, configs_for(robot, factors, settings.width, settings.depth,
                                                   settings.activation)).to(device)
@@ -196,8 +202,7 @@ class Trainer:
         return {"from": str(path), "factors": factors}
 
     def _restore(self, data: dict) -> None:
-        """Load weights, optimizer, EMA, counters and history from a model dict."""
-        self._check_robot(data, "resume")
+        """Load weights, optimizer, EMA, counters and history from a model dict (of this robot: __init__ checked)."""
         if data.get("flow") != self.flow_description():
             raise SettingError("resume", f"the model's flow {data.get('flow', data.get('network'))} differs from "
                                          f"{self.flow_description()}")
@@ -370,9 +375,13 @@ class Trainer:
         window, since_val = RunningMean(device), self.val_loss
         window_start = (time.monotonic(), self.step)
         p = self.progress
-        from .factors import describe
+        from .factors import describe, wrists
 
         split_text = " + ".join(str(len(f["joints"])) for f in describe(self.robot, self.net.factors))
+        seen = [self.net.factors[k] for k in wrists(self.robot.chain, self.net.factors)]
+        if seen:
+            split_text += " (wrist{} {})".format("s" if len(seen) > 1 else "", ", ".join(
+                "rotation" if f.rotation_only else f"pose, shifted {s.wrist_shift:g} m" for f in seen))
         folded = int(self.space.folded.sum())
         p.line(f"training {s.objective} for {self.robot.name} ({self.robot.dof} joints, "
                f"{', '.join(self.robot.ee_links)}): factors {split_text}"

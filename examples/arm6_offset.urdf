@@ -1,0 +1,51 @@
+<?xml version="1.0"?>
+<!-- A six-joint arm without redundancy, its link offsets those of the UR5's
+     published DH parameters (d1 0.089159, a2 0.425, a3 0.39225, d4 0.10915,
+     d5 0.09465, d6 0.0823 m): three parallel axes (shoulder lift, elbow,
+     wrist 1) and a wrist whose axes miss a common point by 0.09 m, so a target
+     has up to eight isolated solutions (one turn of each joint; five of the six
+     joints span two turns). No meshes: kinematics only. -->
+<robot name="arm6_offset">
+  <link name="base_link"/>
+  <link name="shoulder_link"/>
+  <link name="upper_arm_link"/>
+  <link name="forearm_link"/>
+  <link name="wrist_1_link"/>
+  <link name="wrist_2_link"/>
+  <link name="wrist_3_link"/>
+  <link name="tool0"/>
+  <joint name="shoulder_pan_joint" type="revolute">
+    <parent link="base_link"/><child link="shoulder_link"/>
+    <origin xyz="0 0 0.089159" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-6.283185307" upper="6.283185307" effort="150" velocity="3.15"/>
+  </joint>
+  <joint name="shoulder_lift_joint" type="revolute">
+    <parent link="shoulder_link"/><child link="upper_arm_link"/>
+    <origin xyz="0 0.13585 0" rpy="0 1.570796327 0"/><axis xyz="0 1 0"/>
+    <limit lower="-6.283185307" upper="6.283185307" effort="150" velocity="3.15"/>
+  </joint>
+  <joint name="elbow_joint" type="revolute">
+    <parent link="upper_arm_link"/><child link="forearm_link"/>
+    <origin xyz="0 -0.1197 0.425" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3.14159265" upper="3.14159265" effort="150" velocity="3.15"/>
+  </joint>
+  <joint name="wrist_1_joint" type="revolute">
+    <parent link="forearm_link"/><child link="wrist_1_link"/>
+    <origin xyz="0 0 0.39225" rpy="0 1.570796327 0"/><axis xyz="0 1 0"/>
+    <limit lower="-6.283185307" upper="6.283185307" effort="28" velocity="3.2"/>
+  </joint>
+  <joint name="wrist_2_joint" type="revolute">
+    <parent link="wrist_1_link"/><child link="wrist_2_link"/>
+    <origin xyz="0 0.093 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-6.283185307" upper="6.283185307" effort="28" velocity="3.2"/>
+  </joint>
+  <joint name="wrist_3_joint" type="revolute">
+    <parent link="wrist_2_link"/><child link="wrist_3_link"/>
+    <origin xyz="0 0 0.09465" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-6.283185307" upper="6.283185307" effort="28" velocity="3.2"/>
+  </joint>
+  <joint name="tool0_fixed_joint" type="fixed">
+    <parent link="wrist_3_link"/><child link="tool0"/>
+    <origin xyz="0 0.0823 0" rpy="-1.570796327 0 0"/>
+  </joint>
+</robot>
