@@ -226,7 +226,7 @@ def refine(chain: kfk.Chain, q0, targets, lower, upper, tol_pos=1e-4, tol_rot=ma
                                torch.clamp(la * lam_up, max=lam_max))
         iters[act] += 1
     return RefineResult(q.numpy(), pe.numpy(), re.numpy(), iters.numpy(),
-                        ((pe <= tol_pos) & (re <= tol_rot)).numpy())
+                        ((pe <= tol_pos) & (re <= tol_rot)).numpy(), np.full(len(q), 1e30))
 
 
 def problems(robot, n: int, rng: np.random.Generator, noise_deg: float | None):

@@ -80,6 +80,12 @@ def command(model, show_all):
                        "first round assumes two thirds")
     else:
         click.echo("starts    from the flow above (no start flow)")
+    if m.collision is not None:
+        click.echo(f"collision {m.collision.summary()} (`tinode collisions` shows the pairs)")
+    elif m.collision_stored:
+        click.echo("collision none: the URDF has no <collision> elements (solves check nothing; see --geometry)")
+    else:
+        click.echo("collision not stored: built from the stored URDF when a solve checks it")
     folded = [r.joint_names[j] for j in range(r.dof) if m.space.folded[j]]
     if folded:
         click.echo(f"folded    {', '.join(folded)} (to one turn for the flow)")

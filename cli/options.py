@@ -196,3 +196,47 @@ def open_view(view: bool, output, model) -> None:
     from .view import show
 
     show(load_result(output, model.joint_names), model, "127.0.0.1", 8080, no_open=False)
+
+
+def collision_options(f):
+    """--collision, --scene, --margin-mm, --geometry and --srdf: collision-aware solutions."""
+    for option in reversed([
+        click.option("--collision", type=click.Choice(("self", "scene", "none")), default=None,
+                     help="What a solution must be free of: self (self-collision), scene (the --scene and "
+                          "self-collision) or none [default: scene with --scene, else self where the robot has "
+                          "collision geometry, else none]."),
+        click.option("--scene", type=click.Path(dir_okay=False), default=None,
+                     help="Obstacles in the base frame: a TOML file of [[box]], [[sphere]], [[capsule]], "
+                          "[[cylinder]] and [points] (docs/collisions.md)."),
+        click.option("--margin-mm", type=click.FloatRange(min=0), default=0.0, show_default=True,
+                     help="Pairs closer than this count as in collision."),
+        click.option("--geometry", type=click.Path(dir_okay=False), default=None, metavar="URDF",
+                     help="Collision geometry from this URDF's <collision> elements instead of the model's "
+                          "(its links must hang from the model's joints)."),
+        click.option("--srdf", type=click.Path(dir_okay=False), default=None,
+                     help="Also leave out the pairs this SRDF's <disable_collisions> name."),
+    ]):
+        f = option(f)
+    return f
+
+
+def collision_settings(collision, scene, margin_mm, geometry, srdf) -> tuple[dict, dict]:
+    """(IKSolver keyword arguments, solve keyword arguments) of the collision options, with files
+    checked now (absolute paths, so Ray actors read the same; a bad scene fails before any work)."""
+    import os
+
+    from ..errors import TinodeError
+    from ..scene import load_scene
+
+    for option, path in (("--scene", scene), ("--geometry", geometry), ("--srdf", srdf)):
+        if path is not None and not os.path.isfile(path):
+            raise TinodeError(f"{option} {path}: no such file")
+    if scene is not None:
+        load_scene(scene)
+    if collision == "scene" and scene is None:
+        raise TinodeError("--collision scene: needs --scene FILE")
+    solver = {"geometry": None if geometry is None else os.path.realpath(geometry),
+              "srdf": None if srdf is None else os.path.realpath(srdf)}
+    solve = {"collision": collision, "scene": None if scene is None else os.path.realpath(scene),
+             "margin_mm": margin_mm}
+    return solver, solve

@@ -6,8 +6,9 @@ import os
 
 import click
 
-from .options import (bounds_option, chunk_options, device_option, locked_joints, model_option, parse_bounds,
-                      sampling_options, use_device, use_threads, view_option, check_view, open_view)
+from .options import (bounds_option, chunk_options, collision_options, collision_settings, device_option,
+                      locked_joints, model_option, parse_bounds, sampling_options, use_device, use_threads,
+                      view_option, check_view, open_view)
 
 
 @click.command("solve")
@@ -30,6 +31,7 @@ from .options import (bounds_option, chunk_options, device_option, locked_joints
 @click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
               help="Hold a joint at this value [rad, m] in every solution (repeatable).")
 @bounds_option
+@collision_options
 @sampling_options
 @click.option("--start-flow/--no-start-flow", default=None,
               help="Draw refinement starts from the model's start flow, a cheaper network "
@@ -40,16 +42,17 @@ from .options import (bounds_option, chunk_options, device_option, locked_joints
 @device_option
 @view_option
 def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near_csv, distinct, locks,
-            bounds_text, latent_std, steps, method, backend, matmul, seed, start_flow, output, chunk, resume, ray, actors,
-            threads, device, view):
+            bounds_text, collision, scene, margin_mm, geometry, srdf, latent_std, steps, method, backend, matmul, seed,
+            start_flow, output, chunk, resume, ray, actors, threads, device, view):
     """Solve IK for every target pose in POSES (.csv, .npz or .h5).
 
     A POSES CSV has columns x,y,z,qw,qx,qy,qz (any order; for several end effectors
     LINK.x, ..., LINK.qz per link), one target per row; quaternions are
     normalized and their sign does not matter. An .npz or .h5 holds an array
     `poses` (or `targets`) of shape (N, n_ee, 7). The output has one row per
-    solution: target,solution,<joints>,pos_err_mm,rot_err_deg,success. A summary
-    goes to stderr. Unreachable targets come back with success 0 and their errors.
+    solution: target,solution,<joints>,pos_err_mm,rot_err_deg,success, and with a
+    collision check clearance_mm,free (success then needs free). A summary goes
+    to stderr. Unreachable targets come back with success 0 and their errors.
     With --near the solutions of a target come nearest to its reference first;
     with --distinct D they are pairwise at least D apart where the start budget
     finds such a set. With --bounds the errors are those beyond the bounds.
@@ -85,13 +88,15 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
         if len(near) not in (1, rows):
             raise TinodeError(f"--near {near_csv}:{lines[-1] if lines else 1}: {len(near)} configurations for "
                               f"{rows} targets; give one row for all or one per target")
-    solver_options = {"backend": backend, "steps": steps, "method": method, "matmul": matmul, "start_flow": start_flow}
+    collision_solver, collision_solve = collision_settings(collision, scene, margin_mm, geometry, srdf)
+    solver_options = {"backend": backend, "steps": steps, "method": method, "matmul": matmul, "start_flow": start_flow,
+                      **collision_solver}
     # Each Ray actor selects the arch in its own process ('cuda': the GPU Ray gave it).
     worker_solver = {**solver_options, "device": dev.arch}
     locked = locked_joints(locks, ik.robot)
     options = {"n": n, "latent_std": latent_std, "refine": not no_refine, "tol_pos_mm": tol_pos_mm,
                "tol_rot_deg": tol_rot_deg, "max_iters": max_iters, "min_distance": distinct or 0.0,
-               "locked": locked, "bounds": None if bounds is None else bounds.tolist()}
+               "locked": locked, "bounds": None if bounds is None else bounds.tolist(), **collision_solve}
 
     def inputs(chunk):
         if near is None:
@@ -107,7 +112,10 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
                 "device": job_device(dev)}
     attrs = {"joint_names": list(ik.joint_names), "ee_links": list(ik.ee_links), "model": str(ik.path),
              "refined": not no_refine, "latent_std": latent_std, "seed": seed, "chunk": chunk}
-    columns = solve_columns(ik.joint_names)
+    checked = worker.solver().collision_check(collision_solve["collision"], collision_solve["scene"])[0] != "none"
+    for note in worker.solver().notes:
+        click.echo(f"note: {note}", err=True)
+    columns = solve_columns(ik.joint_names, checked)
     job = run_job(source, inputs, worker, output, lambda out, chunks: write_chunks(out, chunks, attrs, columns),
                   manifest, chunk=chunk,
                   resume=resume, label="targets", keep=("pos_err_mm", "rot_err_deg"),
@@ -117,6 +125,9 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     click.echo(f"{k} targets, {int(st['solutions'])} solutions ({'refined' if not no_refine else 'raw'}), "
                f"exact {100 * st['exact'] / max(st['solutions'], 1):.2f} % (tolerance {tol_pos_mm} mm / "
                f"{tol_rot_deg} deg{beyond}), targets fully solved {100 * st['solved'] / max(k, 1):.2f} %", err=True)
+    if checked:
+        click.echo(f"collision-free {100 * st['free'] / max(st['solutions'], 1):.2f} % of solutions "
+                   f"(margin {margin_mm} mm)", err=True)
     click.echo(format_errors("position", "mm", job.values["pos_err_mm"]), err=True)
     click.echo(format_errors("rotation", "deg", job.values["rot_err_deg"]), err=True)
     click.echo(f"time {st['total_s']:.3f} s (sample {st['sample_s']:.3f} s, refine {st['refine_s']:.3f} s), "

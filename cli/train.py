@@ -136,10 +136,27 @@ def command(robot, ee, base, output, time_text, data, cache, resume, reuse, devi
     reused = read_model_file(reuse) if reuse is not None else None
     settings = settings_for_run(given, stored)
     bot = load_robot(robot, ee=ee or None, base=base)
+    collision = _collision_model(bot, robot, stored)
     with device_errors(device):
         world = World(device)
     try:
         Trainer(bot, settings, out, world, data=data, cache=cache, resume=stored,
-                reuse=None if reused is None else (reuse, reused)).run()
+                reuse=None if reused is None else (reuse, reused), collision=collision).run()
     finally:
         world.close()
+
+
+def _collision_model(bot, source: str, stored: dict | None):
+    """The robot's collision model for the model file: a resumed run's own, else built from the URDF's
+    <collision> elements (None where it has none), said in one line."""
+    from ..collision import build_collision_model, collision_from_description
+
+    if stored is not None and "collision" in stored:
+        return collision_from_description(stored["collision"], "resume") if stored["collision"] else None
+    if "<collision" not in bot.urdf_text:
+        return None
+    where = Path(source)
+    model = build_collision_model(bot, where=source, base_dir=where.parent if where.is_file() else None)
+    if model is not None:
+        click.echo(f"collision model: {model.summary()}", err=True)
+    return model

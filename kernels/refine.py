@@ -41,6 +41,7 @@ from typing import NamedTuple
 import numpy as np
 import taichi as ti
 
+from . import collision as _kc
 from . import fk as _fk
 from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, launcher
 
@@ -50,6 +51,12 @@ CPU_WORKERS = 2048
 # At most this many on a GPU (one thread each): more than the resident threads
 # of a large GPU, while the buffers (about 8 KB a worker for TOCABI) stay near 1 GB.
 GPU_WORKERS = 1 << 17
+# The collision hinge pulls a pair this far past the margin [m]: a step then clears the
+# margin with room to spare instead of creeping up to it.
+COLLISION_REACH = 0.002
+# With a collision set, per-worker buffers (placed primitives, the hinge's normal
+# equations) are kept under this many bytes in all.
+COLLISION_BUFFER_BYTES = 64 << 20
 
 
 class RefineResult(NamedTuple):
@@ -59,7 +66,10 @@ class RefineResult(NamedTuple):
     pos_err: (N,) float64 worst position error over end effectors [m].
     rot_err: (N,) float64 worst full geodesic rotation error [rad].
     iters: (N,) int32 iterations run (accepted and rejected steps alike).
-    converged: (N,) bool, pos_err <= tol_pos and rot_err <= tol_rot.
+    converged: (N,) bool, pos_err <= tol_pos and rot_err <= tol_rot (and, with a
+        collision set, clearance > margin).
+    clearance: (N,) float64 smallest signed distance over the collision pairs [m]
+        (exact below the hinge's reach, a lower bound above it; 1e30 without a collision set).
     """
 
     q: np.ndarray
@@ -67,6 +77,7 @@ class RefineResult(NamedTuple):
     rot_err: np.ndarray
     iters: np.ndarray
     converged: np.ndarray
+    clearance: np.ndarray
 
 
 @ti.func
@@ -214,13 +225,16 @@ def _gram(w, k, length, G: ti.template(), A: ti.template()):
 @ti.func
 def _solve_free(w, cur, mu, rot_weight, jac: ti.template(), rvec: ti.template(),
                 fix: ti.template(), G: ti.template(), A: ti.template(), b: ti.template(),
-                dq: ti.template(), dual: ti.template()) -> ti.i32:
+                dq: ti.template(), c_hess: ti.template(), c_rhs: ti.template(), dual: ti.template(),
+                collide: ti.template()) -> ti.i32:
     """Damped step of the joints not fixed (``fix[w, j] == 0``) for residual ``rvec[w]``.
 
     Writes ``dq[w, j]`` of the free joints only; returns 0 if the solve failed.
     ``G[w]`` gets the weighted Jacobian W J, fixed joints' columns zeroed, laid
     out as the rows of the Gram matrix to form: (m, n) in the dual form,
-    transposed (n, m) in the primal one.
+    transposed (n, m) in the primal one. With ``collide`` (primal only) the
+    collision hinge's normal equations ``c_hess[cur]``, ``c_rhs[cur]`` join them,
+    the fixed joints' share of the step moved to the right-hand side.
     """
     n_ee = jac.shape[1]
     m = n_ee * 6
@@ -264,6 +278,17 @@ def _solve_free(w, cur, mu, rot_weight, jac: ti.template(), rvec: ti.template(),
             for a in range(m):
                 rhs += G[w, j, a] * b[w, a]
             rvec[w, j] = rhs
+        if ti.static(collide):
+            for j in range(n):
+                if fix[w, j] == 0:
+                    extra = c_rhs[cur, j]
+                    for x in range(n):
+                        if fix[w, x] != 0:
+                            extra -= c_hess[cur, ti.max(j, x), ti.min(j, x)] * dq[w, x]
+                    rvec[w, j] += extra
+                    for x in range(j + 1):
+                        if fix[w, x] == 0:
+                            A[w, j, x] += c_hess[cur, j, x]
         for j in range(n):
             b[w, j] = rvec[w, j]
             if fix[w, j] == 0:
@@ -282,7 +307,8 @@ def _solve_free(w, cur, mu, rot_weight, jac: ti.template(), rvec: ti.template(),
 def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.template(),
                 qbuf: ti.template(), rvec: ti.template(), fix: ti.template(), G: ti.template(),
                 A: ti.template(), b: ti.template(), dq: ti.template(), lower: ti.template(),
-                upper: ti.template(), dual: ti.template()) -> ti.i32:
+                upper: ti.template(), c_hess: ti.template(), c_rhs: ti.template(), dual: ti.template(),
+                collide: ti.template()) -> ti.i32:
     """Damped step from row ``cur`` into row ``trial`` of ``qbuf``; 0 if a solve failed.
 
     Joints the full step would push past a limit are moved to the limit and
@@ -303,7 +329,7 @@ def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.templ
     n_fixed = 0
     for solve in range(2):
         if solve == 0 or (ok and n_fixed > 0):
-            ok = _solve_free(w, cur, mu, rot_weight, jac, rvec, fix, G, A, b, dq, dual)
+            ok = _solve_free(w, cur, mu, rot_weight, jac, rvec, fix, G, A, b, dq, c_hess, c_rhs, dual, collide)
             if ok and solve == 0:
                 for j in range(n):
                     x = qbuf[cur, j] + dq[w, j]
@@ -343,7 +369,15 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                    tol_pos: ti.f64, tol_rot: ti.f64, rot_weight: ti.f64,
                    lam0: ti.f64, lam_down: ti.f64, lam_up: ti.f64, lam_cost: ti.f64,
                    lam_min: ti.f64, lam_max: ti.f64, bounds: ti.types.ndarray(ndim=2),
-                   dual: ti.template(), bounded: ti.template()):
+                   f_int: ti.types.ndarray(ndim=2), f_float: ti.types.ndarray(ndim=2),
+                   f_ee: ti.types.ndarray(ndim=1), f_tip: ti.types.ndarray(ndim=2),
+                   frames: ti.types.ndarray(ndim=3), f_jac: ti.types.ndarray(ndim=4),
+                   node_parent: ti.types.ndarray(ndim=1), geom_int: ti.types.ndarray(ndim=2),
+                   geom_float: ti.types.ndarray(ndim=2), pairs: ti.types.ndarray(ndim=2),
+                   placed: ti.types.ndarray(ndim=3), grad: ti.types.ndarray(ndim=2),
+                   c_hess: ti.types.ndarray(ndim=3), c_rhs: ti.types.ndarray(ndim=2),
+                   clear_out: ti.types.ndarray(ndim=1), margin: ti.f64, reach: ti.f64,
+                   dual: ti.template(), bounded: ti.template(), collide: ti.template()):
     n_samples = q0.shape[0]
     n = q0.shape[1]
     workers = A.shape[0]
@@ -359,6 +393,7 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
             cost = lam0 * 0
             pos_err = cost
             rot_err = cost
+            clear = cost + 1e30
             lam = lam0
             it = 0
             step_ok = 1
@@ -370,29 +405,39 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                     c_t, p_t, r_t = _residual(trial, i, pose, targets, res, rot_weight)
                     if ti.static(bounded):
                         c_t, p_t, r_t = _bound(trial, i, targets, res, jac, bounds, rot_weight)
+                    d_t = clear
+                    if ti.static(collide):
+                        # The hinge reaches ``reach`` past the margin, so a step that clears the
+                        # margin clears it by a little, not by a rounding error.
+                        _fk.sample_fk(trial, qbuf, f_int, f_float, f_ee, f_tip, fk_scratch, frames, f_jac, False)
+                        d_t, h_t = _kc.clearance(trial, w, frames, f_int, f_float, node_parent, geom_int,
+                                                 geom_float, pairs, placed, margin + reach, grad, c_hess, c_rhs,
+                                                 False, True)
+                        c_t += h_t
                     if it == 0 or c_t < cost:
                         accepted = 1
-                        cost, pos_err, rot_err = c_t, p_t, r_t
+                        cost, pos_err, rot_err, clear = c_t, p_t, r_t, d_t
                         cur, trial = trial, cur
                 if it > 0:
                     if accepted:
                         lam = ti.max(lam / lam_down, lam_min)
                     else:
                         lam = ti.min(lam * lam_up, lam_max)
-                if it >= max_iters or (pos_err <= tol_pos and rot_err <= tol_rot):
+                if it >= max_iters or (pos_err <= tol_pos and rot_err <= tol_rot and clear > margin):
                     break
                 if give_up_after > 0 and it == give_up_after:
                     if pos_err > give_up_pos:
                         break
                 it += 1
                 step_ok = _trial_step(w, cur, trial, lam + lam_cost * cost, rot_weight, jac, res, qbuf,
-                                      rvec, fix, G, A, b, dq, lower, upper, dual)
+                                      rvec, fix, G, A, b, dq, lower, upper, c_hess, c_rhs, dual, collide)
             for j in range(n):
                 q_out[i, j] = qbuf[cur, j]
             pos_out[i] = pos_err
             rot_out[i] = rot_err
             iters_out[i] = it
-            conv_out[i] = 1 if (pos_err <= tol_pos and rot_err <= tol_rot) else 0
+            clear_out[i] = clear
+            conv_out[i] = 1 if (pos_err <= tol_pos and rot_err <= tol_rot and clear > margin) else 0
 
 
 def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
@@ -400,7 +445,8 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
            lam0: float = 1e-4, lam_down: float = 3.0, lam_up: float = 4.0,
            lam_cost: float = 0.1, lam_min: float = 1e-9, lam_max: float = 1e9,
            workers: int | None = None, bounds=None, give_up_after: int = 0,
-           give_up_pos: float = math.inf) -> RefineResult:
+           give_up_pos: float = math.inf, collision: "_kc.CollisionSet | None" = None,
+           margin: float = 0.0, reach: float = COLLISION_REACH) -> RefineResult:
     """Refine joint configurations towards target poses.
 
     Args:
@@ -432,6 +478,10 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
             from its target after ``give_up_after`` iterations stops there,
             unconverged (0: never). A solve's rounds use it: such a start rarely
             converges later, and a fresh one costs less than its remaining iterations.
+        collision: a kernels.collision.CollisionSet of the same chain, or None. Each pair
+            closer than ``margin + reach`` [m] adds a hinge residual ``margin + reach - d``
+            (weight 1, metres like the position rows) and a sample converges only once
+            every pair is farther apart than ``margin`` as well.
     Returns:
         RefineResult; errors are worst over end effectors, and with bounds the
         norms of what lies beyond them.
@@ -439,8 +489,9 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
     ensure_init()
     budget = (max_iters, give_up_after, give_up_pos)
     params = (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max)
+    collide = None if collision is None or collision.n_pairs == 0 else (collision, float(margin), float(reach))
     if is_tensor(q0):
-        return _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, params)
+        return _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide)
     q0 = np.ascontiguousarray(q0, dtype=np.float64)
     targets = np.array(targets, dtype=np.float64, copy=True)
     n_ee, dof = chain.n_ee, chain.dof
@@ -459,7 +510,7 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
     upper = np.ascontiguousarray(upper, dtype=np.float64)
     if lower.shape != (dof,) or upper.shape != (dof,):
         raise ValueError(f"lower and upper must have shape ({dof},)")
-    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), budget, params)
+    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), budget, params, collide)
 
 
 _NO_BOUNDS: dict = {}
@@ -476,7 +527,7 @@ def _bounds(bounds, n_ee: int) -> np.ndarray:
     return bounds
 
 
-def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, params) -> RefineResult:
+def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide) -> RefineResult:
     """:func:`refine` of torch tensors: checked and launched where they are, results beside them.
 
     The checks that would need the values on the host (finite, non-zero
@@ -497,13 +548,39 @@ def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, pa
     lower, upper = (torch.as_tensor(v, dtype=torch.float64).to(q0.device).contiguous() for v in (lower, upper))
     if tuple(lower.shape) != (dof,) or tuple(upper.shape) != (dof,):
         raise ValueError(f"lower and upper must have shape ({dof},)")
-    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), budget, params)
+    return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), budget, params, collide)
 
 
-def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params) -> RefineResult:
+_NO_COLLISION: dict = {}
+
+
+def _collision_arrays(chain: _fk.Chain, collide, workers: int, rows: int, new) -> tuple:
+    """The collision arguments of the kernel: the set's arrays and its scratch, or 1-element stand-ins."""
+    if collide is None:
+        # One set of stand-ins per chain shape, so their device copies are made once.
+        key = (chain.dof, chain.node_int.shape[0])
+        if key not in _NO_COLLISION:
+            none = _kc.CollisionSet(frames=chain, node_parent=np.full(chain.node_int.shape[0], -1, np.int32),
+                                    geom_int=np.zeros((1, 2), np.int32), geom_float=np.zeros((1, _kc.GEOM_FLOAT_COLS)),
+                                    pairs=np.zeros((1, 2), np.int32))
+            _NO_COLLISION[key] = (none, np.zeros((1, 1, 7)), np.zeros((1, 1, 6, 1)), np.zeros((1, 1, 12)),
+                                  np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1)))
+        cset, *stand_ins = _NO_COLLISION[key]
+        return (*_fk.chain_arrays(cset.frames, np.float64, None), stand_ins[0], stand_ins[1],
+                cset.node_parent, cset.geom_int, cset.geom_float, cset.pairs, *stand_ins[2:], 0.0, 0.0)
+    cset, margin, reach = collide
+    like = None
+    nodes, dof, G = cset.frames.ee_node.shape[0], chain.dof, len(cset.geom_int)
+    return (*_fk.chain_arrays(cset.frames, np.float64, like), new((rows, nodes, 7)), new((1, 1, 6, 1)),
+            cset.node_parent, cset.geom_int, cset.geom_float, cset.pairs, new((workers, G, 12)),
+            new((workers, dof)), new((rows, dof, dof)), new((rows, dof)), margin, reach)
+
+
+def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide=None) -> RefineResult:
     """One launch of the kernel: scratch and outputs allocated beside ``q0`` (numpy or a tensor).
 
-    ``budget``: (max_iters, give_up_after, give_up_pos) as :func:`refine` takes them.
+    ``budget``: (max_iters, give_up_after, give_up_pos) as :func:`refine` takes them;
+    ``collide``: None or (CollisionSet, margin, reach).
     """
     n_ee, dof, n = chain.n_ee, chain.dof, int(q0.shape[0])
     max_iters, give_up_after, give_up_pos = budget
@@ -513,25 +590,34 @@ def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params) -
         workers = GPU_WORKERS if gpu_layout() else CPU_WORKERS
     # Kernel indices are 32-bit: the Jacobian buffer must stay below 2**31 entries.
     workers = max(1, min(int(workers), n, (2**31 - 1) // (2 * 6 * n_ee * dof)))
+    if collide is not None:
+        per_worker = 8 * (12 * len(collide[0].geom_int) + 2 * (dof * dof + dof + 7 * collide[0].frames.ee_node.shape[0]))
+        workers = max(1, min(workers, COLLISION_BUFFER_BYTES // per_worker))
 
     def new(shape, dtype=np.float64):
         return empty(q0, shape, dtype)
 
-    q_out, pos_out, rot_out = new((n, dof)), new(n), new(n)
+    q_out, pos_out, rot_out, clear_out = new((n, dof)), new(n), new(n), new(n)
     iters_out, conv_out = new(n, np.int32), new(n, np.int32)
     if n == 0:
-        return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0)
+        return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0, clear_out)
     m = 6 * n_ee
-    dual = m <= dof
+    # The collision hinge adds to the joint-space normal equations: the primal form.
+    dual = m <= dof and collide is None
     k = m if dual else dof
     rows = 2 * workers
     arrays = (q0, targets, lower, upper, *_fk.chain_arrays(chain, np.float64, q0),
               new((rows, dof)), new((rows, n_ee, 7)), new((rows, n_ee, 6, dof)),
               _fk.scratch_for(chain, rows, np.float64, q0), new((rows, m)),
-              new((workers, k, k)), new((workers, m)), new((workers, m)),
+              new((workers, k, k)), new((workers, max(m, dof))), new((workers, max(m, dof))),
               new((workers, dof), np.int32), new((workers, k, m + dof - k)), new((workers, dof)),
               q_out, pos_out, rot_out, iters_out, conv_out)
+    *c_arrays, margin, reach = _collision_arrays(chain, collide, workers, rows, new)
     _refine_kernel(*(launchable(a) for a in arrays), int(max_iters), int(give_up_after), float(give_up_pos),
                    *(float(p) for p in params),
-                   launchable(beside(bounds, q0)), dual, bool(bounds.any()))
-    return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0)
+                   launchable(beside(bounds, q0)), *(launchable(beside(a, q0) if isinstance(a, np.ndarray) else a)
+                                                     for a in c_arrays),
+                   launchable(clear_out), float(margin), float(reach), dual, bool(bounds.any()), collide is not None)
+    if collide is None:
+        clear_out[:] = 1e30
+    return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0, clear_out)

@@ -195,6 +195,9 @@ class IKModel:
         start_flow, start_space: a second, cheaper ChainFlow of the same robot (its own
             split and folding) that draws refinement starts, and its FlowSpace (None where the file carries none;
             `tinode export --start-flow`); start_training: its training summary;
+            collision: the robot's CollisionModel the file stores (None: none stored, or the
+            robot has no collision geometry); collision_stored: whether the file has the entry
+            (a file without it has one built from its URDF when a solve needs it).
             start_metrics: what `tinode eval --save` measured of it (its per-start exact rate
             under ``start_exact_rate``, ``refined_exact_rate`` in files saved before 2026-12-18
             04:10Z; empty until then).
@@ -212,6 +215,8 @@ class IKModel:
     start_space: object = None
     start_training: dict | None = None
     start_metrics: dict = field(default_factory=dict)
+    collision: object = None
+    collision_stored: bool = False
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -344,6 +349,11 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
     robot = robot_from_model(data, str(path))
     flow, space = build_flow(data, robot, str(path))
     _check_integrator(data["metrics"].get("raw_integrator"), len(flow.factors), str(path))
+    collision = None
+    if data.get("collision"):
+        from .collision import collision_from_description
+
+        collision = collision_from_description(data["collision"], str(path))
     start = data.get("start_flow")
     start_flow = start_space = None
     if start is not None:
@@ -352,7 +362,8 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
                    metrics=dict(data["metrics"]), version=int(data["version"]),
                    resumable=isinstance(data.get("resume"), dict), start_flow=start_flow, start_space=start_space,
                    start_training=None if start is None else dict(start["training"]),
-                   start_metrics={} if start is None else dict(start.get("metrics") or {}))
+                   start_metrics={} if start is None else dict(start.get("metrics") or {}),
+                   collision=collision, collision_stored="collision" in data)
 
 
 def _check_integrator(stored, n_factors: int, where: str) -> None:

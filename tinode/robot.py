@@ -75,6 +75,8 @@ class Robot:
         joint_types: 'revolute' or 'prismatic' per active joint (continuous reads as revolute).
         lower, upper: (dof,) joint limits [rad or m]; continuous joints get -pi..pi.
         chain: the compiled tree (kernels.fk.Chain).
+        node_joints: the URDF joint of each node of the chain (its frame is the joint's child
+            link's); empty for a robot rebuilt from an older model file.
     """
 
     name: str
@@ -86,6 +88,7 @@ class Robot:
     lower: np.ndarray
     upper: np.ndarray
     chain: _fk.Chain = field(repr=False)
+    node_joints: tuple[str, ...] = ()
 
     @property
     def dof(self) -> int:
@@ -181,7 +184,8 @@ class Robot:
                 "ee_links": list(self.ee_links), "joint_names": list(self.joint_names),
                 "joint_types": list(self.joint_types), "lower": self.lower.tolist(), "upper": self.upper.tolist(),
                 "chain": {"node_int": c.node_int.tolist(), "node_float": c.node_float.tolist(),
-                          "ee_node": c.ee_node.tolist(), "ee_tip": c.ee_tip.tolist(), "n_slots": int(c.n_slots)}}
+                          "ee_node": c.ee_node.tolist(), "ee_tip": c.ee_tip.tolist(), "n_slots": int(c.n_slots)},
+                "node_joints": list(self.node_joints)}
 
 
 def _batched(out, single: bool):
@@ -207,7 +211,8 @@ def robot_from_description(stored: dict, where: str) -> Robot:
         robot = Robot(name=str(stored["name"]), urdf_text=str(stored["urdf"]), base=str(stored["base"]),
                       ee_links=ee_links, joint_names=names, joint_types=tuple(stored["joint_types"]),
                       lower=np.asarray(stored["lower"], dtype=np.float64).reshape(dof),
-                      upper=np.asarray(stored["upper"], dtype=np.float64).reshape(dof), chain=chain)
+                      upper=np.asarray(stored["upper"], dtype=np.float64).reshape(dof), chain=chain,
+                      node_joints=tuple(stored.get("node_joints", ())))
     except (KeyError, TypeError, ValueError) as exc:
         raise TinodeError(f"{where}: the model's robot entry is incomplete or inconsistent ({exc})") from None
     qidx = chain.node_int[:, _fk.I_QIDX]
@@ -330,10 +335,10 @@ def robot_from_urdf(text: str, ee=None, base: str | None = None, name: str = "ro
         upper.append(hi)
         types.append("prismatic" if j.type == "prismatic" else "revolute")
 
-    chain = _compile(paths, qidx, leader, where)
+    chain, node_joints = _compile(paths, qidx, leader, where)
     return Robot(name=name, urdf_text=text, base=base, ee_links=ee_links,
                  joint_names=tuple(active), joint_types=tuple(types),
-                 lower=np.array(lower), upper=np.array(upper), chain=chain)
+                 lower=np.array(lower), upper=np.array(upper), chain=chain, node_joints=tuple(node_joints))
 
 
 def _node_path(chain: _fk.Chain, k: int) -> int:
@@ -375,8 +380,9 @@ def node_frames_chain(chain: _fk.Chain, nodes) -> _fk.Chain:
                      ee_tip=np.tile(identity, (len(nodes), 1)), n_slots=chain.n_slots, dof=chain.dof)
 
 
-def _compile(paths, qidx, leader, where) -> _fk.Chain:
-    """Fold fixed joints away and lay the movable ones out depth-first as kernel arrays."""
+def _compile(paths, qidx, leader, where) -> tuple[_fk.Chain, list[str]]:
+    """Fold fixed joints away and lay the movable ones out depth-first as kernel arrays;
+    the chain and the joint name of each node."""
     # Node per movable joint on any path; node parent and origin relative to it.
     nodes: dict[str, dict] = {}
     ee_info = []
@@ -439,7 +445,7 @@ def _compile(paths, qidx, leader, where) -> _fk.Chain:
     ee_node = np.array([-1 if p is None else index[p] for p, _ in ee_info], dtype=np.int32)
     ee_tip = np.stack([_rt_row(T) for _, T in ee_info])
     return _fk.Chain(node_int=node_int, node_float=node_float, ee_node=ee_node, ee_tip=ee_tip,
-                     n_slots=len(needs_slot), dof=len(qidx))
+                     n_slots=len(needs_slot), dof=len(qidx)), ordered
 
 
 def load_robot(source: str | Path, ee=None, base: str | None = None) -> Robot:

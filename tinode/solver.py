@@ -114,6 +114,36 @@ UNIFORM_BELOW = 0.2
 # (diversity 3.15 -> 2.97 rad: mass no longer piled on the limits). A solve's refinement
 # starts are not redrawn: a start that fails is replaced by the next round's.
 REDRAWS = 4
+# What a solve's ``collision`` may check (IKSolver.collision_check).
+COLLISION_MODES = ("self", "scene", "none")
+
+
+def model_geometry(model, geometry=None, srdf=None):
+    """The collision model a solver checks (None: the robot has no geometry).
+
+    ``geometry``: a CollisionModel, or a URDF path to read one from; None: the one the
+    model file stores, else one built from its stored URDF. With ``srdf``, the pairs are
+    chosen again with its ``<disable_collisions>`` added.
+    """
+    from pathlib import Path
+
+    from .collision import CollisionModel, build_collision_model
+
+    if isinstance(geometry, CollisionModel) and srdf is None:
+        return geometry
+    if geometry is not None and not isinstance(geometry, CollisionModel):
+        path = Path(geometry)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise TinodeError(f"{path}: cannot read: {exc}") from None
+        return build_collision_model(model.robot, text, where=str(path), base_dir=path.parent, srdf=srdf)
+    stored = getattr(model, "collision", None)
+    if srdf is None and (stored is not None or getattr(model, "collision_stored", False)):
+        return stored
+    if "<collision" not in model.robot.urdf_text:
+        return None
+    return build_collision_model(model.robot, where=str(getattr(model, "path", model.robot.name)), srdf=srdf)
 
 
 def locked_limits(robot, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -162,6 +192,11 @@ class Solutions:
         starts: (k,) latent samples drawn per target, all rounds together.
         iterations: (k, n) refinement iterations of each returned solution (0 when raw).
         timings: seconds spent per phase: 'sample', 'refine', 'total'.
+        collision: what was checked: 'self', 'scene' (the scene and self-collision) or 'none'.
+        clearance_mm: (k, n) smallest signed distance over the checked pairs [mm] (negative in
+            penetration), None when nothing was checked.
+        free: (k, n) clearance above the margin, None when nothing was checked. With a
+            check, ``success`` requires it.
     """
 
     joints: np.ndarray
@@ -171,6 +206,9 @@ class Solutions:
     starts: np.ndarray
     iterations: np.ndarray
     timings: dict = field(default_factory=dict)
+    collision: str = "none"
+    clearance_mm: np.ndarray | None = None
+    free: np.ndarray | None = None
 
     @property
     def seeds(self) -> np.ndarray:
@@ -199,7 +237,11 @@ class Refined:
         pos_err_mm: (N,) position error, worst over end effectors [mm] (beyond the bounds, with some).
         rot_err_deg: (N,) rotation error, full geodesic angle, worst over end effectors [deg] (ditto).
         iters: (N,) refinement iterations.
-        ok: (N,) the success rule: both errors within the tolerances, every joint within its limits.
+        ok: (N,) the success rule: both errors within the tolerances, every joint within its limits,
+            and with a collision check every pair apart by more than the margin.
+        clearance_mm: (N,) smallest signed distance over the checked pairs [mm]: exact within the
+            hinge's reach (kernels.refine.COLLISION_REACH past the margin), a lower bound beyond it;
+            1e33 unchecked.
     """
 
     q: np.ndarray
@@ -207,6 +249,7 @@ class Refined:
     rot_err_deg: np.ndarray
     iters: np.ndarray
     ok: np.ndarray
+    clearance_mm: np.ndarray
 
 
 def as_targets(targets, n_ee: int) -> np.ndarray:
@@ -272,12 +315,22 @@ class IKSolver:
         start_flow: draw refinement starts from the model's start flow, a cheaper network
             (:attr:`IKModel.start_flow`); None: when the model carries one. Raw output and
             paths always come from the model's own flow.
+        geometry: collision geometry to check instead of the model's own: a
+            :class:`tinode.collision.CollisionModel`, or the path of a URDF with ``<collision>``
+            elements whose links hang from the model's joints (e.g. for a model trained on a
+            URDF without them).
+        srdf: an SRDF file whose ``<disable_collisions>`` pairs are left out too.
     """
 
     def __init__(self, model, backend: str = "auto", steps: int | None = None, method: str | None = None,
-                 matmul: str = "auto", device: str | None = None, start_flow: bool | None = None):
+                 matmul: str = "auto", device: str | None = None, start_flow: bool | None = None,
+                 geometry=None, srdf=None):
         self.model = model
         self.robot = model.robot
+        self.geometry = model_geometry(model, geometry, srdf)
+        # Compiled collision sets per (mode, scene), and what compiling them told the user.
+        self._collision_sets: dict = {}
+        self.notes: tuple[str, ...] = ()
         self.device = select_device(device)
         dev = self.device.torch
         self.sampler = ChainSampler(model.robot, model.space, model.flow.to(dev), backend=backend,
@@ -293,6 +346,53 @@ class IKSolver:
         self.starter_distilled = distilled(model.start_training if use_start else model.training)
         self.steps = steps
         self.method = method
+
+    def collision_check(self, collision: str | None = None, scene=None):
+        """(mode, compiled set or None) of a solve's ``collision`` and ``scene`` arguments.
+
+        ``collision``: 'self', 'scene' (the scene and self-collision), 'none', or None: 'scene'
+        with a scene, 'self' when the robot has collision geometry, else 'none'. The compiled
+        sets are kept per scene object, so a loop over calls compiles once; what compiling
+        told (pairs left out, geometry unchecked) is added to :attr:`notes`.
+
+        Raises:
+            TinodeError: an unknown mode, 'self' on a robot without geometry, 'scene' without a scene.
+        """
+        from .scene import Scene, as_scene
+
+        scene_obj = scene if isinstance(scene, Scene) or scene is None else as_scene(scene)
+        if collision is None:
+            collision = "scene" if scene_obj is not None else ("self" if self.geometry is not None else "none")
+        if collision not in COLLISION_MODES:
+            raise TinodeError(f"collision: {collision!r} is not one of {', '.join(COLLISION_MODES)}")
+        if collision == "none":
+            return "none", None
+        if collision == "self" and self.geometry is None:
+            raise TinodeError(f"collision: {self.robot.name} has no collision geometry (its URDF has no "
+                              "<collision> elements); give a scene or use 'none'")
+        if collision == "scene" and scene_obj is None:
+            raise TinodeError("collision: 'scene' needs a scene")
+        key = (collision, id(scene_obj) if collision == "scene" else None)
+        hit = self._collision_sets.get(key)
+        if hit is None or hit[0] is not scene_obj:
+            from .collision import collision_set
+
+            compiled = collision_set(self.robot, self.geometry, scene_obj if collision == "scene" else None)
+            hit = self._collision_sets[key] = (scene_obj, compiled)
+            self.notes += tuple(n for n in compiled.notes if n not in self.notes)
+        return collision, hit[1]
+
+    def clearance(self, joints, collision: str | None = None, scene=None) -> np.ndarray | None:
+        """Smallest signed distance [mm] over the checked pairs of (..., dof) joints, shaped (...);
+        None when the check is 'none' (see :meth:`collision_check`)."""
+        from .kernels.collision import min_distance
+
+        _, compiled = self.collision_check(collision, scene)
+        if compiled is None:
+            return None
+        joints = np.asarray(joints, dtype=np.float64)
+        d = min_distance(compiled.cset, joints.reshape(-1, self.robot.dof))
+        return 1000.0 * d.reshape(joints.shape[:-1])
 
     def integrator(self, refine: bool, first_round: bool = False) -> tuple:
         """(method, steps) for a job: the caller's choice; else for raw output the model's
@@ -369,7 +469,8 @@ class IKSolver:
               seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
               max_iters: int = 30, starts_per_solution: float | None = None,
               max_starts: int | None = None, near=None, min_distance: float = 0.0,
-              locked: dict | None = None, bounds=None, **renamed) -> Solutions:
+              locked: dict | None = None, bounds=None, collision: str | None = None, scene=None,
+              margin_mm: float = 0.0, **renamed) -> Solutions:
         """Solve IK for every target.
 
         Args:
@@ -404,6 +505,14 @@ class IKSolver:
                 Position only: (0, 0, 0, inf, inf, inf); free about the tool's z:
                 (0, 0, 0, 0, 0, inf). Refinement minimizes what lies beyond the bounds,
                 success is judged on it, and the returned errors are it.
+            collision: 'self', 'scene' (the scene and self-collision) or 'none'; default 'scene'
+                with a scene, else 'self' where the robot has collision geometry. Refinement
+                pushes checked pairs apart (a hinge on their signed distance), and a solution
+                succeeds only when every pair is farther apart than ``margin_mm``: a target
+                with no free exact solution within its starts comes back failed.
+            scene: obstacles in the base frame: a :class:`tinode.scene.Scene`, a scene file's
+                path, or its dict (:func:`tinode.scene.as_scene`).
+            margin_mm: the distance below which a pair counts as in collision [mm].
             renamed: ``max_seeds`` and ``seeds_per_solution``, the old names of ``max_starts``
                 and ``starts_per_solution`` (deprecated; "seed" is the RNG's word).
         Returns:
@@ -418,7 +527,11 @@ class IKSolver:
             raise TinodeError("near and min_distance choose among refined solutions; they need refinement")
         if not latent_std > 0:
             raise TinodeError(f"latent std must be positive, got {latent_std}")
+        if not margin_mm >= 0:
+            raise TinodeError(f"margin must not be negative, got {margin_mm}")
         t0 = time.perf_counter()
+        mode, compiled = self.collision_check(collision, scene)
+        check = None if compiled is None else (compiled.cset, margin_mm / 1000.0)
         targets = as_targets(targets, self.robot.n_ee)
         bounds = as_bounds(bounds, self.robot.n_ee)
         k, dof, dev = len(targets), self.robot.dof, self.device.torch
@@ -446,8 +559,16 @@ class IKSolver:
             timings["sample"] = time.perf_counter() - ts
             joints = q.reshape(k, n, dof)
             pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
+            clear = free = None
+            if check is not None:
+                from .kernels.collision import min_distance
+
+                clear = 1000.0 * min_distance(check[0], q).reshape(k, n)
+                free = clear > margin_mm
+                ok = ok & free
             timings["total"] = time.perf_counter() - t0
-            return Solutions(joints, pos, rot, ok, np.full(k, n), np.zeros((k, n), np.int32), timings)
+            return Solutions(joints, pos, rot, ok, np.full(k, n), np.zeros((k, n), np.int32), timings,
+                             mode, clear, free)
 
         found = torch.zeros(k, dtype=torch.int64, device=dev)     # exact solutions kept per target
         # Per slot: joints, refinement iterations, errors [mm, deg] and success, as refinement
@@ -456,7 +577,8 @@ class IKSolver:
                  torch.zeros((k, n), dtype=torch.int32, device=dev),
                  torch.zeros((k, n), dtype=torch.float64, device=dev),
                  torch.zeros((k, n), dtype=torch.float64, device=dev),
-                 torch.zeros((k, n), dtype=torch.bool, device=dev))
+                 torch.zeros((k, n), dtype=torch.bool, device=dev),
+                 torch.zeros((k, n), dtype=torch.float64, device=dev))
         starts = torch.zeros(k, dtype=torch.int64, device=dev)
         exact = torch.zeros(k, dtype=torch.int64, device=dev)     # exact starts per target, kept or not
         failures = []                                   # (target, score, slot values) per round
@@ -518,13 +640,14 @@ class IKSolver:
             ts = time.perf_counter()
             # A small round's starts never give up: it is sized for a sure finish, and another
             # round would cost more than their remaining iterations.
-            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds, give_up=not small)
+            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds, give_up=not small,
+                              check=check)
             timings["refine"] += time.perf_counter() - ts
             starts += counts
             ok = res.ok
             exact += torch.bincount(idx[ok], minlength=k)
             rate = min(max(float(ok.double().mean()), MIN_RATE), 1.0)
-            values = (res.q, res.iters, res.pos_err_mm, res.rot_err_deg, ok)
+            values = (res.q, res.iters, res.pos_err_mm, res.rot_err_deg, ok, res.clearance_mm)
             # Exact starts fill free slots in draw order, so the kept set is as
             # random, hence as diverse, as the latents; nearest first with a reference.
             t_ok, v_ok = idx[ok], [v[ok] for v in values]
@@ -545,26 +668,31 @@ class IKSolver:
             order = _grouped(t_f, score)
             taken = _fill(slots, found, t_f[order], [v[order] for v in v_f], n - found)
             ts = time.perf_counter()
-            self._refine_on(T, slots, found, taken, (tol_pos_mm, tol_rot_deg, max_iters), limits, bounds)
+            self._refine_on(T, slots, found, taken, (tol_pos_mm, tol_rot_deg, max_iters), limits, bounds, check)
             timings["refine"] += time.perf_counter() - ts
 
-        joints, iters, pos, rot, ok = slots
         if ref is not None:
             # Later rounds and fallbacks filled slots after nearer ones: sort each target's n.
-            order = torch.argsort(torch.linalg.norm(joints - ref[:, None], dim=2), dim=1, stable=True)
-            joints, iters, pos, rot, ok = (torch.take_along_dim(a, order[..., None] if a.dim() == 3 else order, 1)
-                                           for a in slots)
+            order = torch.argsort(torch.linalg.norm(slots[0] - ref[:, None], dim=2), dim=1, stable=True)
+            slots = tuple(torch.take_along_dim(a, order[..., None] if a.dim() == 3 else order, 1) for a in slots)
             ts = time.perf_counter()
-            self._toward(ref, T, (joints, iters, pos, rot, ok), limits, bounds, (tol_pos_mm, tol_rot_deg, max_iters))
+            self._toward(ref, T, slots, limits, bounds, (tol_pos_mm, tol_rot_deg, max_iters), check)
             timings["refine"] += time.perf_counter() - ts
         # The one transfer of per-start data: the solutions themselves.
-        joints, iters, pos, rot, ok = (a.cpu().numpy() for a in (joints, iters, pos, rot, ok))
+        joints, iters, pos, rot, ok, clear = (a.cpu().numpy() for a in slots)
+        if check is not None:
+            # Refinement knows distances within the hinge's reach; the answer reports the exact smallest.
+            from .kernels.collision import min_distance
+
+            clear = 1000.0 * min_distance(check[0], joints.reshape(-1, dof)).reshape(k, n)
         timings["total"] = time.perf_counter() - t0
-        return Solutions(joints, pos, rot, ok, starts.cpu().numpy(), iters, timings)
+        checked = check is not None
+        return Solutions(joints, pos, rot, ok, starts.cpu().numpy(), iters, timings, mode,
+                         clear if checked else None, clear > margin_mm if checked else None)
 
     def refine(self, q0: np.ndarray, targets: np.ndarray, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
                max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None,
-               give_up: bool = False) -> Refined:
+               give_up: bool = False, check: tuple | None = None) -> Refined:
         """Starts refined towards their targets, judged by the one success rule (:class:`Refined`).
 
         Args:
@@ -575,18 +703,25 @@ class IKSolver:
             bounds: None or (n_ee, 6) per-axis bounds (:func:`as_bounds`).
             give_up: stop a start still GIVE_UP_MM off after GIVE_UP_AFTER iterations
                 (a solve's rounds, which draw fresh starts for it).
+            check: None, or (kernels.collision.CollisionSet, margin [m]): the collision term and
+                the freedom the success rule then requires (:meth:`collision_check`).
         """
         lower, upper = limits if limits is not None else (self.robot.lower, self.robot.upper)
+        cset, margin = check if check is not None else (None, 0.0)
         res = _refine.refine(self.robot.chain, q0, targets, lower, upper, tol_pos=tol_pos_mm / 1000.0,
                              tol_rot=math.radians(tol_rot_deg), max_iters=max_iters, bounds=bounds,
-                             give_up_after=GIVE_UP_AFTER if give_up else 0, give_up_pos=GIVE_UP_MM / 1000.0)
-        pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
-        return Refined(res.q, pos, rot, res.iters, self.exact(res.q, pos, rot, tol_pos_mm, tol_rot_deg))
+                             give_up_after=GIVE_UP_AFTER if give_up else 0, give_up_pos=GIVE_UP_MM / 1000.0,
+                             collision=cset, margin=margin)
+        pos, rot, clear = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err, 1000.0 * res.clearance
+        ok = self.exact(res.q, pos, rot, tol_pos_mm, tol_rot_deg)
+        if check is not None:
+            ok = ok & (res.clearance > margin)
+        return Refined(res.q, pos, rot, res.iters, ok, clear)
 
-    def _refine_on(self, targets, slots, found, taken, tolerances, limits, bounds) -> None:
+    def _refine_on(self, targets, slots, found, taken, tolerances, limits, bounds, check) -> None:
         """Refine on, in place, the least wrong starts just put in free slots (``taken`` per target
         after ``found``) that gave up early, so each has had its ``max_iters`` iterations."""
-        joints, iters, pos, rot, ok = slots
+        joints, iters, pos, rot, ok, clear = slots
         tol_pos_mm, tol_rot_deg, max_iters = tolerances
         slot = torch.arange(joints.shape[1], device=joints.device)
         mask = (slot >= found[:, None]) & (slot < (found + taken)[:, None]) & ~ok & (iters < max_iters)
@@ -594,11 +729,12 @@ class IKSolver:
         if len(t) == 0:
             return
         left = int((max_iters - iters[t, j]).max())
-        res = self.refine(joints[t, j], targets[t], tol_pos_mm, tol_rot_deg, left, limits, bounds)
+        res = self.refine(joints[t, j], targets[t], tol_pos_mm, tol_rot_deg, left, limits, bounds, check=check)
         joints[t, j], pos[t, j], rot[t, j], ok[t, j] = res.q, res.pos_err_mm, res.rot_err_deg, res.ok
+        clear[t, j] = res.clearance_mm
         iters[t, j] += res.iters
 
-    def _toward(self, ref, targets, slots, limits, bounds, tolerances) -> None:
+    def _toward(self, ref, targets, slots, limits, bounds, tolerances, check) -> None:
         """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
 
         A refined start lands near, not at, the point of its self-motion
@@ -608,7 +744,7 @@ class IKSolver:
         nearer (Panda, 1000 targets, references 0.3 rad per joint off a
         solution: mean distance 0.686 -> 0.678 rad in two rounds, about 10 ms).
         """
-        joints, iters, pos, rot, ok = slots
+        joints, iters, pos, rot, ok, clear = slots
         rows = torch.nonzero(ok[:, 0]).squeeze(1)
         if len(rows) == 0:
             return
@@ -619,12 +755,14 @@ class IKSolver:
             J = _fk.forward(self.robot.chain, q, with_jacobian=True)[1].reshape(len(q), -1, len(free)) * free
             step = (goal - q) * free
             null = step - (torch.linalg.pinv(J) @ (J @ step[..., None]))[..., 0]
-            res = self.refine(torch.clamp(q + null, lower, upper), targets[rows], *tolerances, limits, bounds)
+            res = self.refine(torch.clamp(q + null, lower, upper), targets[rows], *tolerances, limits, bounds,
+                              check=check)
             better = res.ok & (torch.linalg.norm(res.q - goal, dim=1) < torch.linalg.norm(q - goal, dim=1))
             q = torch.where(better[:, None], res.q, q)
             at = rows[better]
             joints[at, 0], iters[at, 0] = res.q[better], res.iters[better]
             pos[at, 0], rot[at, 0] = res.pos_err_mm[better], res.rot_err_deg[better]
+            clear[at, 0] = res.clearance_mm[better]
 
     def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
         """:func:`locked_limits` of the solver's robot."""

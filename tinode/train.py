@@ -78,7 +78,8 @@ class Trainer:
 
     def __init__(self, robot, settings: TrainSettings, output: str | os.PathLike, world: World,
                  data: str | os.PathLike | None = None, cache: str | os.PathLike | None = None,
-                 resume: dict | None = None, reuse: tuple | None = None, progress: Progress | None = None):
+                 resume: dict | None = None, reuse: tuple | None = None, progress: Progress | None = None,
+                 collision=None):
         import torch
 
         from .chainflow import ChainFlow, FlowInputs, configs_for
@@ -86,6 +87,8 @@ class Trainer:
         from .folding import FlowSpace
 
         self.robot, self.world = robot, world
+        # The robot's CollisionModel (or None), stored in the model file as it is.
+        self.collision = collision
         self.output = Path(output)
         self.data = None if data is None else Path(data)
         self.progress = progress or Progress(enabled=world.main)
@@ -273,7 +276,8 @@ class Trainer:
                             "device": self.world.device.type, "data": None if self.data is None else str(self.data),
                             "n_parameters": self.net.n_parameters(), "torch": str(torch.__version__),
                             "reused": dict(self.reused)},
-               "metrics": dict(self.metrics)}
+               "metrics": dict(self.metrics),
+               "collision": {} if self.collision is None else self.collision.describe()}
         if with_resume:
             out["resume"] = {"weights": _to_cpu(self.net.state_dict()),
                              "optimizer": _to_cpu(self.opt.state_dict()), "val_loss": self.val_loss.state()}

@@ -62,14 +62,18 @@ class SolveWorker(SolverWorker):
         t = res.timings
         stats = {"solutions": float(res.success.size), "exact": float(res.success.sum()),
                  "solved": float(res.success.all(axis=1).sum()), "starts": float(res.starts.sum()),
-                 "sample_s": t["sample"], "refine_s": t["refine"], "total_s": t["total"]}
+                 "sample_s": t["sample"], "refine_s": t["refine"], "total_s": t["total"],
+                 "free": float(res.free.sum()) if res.free is not None else 0.0}
         arrays = {"joints": res.joints, "pos_err_mm": res.pos_err_mm, "rot_err_deg": res.rot_err_deg,
                   "success": res.success, "targets": targets}
+        if res.free is not None:
+            arrays.update(clearance_mm=res.clearance_mm, free=res.free)
         return Done(work.index, arrays, stats)
 
 
-def solve_columns(joint_names):
-    """The CSV columns of a solve result chunk: target,solution,<joints>,pos_err_mm,rot_err_deg,success."""
+def solve_columns(joint_names, checked: bool = False):
+    """The CSV columns of a solve result chunk: target,solution,<joints>,pos_err_mm,rot_err_deg,success,
+    then clearance_mm,free where a collision check ran (``checked``)."""
     def columns(arrays: dict, start: int) -> dict:
         k, n, dof = arrays["joints"].shape
         cols = {"target": start + np.repeat(np.arange(k), n), "solution": np.tile(np.arange(n), k)}
@@ -78,6 +82,9 @@ def solve_columns(joint_names):
         cols.update(pos_err_mm=np.asarray(arrays["pos_err_mm"]).ravel(),
                     rot_err_deg=np.asarray(arrays["rot_err_deg"]).ravel(),
                     success=np.asarray(arrays["success"]).ravel().astype(np.int8))
+        if checked:
+            cols.update(clearance_mm=np.asarray(arrays["clearance_mm"]).ravel(),
+                        free=np.asarray(arrays["free"]).ravel().astype(np.int8))
         return cols
     return columns
 
