@@ -67,7 +67,7 @@ def command(robot, ee, base, srdf, srdf_only, write_srdf, as_list):
             for b in links[i + 1:]:
                 click.echo(f"{a:28s} {b:28s} {cell(a, b)}")
     else:
-        click.echo("x checked, = one rigid body, A adjacent, D in contact at zero, W in contact in >= 95 % "
+        click.echo("x checked, = never move against each other (fixed together, or no joint the robot moves between them), A adjacent, D in contact at zero, W in contact in >= 95 % "
                    "of random configurations, S the SRDF's")
         width = max(len(link) for link in links)
         for i, a in enumerate(links):

@@ -8,6 +8,21 @@ from ..choices import METHODS
 from .options import backend_option, device_option, matmul_option, model_option, use_device
 
 
+def _eval_collision_options(f):
+    """--collision (default none here: the NODE IK protocol), --scene, --geometry."""
+    for option in reversed([
+        click.option("--collision", type=click.Choice(("self", "scene", "none")), default="none", show_default=True,
+                     help="Also measure collision-freedom: targets from free configurations, the share of free raw "
+                          "samples, and a solve whose solutions must be free."),
+        click.option("--scene", type=click.Path(dir_okay=False), default=None,
+                     help="Obstacles (a scene TOML, docs/collisions.md) for --collision scene."),
+        click.option("--geometry", type=click.Path(dir_okay=False), default=None, metavar="URDF",
+                     help="Collision geometry from this URDF instead of the model's."),
+    ]):
+        f = option(f)
+    return f
+
+
 @click.command("eval")
 @model_option
 @click.option("--targets", type=click.IntRange(min=1), default=1000, show_default=True,
@@ -29,8 +44,10 @@ from .options import backend_option, device_option, matmul_option, model_option,
               help="Store the summary in the model file's metrics (the solver sizes its first "
                    "round of refinement starts from the measured exact rate of the flow that draws "
                    "them: the start flow's own where the model carries one).")
+@_eval_collision_options
 @device_option
-def command(model, targets, samples, latent_std, steps, method, backend, matmul, seed, json_path, plot, save, device):
+def command(model, targets, samples, latent_std, steps, method, backend, matmul, seed, json_path, plot, save, collision,
+            scene, geometry, device):
     """Raw errors, refinement, diversity and speed of a model, as a markdown table.
 
     Reports raw (unrefined) position and rotation errors (mean, median, p90,
@@ -42,14 +59,21 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
     """
     import json
 
+    from ..errors import TinodeError
     from ..evaluate import evaluate, markdown
     from ..atomic import write_text_atomic
     from ..modelfile import load_model, read_model_file, save_model
 
+    from .options import collision_settings
+
     dev = use_device(device)
     ik = load_model(model)
+    solver_checks, solve_checks = collision_settings(collision, scene, 0.0, geometry, None)
+    if save and collision != "none":
+        raise TinodeError("--save: stores the NODE IK protocol's figures; run it without --collision")
     report = evaluate(ik, targets=targets, samples=samples, latent_std=latent_std, steps=steps, method=method,
-                      seed=seed, backend=backend, matmul=matmul, device=dev.arch,
+                      seed=seed, backend=backend, matmul=matmul, device=dev.arch, collision=collision,
+                      scene=solve_checks["scene"], geometry=solver_checks["geometry"],
                       progress=lambda msg: click.echo(f"eval: {msg}", err=True))
     pos, rot = report.pop("_pos_mm"), report.pop("_rot_deg")
     for private in [key for key in report if key.startswith("_")]:

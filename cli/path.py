@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from .options import (bounds_option, check_view, device_option, locked_joints, model_option, open_view, parse_bounds,
-                      sampling_options, use_device, view_option)
+from .options import (bounds_option, check_view, collision_options, collision_settings, device_option, locked_joints,
+                      model_option, open_view, parse_bounds, sampling_options, use_device, view_option)
 
 
 def _path_options(f):
@@ -38,6 +38,7 @@ def _path_options(f):
         click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
                      help="Hold a joint at this value [rad, m] at every waypoint (repeatable)."),
         bounds_option,
+        collision_options,
         click.option("--all", "write_all", is_flag=True,
                      help="Write every accepted trajectory (a 'path' column in CSV), best first."),
         click.option("--plot", type=click.Path(dir_okay=False), help="Draw the path to this PNG."),
@@ -120,8 +121,10 @@ def _run(model, spec, o):
     check_output_path(o["output"])
     check_view(o["view"], o["output"])
     dev = use_device(o["device"])
+    collision_solver, collision_solve = collision_settings(o["collision"], o["scene"], o["margin_mm"], o["geometry"],
+                                                           o["srdf"])
     solver = IKSolver(model, backend=o["backend"], steps=o["steps"], method=o["method"], matmul=o["matmul"],
-                      device=dev.arch)
+                      device=dev.arch, **collision_solver)
     locked = locked_joints(o["locks"], solver.robot)
     bounds = parse_bounds(o["bounds_text"], model.robot.n_ee)
     start = None
@@ -137,13 +140,18 @@ def _run(model, spec, o):
     res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
                     refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
                     tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
-                    rounds=o["rounds"], choose=o["choose"], locked=locked, start=start, bounds=bounds)
+                    rounds=o["rounds"], choose=o["choose"], locked=locked, start=start, bounds=bounds,
+                    **collision_solve)
+    for note in solver.notes:
+        click.echo(f"note: {note}", err=True)
+    checked = solver.collision_check(collision_solve["collision"], collision_solve["scene"])[0] != "none"
     follows = sum(t["candidates"] for t in res.tries if t["source"] == "continuation")
     tried = f"{res.candidates - follows} candidates" + (
         f" and {follows} continuation{'s' if follows > 1 else ''}" if follows else "")
     counts = (f"{tried}: {len(res.accepted)} accepted, {res.rejected_step} rejected "
               f"for a step over {o['max_step']}, {res.rejected_error} for missing {o['tol_pos_mm']} mm / "
-              f"{o['tol_rot_deg']} deg{'' if bounds is None else ' beyond --bounds'} ({res.rejected_both} for both); "
+              f"{o['tol_rot_deg']} deg{'' if bounds is None else ' beyond --bounds'}"
+              f"{' or a collision' if checked else ''} ({res.rejected_both} for both); "
               f"{res.raw_continuous} continuous raw")
     if res.joints is None:
         raise TinodeError(f"no candidate passed ({counts}"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .options import chunk_options, device_option, use_device, use_threads
+from .options import chunk_options, collision_options, collision_settings, device_option, use_device, use_threads
 
 
 def _extent(text):
@@ -41,10 +41,11 @@ def _extent(text):
 @click.option("--tol-rot-deg", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True)
 @click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs).")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Horizontal slices of the reachability index (PNG).")
+@collision_options
 @chunk_options
 @device_option
 def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_pos_mm, tol_rot_deg, seed, plot,
-            chunk, resume, ray, actors, threads, device):
+            collision, scene, margin_mm, geometry, srdf, chunk, resume, ray, actors, threads, device):
     """Which poses of the workspace have exact IK solutions: a voxel grid x orientations.
 
     Each voxel centre is tried at --orientations orientations; a voxel whose
@@ -80,10 +81,11 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_
     quats = orientations(n_orient)
     neutral = robot.fk((robot.lower + robot.upper) / 2)
     seed = job_seed(seed, output, resume)
-    options = {"tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_starts": max_starts}
+    collision_solver, collision_solve = collision_settings(collision, scene, margin_mm, geometry, srdf)
+    options = {"tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_starts": max_starts, **collision_solve}
     ee_index = [links.index(link) for link in chosen]
     # Each Ray actor selects the arch in its own process ('cuda': the GPU Ray gave it).
-    worker = ReachWorker(ik.path, {"device": dev.arch}, quats, neutral, n, options, seed)
+    worker = ReachWorker(ik.path, {"device": dev.arch, **collision_solver}, quats, neutral, n, options, seed)
     description = {"model": str(ik.path), "grids": [{"origin": g.origin.tolist(), "shape": list(g.shape),
                                                       "voxel": g.voxel} for g in grids], "ee": chosen}
     source = VoxelSource(grids, description)

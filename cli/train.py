@@ -57,6 +57,9 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @_opt("--val-steps", int, "Euler steps when sampling for validation.")
 @_opt("--wrist", str, "Split of the flow along the chain: auto (a 3-joint wrist factor per end effector where "
       "the kinematics allow, docs/training.md), 0 (one flow over all joints) or a wrist joint count.", "auto|0|K")
+@click.option("--collision-free/--any-configuration", "collision_free", default=None,
+              help="Train on configurations free of self-collision only (the URDF's <collision> geometry), so raw "
+                   "samples are mostly free. [default: any configuration]")
 @click.option("--arms/--no-arms", "arms", default=None,
               help="With several end effectors: a factor per end effector below the joints they share, "
                    "conditioned on its target seen from there. [default: arms]")

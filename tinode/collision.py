@@ -315,11 +315,40 @@ def _primitive(element, where: str, base_dir: Path | None):
     return _SHAPES[kind], np.asarray(size, dtype=np.float64), T
 
 
+def _fixed_groups(tree: _Tree) -> tuple[dict[str, int], set[tuple[int, int]]]:
+    """Links joined by fixed joints as one group each ({link: group}), and the pairs of groups
+    a single movable joint joins (sorted group pairs)."""
+    group = {link: k for k, link in enumerate(tree.links)}
+
+    parent_of = {k: k for k in range(len(group))}
+
+    def root(k):
+        while parent_of[k] != k:
+            parent_of[k] = parent_of[parent_of[k]]
+            k = parent_of[k]
+        return k
+
+    ends = []
+    for j in tree.joints:
+        p, c = j.find("parent"), j.find("child")
+        if p is None or c is None or p.get("link") not in group or c.get("link") not in group:
+            continue
+        a, b = group[p.get("link")], group[c.get("link")]
+        if j.get("type") == "fixed":
+            parent_of[root(a)] = root(b)
+        else:
+            ends.append((a, b))
+    groups = {link: root(k) for link, k in group.items()}
+    adjacent = {tuple(sorted((root(a), root(b)))) for a, b in ends}
+    return groups, adjacent
+
+
 def read_geometry(text: str, robot: Robot, where: str, base_dir: Path | None = None) -> dict:
     """The collision elements of a URDF document placed on ``robot``'s joints (no pairs yet).
 
     Returns a dict of CollisionModel's geometry fields (links, link_joint, link_origin,
-    geom_*, unchecked).
+    geom_*, unchecked), and "groups" (L,): each link's group of links joined by fixed
+    joints, "adjacent": the pairs of groups one movable joint joins.
     Raises:
         TinodeError: malformed XML, a primitive with a missing or non-positive size.
     """
@@ -346,7 +375,9 @@ def read_geometry(text: str, robot: Robot, where: str, base_dir: Path | None = N
             g_type.append(shape)
             g_size.append(size)
             g_origin.append(_rt(Tg))
-    return {"links": tuple(links), "link_joint": tuple(joints),
+    groups, adjacent = _fixed_groups(tree)
+    return {"groups": np.array([groups[link] for link in links], dtype=np.int64), "adjacent": adjacent,
+            "links": tuple(links), "link_joint": tuple(joints),
             "link_origin": np.array(origins).reshape(-1, 12), "geom_link": np.array(g_link, dtype=np.int64),
             "geom_type": np.array(g_type, dtype=np.int64), "geom_size": np.array(g_size).reshape(-1, 3),
             "geom_origin": np.array(g_origin).reshape(-1, 12), "unchecked": tuple(unchecked)}
@@ -427,18 +458,19 @@ def build_collision_model(robot: Robot, text: str | None = None, where: str | No
     if not links:
         return None
     nodes = _link_nodes(links, geo["link_joint"], robot, where)
-    parent = node_parents(robot.chain)
+    groups, adjacent = geo.pop("groups"), geo.pop("adjacent")
     disabled: dict[tuple[int, int], str] = {}
     candidates = []
     for a in range(len(links)):
         for b in range(a + 1, len(links)):
-            na, nb = nodes[a], nodes[b]
-            if na == nb:
-                continue          # one rigid body: never moves against itself
-            if (nb >= 0 and parent[nb] == na) or (na >= 0 and parent[na] == nb):
+            if groups[a] == groups[b]:
+                continue          # joined by fixed joints: one body
+            if tuple(sorted((groups[a], groups[b]))) in adjacent:
                 disabled[(a, b)] = "adjacent"
-            else:
+            elif nodes[a] != nodes[b]:
                 candidates.append((a, b))
+            # Else no joint the robot moves lies between them: their distance never changes, and a
+            # pair in contact at rest would be left out as 'default' anyway.
     if srdf is not None:
         for a, b, _ in read_srdf(srdf, links):
             key = (min(a, b), max(a, b))

@@ -14,6 +14,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from .errors import TinodeError
 from .integration import name
 from .metrics import diversity, error_summary, rate_by_bins
 from .pose import pose_errors
@@ -63,7 +64,7 @@ def _refined(solver, starts, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dic
 def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float = 0.5, steps: int | None = None,
              method: str | None = None, seed: int = 0, backend: str = "auto", matmul: str = "auto",
              tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None,
-             device: str | None = None) -> dict:
+             device: str | None = None, collision: str | None = "none", scene=None, geometry=None) -> dict:
     """Measure a model on ``targets`` x ``samples`` raw solutions.
 
     Args:
@@ -75,6 +76,10 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         progress: optional callable(str) told about each phase.
         device: where it runs ('auto', 'cpu', 'cuda', 'cuda:N'; default the process's choice,
             :func:`tinode.device.select`), named in the report's ``machine``.
+        collision, scene, geometry: a collision check as :class:`tinode.solver.IKSolver` and its
+            solve take them ('none' by default: the NODE IK protocol). With a check, the targets
+            are FK of collision-free configurations, the report's ``collision`` section gives the
+            share of raw samples that are free, and the solve's solutions must be free.
     Returns:
         a JSON-ready dict of every figure (errors in mm and degrees, times in ms);
         ``refined.flow_solve_starts`` is the flow's per-start exact rate with its starts drawn as
@@ -90,9 +95,12 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
 
     say = progress or (lambda _msg: None)
     robot = model.robot
-    solver = IKSolver(model, backend=backend, steps=steps, method=method, matmul=matmul, device=device)
+    solver = IKSolver(model, backend=backend, steps=steps, method=method, matmul=matmul, device=device,
+                      geometry=geometry)
     rng = np.random.default_rng(seed)
-    poses = robot.fk(robot.uniform(targets, rng))
+    mode = solver.collision_check(collision, scene)[0]
+    poses = robot.fk(_free_configurations(solver, targets, rng, mode, scene) if mode != "none"
+                     else robot.uniform(targets, rng))
     counts = np.full(targets, samples)
 
     integrator = solver.integrator(refine=False)
@@ -145,11 +153,18 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
 
     say("solve with refinement (1 exact solution per target)")
     # Untimed call first: the solve's integrator and batch sizes may load other compiled kernels.
+    checks = {"collision": mode, "scene": scene}
     solver.solve(poses[:2], n=1, latent_std=latent_std, seed=seed + 1, tol_pos_mm=tol_pos_mm,
-                 tol_rot_deg=tol_rot_deg, max_iters=max_iters)
+                 tol_rot_deg=tol_rot_deg, max_iters=max_iters, **checks)
     solved = solver.solve(poses, n=1, latent_std=latent_std, seed=seed + 1, tol_pos_mm=tol_pos_mm,
-                          tol_rot_deg=tol_rot_deg, max_iters=max_iters)
+                          tol_rot_deg=tol_rot_deg, max_iters=max_iters, **checks)
     exact = int(solved.success.sum())
+    collision_report = {}
+    if mode != "none":
+        raw_clear = solver.clearance(raw, mode, scene)
+        collision_report = {"collision": {"mode": mode, "raw_free": float((raw_clear > 0).mean()),
+                                          "solve_exact_and_free": float(solved.success.mean()),
+                                          "notes": list(solver.notes)}}
 
     return {
         "model": str(model.path), "robot": robot.name, "joints": robot.dof, "ee_links": list(robot.ee_links),
@@ -175,9 +190,26 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
                       "solve_targets_fully_solved": solved.targets_solved},
         "machine": {"arch": arch(), "device": str(solver.device), "processor": platform.processor() or platform.machine(),
                     "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")},
+        **collision_report,
         "_pos_mm": pos, "_rot_deg": rot, "_raw": raw.reshape(targets, samples, -1), "_targets": poses,
         "_refined": refined_q, "_exact": refined_ok,
     }
+
+
+def _free_configurations(solver, n: int, rng, mode: str, scene) -> np.ndarray:
+    """(n, dof) uniform configurations that are free of what ``mode`` checks, by rejection.
+
+    Raises:
+        TinodeError: fewer than one in a thousand draws is free.
+    """
+    robot, kept, drawn = solver.robot, [], 0
+    while sum(len(k) for k in kept) < n:
+        q = robot.uniform(max(4 * n, 1000), rng)
+        drawn += len(q)
+        kept.append(q[solver.clearance(q, mode, scene) > 0])
+        if drawn > 1000 * n and sum(len(k) for k in kept) < n:
+            raise TinodeError(f"{robot.name}: fewer than one in 1000 random configurations is collision-free")
+    return np.concatenate(kept)[:n]
 
 
 def _bin_label(b: dict) -> str:
@@ -231,6 +263,9 @@ def markdown(report: dict) -> str:
          f"mean {uni['mean_iterations']:.2f} it"),
         ("diversity, mean pairwise joint distance rad (raw / refined exact / uniform)",
          f"{d['raw']:.3f} / {d['refined_exact']:.3f} / {d['uniform']:.3f}"),
+        *([(f"collision ({report['collision']['mode']}): raw samples free / solve exact and free",
+            f"{100 * report['collision']['raw_free']:.2f} % / {100 * report['collision']['solve_exact_and_free']:.2f} %")]
+          if report.get("collision") else []),
         ("time per 1000 raw solutions", f"{t['per_1000_raw']:.1f} ms{on}"),
         ("time per 1000 exact solutions (solve, n = 1" + (", starts from the start flow" if p.get("solve_start_flow")
                                                           else "") + ")", f"{t['per_1000_exact']:.1f} ms{on}"),

@@ -55,6 +55,8 @@ class TrainSettings:
         frame in training (tinode.chainflow.FlowInputs); None: automatic,
         tinode.factors.WRIST_SHIFT_SHARE of the robot's reach where a wrist sees
         the pose (:meth:`shift_for`). A shift needs a wrist that sees the pose.
+    collision_free: train on collision-free configurations only (the robot's collision
+        model, self-collision), so raw samples are mostly free.
     wrist_point: the factors above the wrists also see each target's wrist
         point (tinode.factors.wrist_offsets); on by default since the
         equal-time study (docs/training.md): 7 % less raw position error on
@@ -106,6 +108,7 @@ class TrainSettings:
     wrist_point: bool = True
     distill: str | None = None
     distill_pairs: int = 131072
+    collision_free: bool = False
 
     def __post_init__(self):
         if self.objective in DEFAULT_BATCH and self.batch == 0:

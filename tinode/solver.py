@@ -382,6 +382,14 @@ class IKSolver:
             self.notes += tuple(n for n in compiled.notes if n not in self.notes)
         return collision, hit[1]
 
+    def check_for(self, collision: str | None = None, scene=None, margin_mm: float = 0.0) -> tuple | None:
+        """What :meth:`refine` takes as ``check`` for a solve's collision arguments: (CollisionSet,
+        margin [m]), or None when nothing is checked (see :meth:`collision_check`)."""
+        if not margin_mm >= 0:
+            raise TinodeError(f"margin must not be negative, got {margin_mm}")
+        _, compiled = self.collision_check(collision, scene)
+        return None if compiled is None else (compiled.cset, margin_mm / 1000.0)
+
     def clearance(self, joints, collision: str | None = None, scene=None) -> np.ndarray | None:
         """Smallest signed distance [mm] over the checked pairs of (..., dof) joints, shaped (...);
         None when the check is 'none' (see :meth:`collision_check`)."""
@@ -527,11 +535,9 @@ class IKSolver:
             raise TinodeError("near and min_distance choose among refined solutions; they need refinement")
         if not latent_std > 0:
             raise TinodeError(f"latent std must be positive, got {latent_std}")
-        if not margin_mm >= 0:
-            raise TinodeError(f"margin must not be negative, got {margin_mm}")
         t0 = time.perf_counter()
-        mode, compiled = self.collision_check(collision, scene)
-        check = None if compiled is None else (compiled.cset, margin_mm / 1000.0)
+        check = self.check_for(collision, scene, margin_mm)
+        mode = self.collision_check(collision, scene)[0]
         targets = as_targets(targets, self.robot.n_ee)
         bounds = as_bounds(bounds, self.robot.n_ee)
         k, dof, dev = len(targets), self.robot.dof, self.device.torch

@@ -38,6 +38,10 @@ from .runcontrol import Every, RunningMean, deferred_interrupt
 from .settings import TrainSettings
 from .validation import Validation, format_raw
 
+# Draws of twice the wanted configurations a collision-free shard may take before the robot is
+# deemed to have (almost) no free configurations.
+FREE_DRAWS = 64
+
 
 def _seed(*keys: int) -> int:
     """A 63-bit torch seed mixed from integer keys."""
@@ -136,6 +140,8 @@ class Trainer:
         if self.ema is not None:
             world.broadcast(self.ema)
 
+        if settings.collision_free and (self.data is not None or settings.distill is not None):
+            raise SettingError("collision_free", "filters freshly drawn configurations; not with --data or --distill")
         inputs = FlowInputs(robot, self.space, factors, settings.frame_noise, settings.wrist_shift)
         if settings.distill is not None:
             self.source = DistilledPairs(robot, inputs, self._distilled(settings.distill), settings.seed,
@@ -144,10 +150,36 @@ class Trainer:
             self.source = StoredSamples(robot, inputs, self.data, world, settings.seed)
         else:
             self.source = FreshSamples(robot, inputs, settings.seed, settings.chunk, world,
-                                       None if cache is None else Path(cache))
+                                       None if cache is None else Path(cache), self._sampler())
         self.validation = Validation(robot, self.space, settings) if world.main else None
         self.gen = torch.Generator(device=device)
         self._t0 = time.monotonic()
+
+    def _sampler(self):
+        """What draws training configurations: uniform within the limits, or (``collision_free``) uniform
+        among the configurations free of self-collision, by rejection."""
+        if not self.settings.collision_free:
+            return self.robot.uniform
+        if self.collision is None:
+            raise SettingError("collision_free", f"{self.robot.name} has no collision geometry (no <collision> "
+                                                 "elements in its URDF)")
+        from .collision import collision_set
+        from .kernels.collision import min_distance
+
+        cset, robot = collision_set(self.robot, self.collision).cset, self.robot
+
+        def free(n: int, rng, dtype=np.float64):
+            kept, have = [], 0
+            for _ in range(FREE_DRAWS):
+                q = robot.uniform(2 * n, rng)
+                q = q[min_distance(cset, q) > 0]
+                kept.append(q)
+                have += len(q)
+                if have >= n:
+                    return np.concatenate(kept)[:n].astype(dtype)
+            raise SettingError("collision_free", f"fewer than one in {2 * FREE_DRAWS} random configurations of "
+                                                 f"{robot.name} is free of self-collision")
+        return free
 
     # -- state -----------------------------------------------------------------------------------------
 

@@ -43,10 +43,12 @@ class FreshSamples:
     shards `tinode data --shard-size CHUNK --seed SEED` would write.
     """
 
-    def __init__(self, robot, inputs, seed: int, chunk: int, world: World, cache: Path | None = None):
+    def __init__(self, robot, inputs, seed: int, chunk: int, world: World, cache: Path | None = None, sample=None):
         from .datasets.shards import shard_meta
 
         self.robot, self.inputs, self.seed, self.chunk, self.world, self.cache = robot, inputs, seed, chunk, world, cache
+        # ``sample(n, rng)``: the configurations to learn (Robot.uniform unless told).
+        self.sample = robot.uniform if sample is None else sample
         if cache is not None:
             try:
                 cache.mkdir(parents=True, exist_ok=True)
@@ -60,7 +62,7 @@ class FreshSamples:
 
         if j not in self._chunks:
             index = j * self.world.size + self.world.rank
-            q, pose = draw(self.robot.uniform, self.robot.chain, self.seed, index, self.chunk)
+            q, pose = draw(self.sample, self.robot.chain, self.seed, index, self.chunk)
             if self.cache is not None and not (self.cache / shard_name(index)).exists():
                 write_shard(self.cache / shard_name(index), q, pose, self.meta, self.seed, index)
             self._chunks = {k: v for k, v in self._chunks.items() if k == j - 1}

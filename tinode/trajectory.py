@@ -146,7 +146,8 @@ class PathResult:
 def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
               latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
               tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4,
-              choose: str = "motion", locked: dict | None = None, start=None, bounds=None) -> PathResult:
+              choose: str = "motion", locked: dict | None = None, start=None, bounds=None,
+              collision: str | None = None, scene=None, margin_mm: float = 0.0) -> PathResult:
     """Joint trajectories through every waypoint of ``spec``.
 
     Args:
@@ -179,6 +180,9 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             Jacobian's null space (so a closed path closes). Of the accepted, the one
             whose first waypoint is nearest ``start`` comes first, ties broken by ``choose``. The module's docstring has the figures.
         bounds: a partial pose at every waypoint (see :meth:`tinode.solver.IKSolver.solve`).
+        collision, scene, margin_mm: what every waypoint must be free of, as for
+            :meth:`tinode.solver.IKSolver.solve` (default: self-collision where the robot has
+            geometry, the scene too when one is given).
     """
     if choose not in CHOICES:
         raise TinodeError(f"choose must be one of {', '.join(CHOICES)}, got {choose!r}")
@@ -191,6 +195,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
     if spec.targets.shape[1] != robot.n_ee:
         raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
     rng = np.random.default_rng(seed)
+    check = solver.check_for(collision, scene, margin_mm)
     limits = solver.locked_limits(locked or {})
     bounds = as_bounds(bounds, robot.n_ee)
     if start is not None:
@@ -224,13 +229,13 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             if fresh:
                 z[0] = z_start[0]
         parts.append(_candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg,
-                                 max_iters, timings, limits, start, bounds))
+                                 max_iters, timings, limits, start, bounds, check))
         passed = _tried(tries, integrator_name(integrator), parts[-1], start, fresh)
         if not passed and r == 0 and refine and FOLLOW:
             anchors = [start] if start is not None else _roomiest_first(parts[0], limits, FOLLOW_ANCHORS)
             for anchor in anchors:
                 parts.append(_follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters,
-                                     timings, limits, bounds))
+                                     timings, limits, bounds, check))
                 passed = _tried(tries, "continuation", parts[-1], start)
                 if passed:
                     break
@@ -271,7 +276,7 @@ def _tried(tries: list, source: str, part: dict, start, fresh: bool = False) -> 
 
 
 def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings,
-                limits, start, bounds) -> dict:
+                limits, start, bounds, check) -> dict:
     """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``.
 
     With a start, each raw trajectory is first moved by a constant (the same at every
@@ -301,13 +306,17 @@ def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_r
     if refine:
         ts = time.perf_counter()
         res = solver.refine(raw, np.tile(spec.targets, (k, 1, 1)), tol_pos_mm, tol_rot_deg, max_iters,
-                            (lower, upper), bounds)
+                            (lower, upper), bounds, check=check)
         timings["refine"] += time.perf_counter() - ts
         traj = res.q.reshape(k, n_way, dof)
         pos, rot, ok = (a.reshape(k, n_way) for a in (res.pos_err_mm, res.rot_err_deg, res.ok))
     else:
         traj = raw.reshape(k, n_way, dof)
         pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg, bounds)
+        if check is not None:
+            from .kernels.collision import min_distance
+
+            ok = ok & (min_distance(check[0], raw).reshape(k, n_way) > check[1])
     exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
     if start is not None:
         smooth &= np.abs(traj[:, 0] - start).max(axis=1) <= max_step
@@ -316,7 +325,7 @@ def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_r
 
 
 def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
-            bounds) -> dict:
+            bounds, check) -> dict:
     """One candidate by continuation from ``anchor``: waypoint by waypoint, in the format of :func:`_candidates`.
 
     The first waypoint is refined from ``anchor``, each later one from the previous
@@ -346,7 +355,7 @@ def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_
     q = np.clip(anchor, lower, upper)
     for w in range(n_way):
         target, prev = spec.targets[w:w + 1], q
-        res = solver.refine(q[None], target, tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds)
+        res = solver.refine(q[None], target, tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds, check=check)
         if not res.ok[0]:
             traj[w:], pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
             break
@@ -358,7 +367,7 @@ def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_
         if largest > 1e-9:
             null *= min(1.0, 0.5 * max_step / largest)
             res = solver.refine(np.clip(q + null, lower, upper)[None], target, tol_pos_mm, tol_rot_deg, max_iters,
-                                (lower, upper), bounds)
+                                (lower, upper), bounds, check=check)
             if (res.ok[0] and np.linalg.norm(res.q[0] - anchor) < np.linalg.norm(q - anchor)
                     and (w == 0 or np.abs(res.q[0] - prev).max() <= max_step)):
                 q, pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
