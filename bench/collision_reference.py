@@ -83,14 +83,14 @@ class Checker:
                                 for sa, Ta in self.shapes[a] for sb, Tb in self.shapes[b])
         return out
 
-    def scene_distances(self, q, links) -> np.ndarray:
-        """(N,) smallest signed distance [m] between the given links and the scene's obstacles."""
+    def scene_distances(self, q, pairs) -> np.ndarray:
+        """(N,) smallest signed distance [m] over (link name, obstacle index) pairs, for (N, dof) q."""
         q = np.atleast_2d(q)
         out = np.full(len(q), np.inf)
         for i, row in enumerate(q):
             poses = self._poses(row)
-            for link in links:
+            for link, k in pairs:
+                sb, Tb = self.scene[k]
                 for sa, Ta in self.shapes[link]:
-                    for sb, Tb in self.scene:
-                        out[i] = min(out[i], self._distance(sa, poses[link] @ Ta, sb, Tb))
+                    out[i] = min(out[i], self._distance(sa, poses[link] @ Ta, sb, Tb))
         return out

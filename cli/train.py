@@ -9,7 +9,7 @@ import click
 
 from ..choices import METHODS
 from ..settings import TrainSettings
-from .options import base_option, device_errors, device_option, ee_option
+from .options import base_option, device_errors, device_option, ee_option, load_robot_file, robot_file_options
 
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainSettings)}
 
@@ -26,6 +26,7 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @click.argument("robot")
 @ee_option
 @base_option
+@robot_file_options
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Model file to write (checkpoints and the final model), e.g. panda.tinode.")
 @_opt("--objective", str, "Training objective: fm (flow matching) or ml (maximum likelihood).", "fm|ml")
@@ -95,10 +96,11 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
               help="Continue the run saved in this model file (a larger --steps/--time extends it).")
 @device_option
 @click.option("--threads", type=int, default=None, help="CPU threads for torch.")
-def command(robot, ee, base, output, time_text, data, cache, resume, reuse, device, threads, **options):
+def command(robot, ee, base, xacro_arg, package_dir, output, time_text, data, cache, resume, reuse, device, threads, **options):
     """Train a conditional CNF for ROBOT and save it as a .tinode model file.
 
-    ROBOT is a built-in name or a URDF path. A budget (--steps and/or --time)
+    ROBOT is a built-in name or a URDF, MJCF (.xml) or xacro (.xacro) file
+    (docs/robots.md). A budget (--steps and/or --time)
     is needed for a new run. Progress goes to stderr with a validation line
     at intervals: median raw IK error (mm, full-angle degrees) on held-out
     targets at latent std 1.0 and 0.5. Checkpoints are written atomically at
@@ -111,7 +113,6 @@ def command(robot, ee, base, output, time_text, data, cache, resume, reuse, devi
 
     from ..errors import TinodeError
     from ..modelfile import read_model_file
-    from ..robot import load_robot
     from ..distributed import World
     from ..settings import parse_duration, settings_for_run
     from ..train import Trainer
@@ -138,7 +139,7 @@ def command(robot, ee, base, output, time_text, data, cache, resume, reuse, devi
     stored = read_model_file(resume) if resume is not None else None
     reused = read_model_file(reuse) if reuse is not None else None
     settings = settings_for_run(given, stored)
-    bot = load_robot(robot, ee=ee or None, base=base)
+    bot = load_robot_file(robot, ee, base, xacro_arg, package_dir)
     collision = _collision_model(bot, robot, stored)
     with device_errors(device):
         world = World(device)

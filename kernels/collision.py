@@ -138,12 +138,13 @@ def _point_velocity_into(s, k, point, scale, frames: ti.template(), node_int: ti
 def clearance(s, w, frames: ti.template(), node_int: ti.template(), node_float: ti.template(),
               node_parent: ti.template(), geom_int: ti.template(), geom_float: ti.template(),
               pairs: ti.template(), placed: ti.template(), active, grad: ti.template(),
-              hess: ti.template(), rhs: ti.template(), exact_min: ti.template(),
+              hess: ti.template(), rhs: ti.template(), exact_min,
               terms: ti.template()):
     """Smallest signed distance over the pairs of sample ``s`` (frames in ``frames[s]``), and the hinge cost.
 
     A pair whose bounding spheres lie more than ``active`` [m] apart is skipped
-    (with ``exact_min``, only once it cannot be the smallest either). With
+    (with ``exact_min`` non-zero, only once it cannot be the smallest either), so
+    the result is exact up to ``active`` and a lower bound beyond it. With
     ``terms``, each pair closer than ``active`` adds its hinge residual
     ``h = active - d`` and gradient ``g = dd/dq`` to the refinement's normal
     equations: ``hess[s] += g g^T`` (lower triangle) and ``rhs[s] += h g``;
@@ -164,7 +165,7 @@ def clearance(s, w, frames: ti.template(), node_int: ti.template(), node_float: 
         Rb, pb = _placed(w, gb, geom_int, geom_float, placed)
         lower = (pb - pa).norm() - geom_float[ga, G_BOUND] - geom_float[gb, G_BOUND]
         skip = lower > active
-        if ti.static(exact_min):
+        if exact_min:
             skip = skip and lower >= best
         if skip:
             best = ti.min(best, lower)
@@ -200,7 +201,8 @@ def _clearance_kernel(q: ti.types.ndarray(ndim=2), f_int: ti.types.ndarray(ndim=
                       geom_float: ti.types.ndarray(ndim=2), pairs: ti.types.ndarray(ndim=2),
                       placed: ti.types.ndarray(ndim=3), grad: ti.types.ndarray(ndim=2),
                       hess: ti.types.ndarray(ndim=3), rhs: ti.types.ndarray(ndim=2),
-                      qbuf: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=1)):
+                      qbuf: ti.types.ndarray(ndim=2), out: ti.types.ndarray(ndim=1), active: ti.f64,
+                      exact_min: ti.i32):
     n_samples = q.shape[0]
     workers = qbuf.shape[0]
     chunk = (n_samples + workers - 1) // workers
@@ -210,7 +212,7 @@ def _clearance_kernel(q: ti.types.ndarray(ndim=2), f_int: ti.types.ndarray(ndim=
                 qbuf[w, j] = q[i, j]
             _fk.sample_fk(w, qbuf, f_int, f_float, f_ee, f_tip, scratch, frames, jac, False)
             best, _ = clearance(w, w, frames, f_int, f_float, node_parent, geom_int, geom_float, pairs, placed,
-                                0.0, grad, hess, rhs, True, False)
+                                active, grad, hess, rhs, exact_min, False)
             out[i] = best
 
 
@@ -235,14 +237,19 @@ def _work(cset: CollisionSet, n: int) -> tuple:
             np.empty((workers, dof)))
 
 
-def min_distance(cset: CollisionSet, q) -> np.ndarray:
+def min_distance(cset: CollisionSet, q, exact: bool = True, active: float = 0.0) -> np.ndarray:
     """(N,) smallest signed distance [m] over the pairs of each of (N, dof) configurations q
     (+1e30 without pairs). A torch tensor is answered with a float64 tensor on its device
-    (computed on the host)."""
+    (computed on the host).
+
+    ``exact=False`` skips every pair whose bounding spheres lie farther apart than
+    ``active`` [m]: the answer is then exact up to ``active`` and a lower bound beyond,
+    which is all a freedom test against a margin below ``active`` needs, for less work.
+    """
     if is_tensor(q):
         import torch
 
-        return torch.from_numpy(min_distance(cset, q.detach().cpu().numpy())).to(q.device)
+        return torch.from_numpy(min_distance(cset, q.detach().cpu().numpy(), exact, active)).to(q.device)
     ensure_init()
     q, n = _inputs(cset, q)
     out = np.full(n, 1e30)
@@ -251,7 +258,7 @@ def min_distance(cset: CollisionSet, q) -> np.ndarray:
     scratch, frames, jac, placed, qbuf = _work(cset, n)
     _clearance_kernel(q, *frame_arrays(cset), scratch, frames, jac, cset.node_parent, cset.geom_int,
                       cset.geom_float, cset.pairs, placed, np.empty((1, cset.frames.dof)),
-                      np.empty((1, 1, 1)), np.empty((1, 1)), qbuf, out)
+                      np.empty((1, 1, 1)), np.empty((1, 1)), qbuf, out, float(active), int(bool(exact)))
     return out
 
 

@@ -412,7 +412,7 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                         _fk.sample_fk(trial, qbuf, f_int, f_float, f_ee, f_tip, fk_scratch, frames, f_jac, False)
                         d_t, h_t = _kc.clearance(trial, w, frames, f_int, f_float, node_parent, geom_int,
                                                  geom_float, pairs, placed, margin + reach, grad, c_hess, c_rhs,
-                                                 False, True)
+                                                 0, True)
                         c_t += h_t
                     if it == 0 or c_t < cost:
                         accepted = 1

@@ -35,7 +35,7 @@ def test_geometry_read_from_the_urdf(panda_geometry):
     assert all(link.endswith("_sc") for link in model.links)
     assert len(model.links) == 8 and model.n_geoms == 30
     assert {link for link, _ in model.unchecked} >= {f"panda_link{k}" for k in range(8)}
-    assert all("not found" in why or "trimesh" in why for _, why in model.unchecked)
+    assert all(why.startswith("mesh meshes/collision/") for _, why in model.unchecked)
 
 
 def test_pairs_follow_the_rule_by_an_independent_check(panda_model, panda_geometry):
@@ -172,7 +172,7 @@ def test_scene_obstacle_is_avoided(panda_model, panda_geometry, rng):
     assert ok.mean() >= 0.9
     ball = (coal.Sphere(0.05), np.block([[np.eye(3), elbow[:, None]], [np.zeros(3), 1.0]]))
     checker = Checker(text, robot.joint_names, robot.base, scene=[ball])
-    moving = [link for link in model.links if link != "panda_link0_sc"]
+    moving = [(link, 0) for link in model.links if link != "panda_link0_sc"]
     assert (checker.scene_distances(res.joints.reshape(-1, robot.dof)[ok], moving) > 0).all()
     assert (res.clearance_mm.reshape(-1)[ok] > 0).all()
 
@@ -205,3 +205,29 @@ def test_cli_bad_scene_is_one_line(tmp_path):
     code, _, stderr = run_cli("solve", "examples/panda_poses.csv", "--scene", scene, "-o", tmp_path / "o.csv")
     assert_one_line_error(code, stderr, "scene.toml", "[[sphere]] #1", "raduis")
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_path_waypoints_avoid_an_obstacle(panda_model, panda_geometry):
+    """A circle planned past a ball where the plain path's elbow goes: every waypoint exact and free."""
+    from tinode.pathspec import PathSpec
+    from tinode.scene import as_scene
+    from tinode.solver import IKSolver
+    from tinode.trajectory import plan_path
+
+    _, model = panda_geometry
+    robot = panda_model.robot
+    solver = IKSolver(panda_model, geometry=model)
+    t = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    centre = np.array([0.5545, 0.0, 0.4745])
+    pos = centre + 0.15 * np.stack([np.zeros_like(t), np.cos(t), np.sin(t)], axis=1)
+    targets = np.concatenate([pos, np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1))], axis=1)[:, None]
+    spec = PathSpec(targets=targets, closed=True)
+    plain = plan_path(solver, spec, seed=0, max_step=0.3, collision="none")
+    assert plain.joints is not None
+    elbow = robot.joint_frames(plain.joints[0])[3, :3]
+    scene = as_scene({"sphere": [{"center": elbow.tolist(), "radius": 0.04}]})
+    assert solver.clearance(plain.joints, "scene", scene).min() < 0
+    res = plan_path(solver, spec, seed=0, max_step=0.3, scene=scene)
+    assert res.joints is not None
+    assert (solver.clearance(res.joints, "scene", scene) > 0).all()
+    assert (res.pos_err_mm <= 0.1).all() and (res.rot_err_deg <= 0.1).all()

@@ -309,17 +309,3 @@ def test_line_with_free_tool_rotation(panda_model, tmp_path):
     code, _, stderr = run_cli("path", "line", spec, "--bounds", "1,2", "-o", tmp_path / "never.csv")
     assert_one_line_error(code, stderr, "--bounds", "got 2 values")
 
-
-def test_old_module_name_still_works_with_a_deprecation_warning(monkeypatch):
-    """tinode.path is the old name of tinode.trajectory: it re-exports the public names and warns on import."""
-    import importlib
-    import sys
-
-    import tinode.trajectory
-
-    monkeypatch.delitem(sys.modules, "tinode.path", raising=False)
-    with pytest.warns(DeprecationWarning, match="tinode.trajectory"):
-        old = importlib.import_module("tinode.path")
-    assert old.plan_path is tinode.trajectory.plan_path
-    for name in old.__all__:
-        assert getattr(old, name) is getattr(tinode.trajectory, name)

@@ -341,25 +341,6 @@ def test_near_moves_the_nearest_solution_along_the_null_space(solver, monkeypatc
     np.testing.assert_allclose(polished.pos_err_mm, pos, atol=1e-6)
 
 
-def test_old_names_still_work_with_a_deprecation_warning(panda_model, rng):
-    from tinode import IKSolver
-
-    robot = panda_model.robot
-    with pytest.warns(DeprecationWarning, match="Robot.uniform"):
-        q = robot.sample(5, np.random.default_rng(0))
-    np.testing.assert_array_equal(q, robot.uniform(5, np.random.default_rng(0)))
-    solver, targets = IKSolver(panda_model), robot.fk(q)
-    with pytest.warns(DeprecationWarning, match="max_starts"):
-        old = solver.solve(targets, seed=1, max_seeds=4)
-    new = solver.solve(targets, seed=1, max_starts=4)
-    np.testing.assert_array_equal(old.joints, new.joints)
-    with pytest.warns(DeprecationWarning, match="Solutions.starts"):
-        np.testing.assert_array_equal(old.seeds, new.starts)
-    assert new.starts.max() <= 4
-    with pytest.raises(TypeError, match="max_seed"):
-        solver.solve(targets, max_seed=4)
-
-
 @pytest.mark.parametrize("k, n, starts_per_solution, per_target", [(4, 2, 2.0, 9), (40, 2, 2.0, 4), (200, 1, 1.2, 1)])
 def test_rounds_are_sized_at_the_mean_and_small_ones_for_a_sure_finish(solver, monkeypatch, k, n,
                                                                       starts_per_solution, per_target):

@@ -266,11 +266,11 @@ def _mesh_box(element, where: str, base_dir: Path | None):
         import trimesh
     except ImportError:
         return f"mesh {name}: install tinode[mesh] (trimesh) to bound meshes"
-    path = Path(name.removeprefix("file://"))
-    if not path.is_absolute() and base_dir is not None:
-        path = base_dir / path
-    if name.startswith("package://") or not path.is_file():
-        return f"mesh {name}: file not found"
+    from .packages import resolve_mesh
+
+    path, why = resolve_mesh(name, base_dir)
+    if path is None:
+        return f"mesh {name}: {why}"
     try:
         loaded = trimesh.load(str(path), force="mesh")
         scale = _floats(mesh.get("scale"), 3, f"{where} mesh scale", (1, 1, 1))
@@ -579,8 +579,9 @@ def collision_set(robot: Robot, model: CollisionModel | None, scene=None, self_c
         g_int, g_float = _geom_arrays(robot, vars(model), robot.name)
         geom_link, links = model.geom_link, model.links
         if model.unchecked:
-            notes.append("collision geometry left unchecked: " + "; ".join(
-                f"{link}: {why}" for link, why in model.unchecked))
+            links_out = sorted({link for link, _ in model.unchecked})
+            notes.append(f"{len(model.unchecked)} collision element(s) left unchecked, on {', '.join(links_out)} "
+                         f"(first: {model.unchecked[0][1]}); `tinode collisions` lists them")
     pairs = _geom_pairs(geom_link, model.pairs) if model is not None and self_collision else np.zeros((0, 2), np.int32)
     if scene is not None and len(scene) and len(g_int):
         s_int = np.zeros((len(scene), 2), dtype=np.int32)

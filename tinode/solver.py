@@ -29,6 +29,7 @@ import torch
 
 from .device import select as select_device
 from .errors import TinodeError
+from .kernels import collision as _kc
 from .kernels import fk as _fk
 from .kernels import refine as _refine
 from .kernels.runtime import is_tensor
@@ -209,13 +210,6 @@ class Solutions:
     collision: str = "none"
     clearance_mm: np.ndarray | None = None
     free: np.ndarray | None = None
-
-    @property
-    def seeds(self) -> np.ndarray:
-        """Deprecated name of :attr:`starts`."""
-        import warnings
-        warnings.warn("Solutions.seeds is now Solutions.starts", DeprecationWarning, stacklevel=2)
-        return self.starts
 
     @property
     def exact_rate(self) -> float:
@@ -478,7 +472,7 @@ class IKSolver:
               max_iters: int = 30, starts_per_solution: float | None = None,
               max_starts: int | None = None, near=None, min_distance: float = 0.0,
               locked: dict | None = None, bounds=None, collision: str | None = None, scene=None,
-              margin_mm: float = 0.0, **renamed) -> Solutions:
+              margin_mm: float = 0.0) -> Solutions:
         """Solve IK for every target.
 
         Args:
@@ -521,12 +515,9 @@ class IKSolver:
             scene: obstacles in the base frame: a :class:`tinode.scene.Scene`, a scene file's
                 path, or its dict (:func:`tinode.scene.as_scene`).
             margin_mm: the distance below which a pair counts as in collision [mm].
-            renamed: ``max_seeds`` and ``seeds_per_solution``, the old names of ``max_starts``
-                and ``starts_per_solution`` (deprecated; "seed" is the RNG's word).
         Returns:
             :class:`Solutions`.
         """
-        max_starts, starts_per_solution = _renamed(renamed, max_starts, starts_per_solution)
         if n < 1:
             raise TinodeError(f"n must be at least 1, got {n}")
         if not min_distance >= 0:
@@ -709,20 +700,34 @@ class IKSolver:
             bounds: None or (n_ee, 6) per-axis bounds (:func:`as_bounds`).
             give_up: stop a start still GIVE_UP_MM off after GIVE_UP_AFTER iterations
                 (a solve's rounds, which draw fresh starts for it).
-            check: None, or (kernels.collision.CollisionSet, margin [m]): the collision term and
-                the freedom the success rule then requires (:meth:`collision_check`).
+            check: None, or (kernels.collision.CollisionSet, margin [m]): the freedom the success
+                rule then requires (:meth:`collision_check`). The starts are refined without
+                the collision term first, which most free solutions never need; those that come
+                out exact but in collision are refined again with it, from there.
         """
         lower, upper = limits if limits is not None else (self.robot.lower, self.robot.upper)
-        cset, margin = check if check is not None else (None, 0.0)
-        res = _refine.refine(self.robot.chain, q0, targets, lower, upper, tol_pos=tol_pos_mm / 1000.0,
-                             tol_rot=math.radians(tol_rot_deg), max_iters=max_iters, bounds=bounds,
-                             give_up_after=GIVE_UP_AFTER if give_up else 0, give_up_pos=GIVE_UP_MM / 1000.0,
-                             collision=cset, margin=margin)
-        pos, rot, clear = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err, 1000.0 * res.clearance
-        ok = self.exact(res.q, pos, rot, tol_pos_mm, tol_rot_deg)
+        args = dict(tol_pos=tol_pos_mm / 1000.0, tol_rot=math.radians(tol_rot_deg), max_iters=max_iters,
+                    bounds=bounds)
+        res = _refine.refine(self.robot.chain, q0, targets, lower, upper, **args,
+                             give_up_after=GIVE_UP_AFTER if give_up else 0, give_up_pos=GIVE_UP_MM / 1000.0)
+        q, pos_m, rot_r, iters, clear = res.q, res.pos_err, res.rot_err, res.iters, res.clearance
         if check is not None:
-            ok = ok & (res.clearance > margin)
-        return Refined(res.q, pos, rot, res.iters, ok, clear)
+            cset, margin = check
+            clear = _kc.min_distance(cset, q, exact=False, active=margin + _refine.COLLISION_REACH)
+            hit = res.converged & (clear <= margin)
+            rows = torch.nonzero(hit).squeeze(1) if is_tensor(hit) else np.flatnonzero(hit)
+            if len(rows):
+                again = _refine.refine(self.robot.chain, q[rows], targets[rows], lower, upper, **args,
+                                       collision=cset, margin=margin)
+                q, pos_m, rot_r, clear = q.clone() if is_tensor(q) else q.copy(), pos_m * 1, rot_r * 1, clear * 1
+                q[rows], pos_m[rows], rot_r[rows], clear[rows] = again.q, again.pos_err, again.rot_err, again.clearance
+                iters = iters + 0
+                iters[rows] += again.iters
+        pos, rot = 1000.0 * pos_m, (180.0 / math.pi) * rot_r
+        ok = self.exact(q, pos, rot, tol_pos_mm, tol_rot_deg)
+        if check is not None:
+            ok = ok & (clear > check[1])
+        return Refined(q, pos, rot, iters, ok, 1000.0 * clear)
 
     def _refine_on(self, targets, slots, found, taken, tolerances, limits, bounds, check) -> None:
         """Refine on, in place, the least wrong starts just put in free slots (``taken`` per target
@@ -811,22 +816,6 @@ class IKSolver:
         """The success rule, the one place it is written: both errors within the tolerances and every
         joint within its limits. Shapes: joints (..., dof), errors (...); returns (...) bool."""
         return (pos_err_mm <= tol_pos_mm) & (rot_err_deg <= tol_rot_deg) & self.robot.within_limits(joints)
-
-
-def _renamed(renamed: dict, max_starts, starts_per_solution):
-    """``max_starts`` and ``starts_per_solution``, taking their deprecated names too."""
-    import warnings
-
-    old = {"max_seeds": "max_starts", "seeds_per_solution": "starts_per_solution"}
-    unknown = [k for k in renamed if k not in old]
-    if unknown:
-        raise TypeError(f"solve() got an unexpected keyword argument {unknown[0]!r}")
-    for name, new in old.items():
-        if name in renamed:
-            warnings.warn(f"solve({name}=...) is now solve({new}=...)", DeprecationWarning, stacklevel=3)
-    return (renamed.get("max_seeds", max_starts) if max_starts is None else max_starts,
-            renamed.get("seeds_per_solution", starts_per_solution) if starts_per_solution is None
-            else starts_per_solution)
 
 
 def _round_counts(deficit, rate, active, budget_left, deviations: float, rounding):
