@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import click
 
-from .options import base_option, ee_option
+from .options import base_option, ee_option, load_robot_file, robot_file_options
 
 
 @click.command("data")
 @click.argument("robot")
 @ee_option
 @base_option
+@robot_file_options
 @click.option("--samples", type=int, required=True, help="Number of (q, pose) pairs to draw.")
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
               help="Directory for the shards (created if missing).")
@@ -19,7 +20,7 @@ from .options import base_option, ee_option
               help="Shard i draws from numpy default_rng([seed, i]).")
 @click.option("--dtype", default="float32", show_default=True, metavar="float32|float64",
               help="Storage precision.")
-def command(robot, ee, base, samples, output, shard_size, seed, dtype):
+def command(robot, ee, base, xacro_arg, package_dir, samples, output, shard_size, seed, dtype):
     """Draw training pairs of ROBOT into HDF5 shards (for `tinode train --data`).
 
     Writes --samples joint configurations, uniform within the limits, and their
@@ -28,9 +29,8 @@ def command(robot, ee, base, samples, output, shard_size, seed, dtype):
     """
     from ..datasets.shards import shard_meta, write_dataset
     from ..progress import Progress
-    from ..robot import load_robot
 
-    bot = load_robot(robot, ee=ee or None, base=base)
+    bot = load_robot_file(robot, ee, base, xacro_arg, package_dir)
     progress = Progress()
 
     def report(done: int, total: int) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 import numpy as np
 
-from .options import base_option, device_option, ee_option, use_device
+from .options import base_option, device_option, ee_option, load_robot_file, robot_file_options, use_device
 
 
 @click.command("fk")
@@ -13,6 +13,7 @@ from .options import base_option, device_option, ee_option, use_device
 @click.argument("joints", type=click.Path(dir_okay=False))
 @ee_option
 @base_option
+@robot_file_options
 @click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="Write .csv, .npz or .h5 here (by extension); default CSV on stdout.")
 @click.option("--chunk", type=click.IntRange(min=1), default=100_000, show_default=True,
@@ -20,7 +21,7 @@ from .options import base_option, device_option, ee_option, use_device
 @click.option("--resume", is_flag=True,
               help="Continue a killed run of the same command from its last finished chunk (needs -o).")
 @device_option
-def command(robot, joints, ee, base, output, chunk, resume, device):
+def command(robot, joints, ee, base, xacro_arg, package_dir, output, chunk, resume, device):
     """Forward kinematics: poses of the configurations in JOINTS (.csv, .npz or .h5).
 
     A JOINTS CSV has a header of joint names (any order, see `tinode robots
@@ -33,13 +34,12 @@ def command(robot, joints, ee, base, output, chunk, resume, device):
     """
     from ..jobs import job_device, run_job
     from ..resultfiles import check_output_path, write_chunks
-    from ..robot import load_robot
     from ..sources import Source
     from ..workers import FKWorker, pose_columns_of
 
     check_output_path(output)
     dev = use_device(device)
-    bot = load_robot(robot, ee=ee or None, base=base)
+    bot = load_robot_file(robot, ee, base, xacro_arg, package_dir)
     source = Source(joints, "joints", bot.joint_names)
     outside = OutsideLimits(bot)
 
@@ -49,7 +49,8 @@ def command(robot, joints, ee, base, output, chunk, resume, device):
 
     worker = FKWorker(bot, dev)
     attrs = {"joint_names": list(bot.joint_names), "ee_links": list(bot.ee_links)}
-    manifest = {"command": "fk", "robot": robot, "ee": list(ee), "base": base, "device": job_device(dev)}
+    manifest = {"command": "fk", "robot": robot, "ee": list(ee), "base": base, "device": job_device(dev),
+                **({"xacro_args": list(xacro_arg)} if xacro_arg else {})}
     columns = pose_columns_of(bot.ee_links)
     run_job(source, inputs, worker, output, lambda out, chunks: write_chunks(out, chunks, attrs, columns),
             manifest, chunk=chunk,

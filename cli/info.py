@@ -39,7 +39,13 @@ def command(model, show_all):
     m = load_model(model)
     r, t = m.robot, m.training
     click.echo(f"model     {m.path}")
-    click.echo(f"robot     {r.name}: {r.dof} joints, base {r.base}, end effector(s) {', '.join(r.ee_links)}")
+    made_from = ""
+    if r.source.get("format") == "mjcf":
+        made_from = f" (from the MJCF file {r.source.get('file')})"
+    elif r.source.get("format") == "xacro":
+        args = " ".join(f"{k}:={v}" for k, v in (r.source.get("args") or {}).items())
+        made_from = f" (expanded from {r.source.get('file')}{' ' + args if args else ''})"
+    click.echo(f"robot     {r.name}{made_from}: {r.dof} joints, base {r.base}, end effector(s) {', '.join(r.ee_links)}")
     for name, lo, hi in zip(r.joint_names, r.lower, r.upper):
         click.echo(f"  {name:24s} [{lo:+.4f}, {hi:+.4f}]")
     click.echo(f"flow      {len(m.factors)} factor(s), {m.n_parameters:,} parameters"

@@ -36,7 +36,8 @@ class _Group(click.Group):
 def cli():
     """tinode: batch inverse kinematics with a conditional normalizing flow (NODE IK).
 
-    ROBOT arguments take a built-in name (see `tinode robots`) or a URDF path.
+    ROBOT arguments take a built-in name (see `tinode robots`) or a robot description: a URDF, an MJCF
+    file (MuJoCo's XML) or a .xacro file (docs/robots.md).
     Poses are x, y, z [m] and a unit quaternion qw, qx, qy, qz in the base frame.
     """
 

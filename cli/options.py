@@ -15,10 +15,36 @@ def option_for(setting: str) -> str:
     return _OPTIONS.get(setting, "--" + setting.replace("_", "-"))
 
 ee_option = click.option("--ee", multiple=True, metavar="LINK",
-                         help="End-effector link (repeat for several). Default: the robot's own, "
-                              "or the URDF's single leaf link.")
+                         help="End-effector link (repeat for several; MJCF: a body or a site). Default: the "
+                              "robot's own, or the description's single leaf link (MJCF: body).")
 base_option = click.option("--base", metavar="LINK", default=None,
-                           help="Base link poses are expressed in. Default: the root link.")
+                           help="Base link poses are expressed in (MJCF: a body). Default: the root link (MJCF: "
+                                "the world, or the body below a free joint above the end effectors).")
+
+
+def robot_file_options(f):
+    """--xacro-arg and --package-dir: how a ROBOT description file is read (docs/robots.md)."""
+    for option in reversed([
+        click.option("--xacro-arg", "xacro_arg", multiple=True, metavar="NAME:=VALUE",
+                     help="An argument of a .xacro ROBOT (repeat for several), as `xacro FILE NAME:=VALUE`."),
+        click.option("--package-dir", "package_dir", multiple=True, metavar="NAME=PATH",
+                     help="Where ROS package NAME lies, for package:// mesh names and xacro's $(find NAME) "
+                          "(repeat for several) [default: ROS_PACKAGE_PATH, AMENT_PREFIX_PATH, the folders "
+                          "above ROBOT]."),
+    ]):
+        f = option(f)
+    return f
+
+
+def load_robot_file(robot: str, ee, base, xacro_arg=(), package_dir=()):
+    """load_robot of a ROBOT argument with its --ee, --base, --xacro-arg and --package-dir options
+    (one-line errors naming the option)."""
+    from ..packages import parse_package_dirs, set_package_dirs
+    from ..robot import load_robot
+    from ..xacrofile import parse_xacro_args
+
+    set_package_dirs(parse_package_dirs(package_dir))
+    return load_robot(robot, ee=list(ee) or None, base=base, xacro_args=parse_xacro_args(xacro_arg))
 backend_option = click.option("--backend", type=click.Choice(BACKENDS),
                               default="auto", show_default=True, help="Flow sampler implementation.")
 matmul_option = click.option("--matmul", type=click.Choice(MATMULS), default="auto",

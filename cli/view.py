@@ -22,7 +22,10 @@ open_option = click.option("--no-open", is_flag=True, help="Do not open a browse
 @click.option("--meshes", type=click.Path(file_okay=False, exists=True), default=None, metavar="DIR",
               help="Draw the URDF's visual meshes, found in DIR (their paths are relative to it; package:// too), "
                    "instead of capsules between the joints.")
-def command(result, model, host, port, no_open, meshes):
+@click.option("--package-dir", "package_dir", multiple=True, metavar="NAME=PATH",
+              help="With --meshes: where ROS package NAME lies, for package:// mesh names (repeat for several) "
+                   "[default: ROS_PACKAGE_PATH, AMENT_PREFIX_PATH, then DIR].")
+def command(result, model, host, port, no_open, meshes, package_dir):
     """Show RESULT, a `tinode solve` or `tinode path` output (.csv, .npz, .h5), in the browser.
 
     Solve results: a target selector, the target's solutions (one solid, the
@@ -33,8 +36,10 @@ def command(result, model, host, port, no_open, meshes):
     Ctrl-C; the URL goes to stderr.
     """
     from ..modelfile import load_model
+    from ..packages import parse_package_dirs, set_package_dirs
     from ..viewer import load_result
 
+    set_package_dirs(parse_package_dirs(package_dir))
     ik = load_model(model)
     show(load_result(result, ik.joint_names), ik, host, port, no_open, meshes)
 

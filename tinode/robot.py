@@ -1,7 +1,8 @@
 """A robot read from a URDF and compiled once into the flat arrays the kernels take.
 
-``load_robot`` is the entry point: a built-in name or a URDF path, the base link
-and the end effectors. The result knows its active joints (the movable joints on
+``load_robot`` is the entry point: a built-in name or a robot description (URDF;
+MJCF and xacro through :mod:`tinode.mjcf` and :mod:`tinode.xacrofile`, which turn
+them into URDF), the base link and the end effectors. The result knows its active joints (the movable joints on
 the paths from the base to the end effectors, in URDF order), their limits,
 and computes batched FK and geometric Jacobians with one kernel launch.
 """
@@ -37,9 +38,16 @@ def _parse_urdf(text: str, where: str):
     try:
         # yourdfpy quietly re-parses broken XML in recovery mode; a strict parse
         # first makes malformed files an error instead of a guess.
-        etree.fromstring(data)
+        root = etree.fromstring(data)
     except etree.XMLSyntaxError as exc:
         raise TinodeError(f"{where}: malformed XML: {exc}") from None
+    # Kinematics only: geometry goes to the collision reader, which also takes the <capsule> that yourdfpy
+    # refuses.
+    geometry = root.xpath("link/collision | link/visual")
+    if geometry:
+        for element in geometry:
+            element.getparent().remove(element)
+        data = etree.tostring(root)
     try:
         return yourdfpy.URDF.load(io.BytesIO(data), build_scene_graph=False,
                                   build_collision_scene_graph=False, load_meshes=False,
@@ -77,6 +85,9 @@ class Robot:
         chain: the compiled tree (kernels.fk.Chain).
         node_joints: the URDF joint of each node of the chain (its frame is the joint's child
             link's); empty for a robot rebuilt from an older model file.
+        source: what the URDF was made from, when it was: {"format": "mjcf" or "xacro", "file": its
+            name, "text": the MJCF with its includes resolved (MJCF), "args" (xacro), ...}; empty for a
+            URDF read as it is.
     """
 
     name: str
@@ -89,6 +100,7 @@ class Robot:
     upper: np.ndarray
     chain: _fk.Chain = field(repr=False)
     node_joints: tuple[str, ...] = ()
+    source: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def dof(self) -> int:
@@ -185,7 +197,7 @@ class Robot:
                 "joint_types": list(self.joint_types), "lower": self.lower.tolist(), "upper": self.upper.tolist(),
                 "chain": {"node_int": c.node_int.tolist(), "node_float": c.node_float.tolist(),
                           "ee_node": c.ee_node.tolist(), "ee_tip": c.ee_tip.tolist(), "n_slots": int(c.n_slots)},
-                "node_joints": list(self.node_joints)}
+                "node_joints": list(self.node_joints), **({"source": self.source} if self.source else {})}
 
 
 def _batched(out, single: bool):
@@ -212,7 +224,7 @@ def robot_from_description(stored: dict, where: str) -> Robot:
                       ee_links=ee_links, joint_names=names, joint_types=tuple(stored["joint_types"]),
                       lower=np.asarray(stored["lower"], dtype=np.float64).reshape(dof),
                       upper=np.asarray(stored["upper"], dtype=np.float64).reshape(dof), chain=chain,
-                      node_joints=tuple(stored.get("node_joints", ())))
+                      node_joints=tuple(stored.get("node_joints", ())), source=dict(stored.get("source") or {}))
     except (KeyError, TypeError, ValueError) as exc:
         raise TinodeError(f"{where}: the model's robot entry is incomplete or inconsistent ({exc})") from None
     qidx = chain.node_int[:, _fk.I_QIDX]
@@ -448,29 +460,58 @@ def _compile(paths, qidx, leader, where) -> tuple[_fk.Chain, list[str]]:
                      n_slots=len(needs_slot), dof=len(qidx)), ordered
 
 
-def load_robot(source: str | Path, ee=None, base: str | None = None) -> Robot:
-    """A robot from a built-in name (see ``tinode robots``) or a URDF file.
+def load_robot(source: str | Path, ee=None, base: str | None = None, xacro_args=None) -> Robot:
+    """A robot from a built-in name (see ``tinode robots``) or a robot description file.
 
     Args:
-        source: built-in name ('panda', 'tocabi', 'planar3') or a path to a URDF.
-        ee: end-effector link name(s); default the built-in's end effectors, or
-            the single leaf link of a URDF.
-        base: base link; default the built-in's base, or the URDF's root.
+        source: built-in name ('panda', 'tocabi', 'planar3') or a path to a URDF, an MJCF file
+            (MuJoCo's XML: a ``<mujoco>`` document, usually ``.xml``; needs the [mjcf] extra) or a
+            ``.xacro`` file (needs the [xacro] extra).
+        ee: end-effector link name(s) (MJCF: body or site names); default the built-in's end effectors,
+            or the single leaf link (MJCF: body) below the base.
+        base: base link (MJCF: body); default the built-in's base, or the root.
+        xacro_args: {name: value} of the xacro file's arguments (``--xacro-arg name:=value``).
     Raises:
-        TinodeError: unreadable file, unknown links, unsupported joints.
+        TinodeError: unreadable file, unknown links, unsupported joints, xacro arguments for a file
+            that is not xacro.
     """
     source = str(source)
     spec = _robots.builtin(source)
+    path = Path(source)
+    kind = None if spec is not None or not path.is_file() else _format_of(path)
+    if xacro_args and kind != "xacro":
+        raise TinodeError(f"--xacro-arg: {source} is not a .xacro file")
     if spec is not None:
         text = spec.urdf_path.read_text(encoding="utf-8")
         return robot_from_urdf(text, ee=ee or spec.ee, base=base or spec.base, name=source,
                                where=f"built-in robot {source!r}")
-    path = Path(source)
     if not path.exists():
         raise TinodeError(f"{source}: no such file, and not a built-in robot "
                           f"({', '.join(_robots.names())})")
+    if kind == "mjcf":
+        from .mjcf import robot_from_mjcf
+        return robot_from_mjcf(path, ee=ee, base=base, name=path.stem, where=source)
+    if kind == "xacro":
+        from .xacrofile import robot_from_xacro
+        name = path.stem.removesuffix(".urdf") or path.stem
+        return robot_from_xacro(path, xacro_args or {}, ee=ee, base=base, name=name, where=source)
     try:
         text = path.read_bytes().decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise TinodeError(f"{source}: cannot read: {exc}") from None
     return robot_from_urdf(text, ee=ee, base=base, name=path.stem, where=source)
+
+
+def _format_of(path: Path) -> str:
+    """'xacro' (by the name), 'mjcf' (a <mujoco> document) or 'urdf' (anything else, a <robot> document
+    named .xml too)."""
+    if path.suffix.lower() == ".xacro":
+        return "xacro"
+    from lxml import etree
+
+    try:
+        for _, element in etree.iterparse(str(path), events=("start",)):
+            return "mjcf" if element.tag == "mujoco" else "urdf"
+    except (OSError, etree.XMLSyntaxError):
+        pass
+    return "urdf"           # the URDF reader names what is wrong with it

@@ -225,14 +225,32 @@ class MeshFigure:
     def __init__(self, robot, meshes):
         import io
         import logging
-        from functools import partial
 
         import yourdfpy
+        from lxml import etree
+
+        from .notes import note
+        from .packages import resolve_mesh
 
         logging.getLogger("yourdfpy").setLevel(logging.ERROR)
         self.robot = robot
-        handler = partial(yourdfpy.filename_handler_magic, dir=str(meshes))
-        self.urdf = yourdfpy.URDF.load(io.BytesIO(robot.urdf_text.encode()), build_scene_graph=True,
+
+        def handler(fname: str) -> str:
+            """package:// names by the package search (--package-dir, ROS_PACKAGE_PATH), others from
+            ``meshes``; a mesh found nowhere is named once and left out."""
+            path, why = resolve_mesh(fname, meshes)
+            if path is not None:
+                return str(path)
+            guess = yourdfpy.filename_handler_magic(fname, dir=str(meshes))
+            if not Path(guess).is_file():
+                note(f"mesh {fname}: {why}; drawn without it")
+            return guess
+
+        # Visual geometry only: collision elements (tinode's <capsule> among them) are not drawn.
+        root = etree.fromstring(robot.urdf_text.encode())
+        for element in root.xpath("link/collision"):
+            element.getparent().remove(element)
+        self.urdf = yourdfpy.URDF.load(io.BytesIO(etree.tostring(root)), build_scene_graph=True,
                                        load_meshes=True, build_collision_scene_graph=False,
                                        load_collision_meshes=False, filename_handler=handler)
         if not self.urdf.scene.geometry:
