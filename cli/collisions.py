@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import click
 
-from .options import base_option, ee_option
+from .options import base_option, ee_option, load_robot_file, robot_file_options
 
 # One letter per matrix cell: the reason a pair is left out, or that it is checked.
-_CELL = {"checked": "x", "body": "=", "adjacent": "A", "default": "D", "always": "W", "srdf": "S"}
+_CELL = {"checked": "x", "body": "=", "adjacent": "A", "default": "D", "always": "W", "srdf": "S",
+         "mjcf-parent": "M", "mjcf-exclude": "M", "mjcf-contype": "M"}
 
 
 @click.command("collisions")
@@ -20,25 +21,26 @@ _CELL = {"checked": "x", "body": "=", "adjacent": "A", "default": "D", "always":
 @click.option("--write-srdf", type=click.Path(dir_okay=False), default=None, metavar="FILE",
               help="Write the left-out pairs as an SRDF (MoveIt's reasons: Adjacent, Default, Always, User).")
 @click.option("--list", "as_list", is_flag=True, help="List every link pair with its status instead of a matrix.")
-def command(robot, ee, base, srdf, srdf_only, write_srdf, as_list):
+@robot_file_options
+def command(robot, ee, base, srdf, srdf_only, write_srdf, as_list, xacro_arg, package_dir):
     """Show ROBOT's collision model (a built-in name or a URDF with <collision> elements).
 
     Pairs of links on one rigid body (fixed joints merged) are never checked;
     links joined by one joint (A), pairs in contact at the zero configuration
     (D) and pairs in contact in at least 95 % of random configurations (W) are
     left out, as MoveIt's setup assistant does, and so are pairs an --srdf
-    names (S). Every other pair (x) is checked by solves.
+    names (S) or an MJCF excludes (M: its parent filter, <exclude> and
+    contype/conaffinity). Every other pair (x) is checked by solves.
     """
     from pathlib import Path
 
     from ..atomic import write_text_atomic
     from ..collision import SHAPE_NAMES, build_collision_model, to_srdf
     from ..errors import TinodeError
-    from ..robot import load_robot
 
     if srdf_only and srdf is None:
         raise TinodeError("--srdf-only: needs --srdf FILE")
-    r = load_robot(robot, ee=list(ee) or None, base=base)
+    r = load_robot_file(robot, ee, base, xacro_arg, package_dir)
     base_dir = Path(robot).parent if Path(robot).is_file() else None
     model = build_collision_model(r, where=robot, base_dir=base_dir, srdf=srdf, srdf_only=srdf_only)
     if model is None:
@@ -68,7 +70,7 @@ def command(robot, ee, base, srdf, srdf_only, write_srdf, as_list):
                 click.echo(f"{a:28s} {b:28s} {cell(a, b)}")
     else:
         click.echo("x checked, = never move against each other (fixed together, or no joint the robot moves between them), A adjacent, D in contact at zero, W in contact in >= 95 % "
-                   "of random configurations, S the SRDF's")
+                   "of random configurations, S the SRDF's, M the MJCF's")
         width = max(len(link) for link in links)
         for i, a in enumerate(links):
             row = "".join(_CELL[cell(a, b)] for b in links)

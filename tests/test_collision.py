@@ -231,3 +231,38 @@ def test_path_waypoints_avoid_an_obstacle(panda_model, panda_geometry):
     assert res.joints is not None
     assert (solver.clearance(res.joints, "scene", scene) > 0).all()
     assert (res.pos_err_mm <= 0.1).all() and (res.rot_err_deg <= 0.1).all()
+
+
+def test_mjcf_exclusions_join_the_pair_rule(tmp_path):
+    """An MJCF's <exclude> leaves its pair out, said as MuJoCo's; a geom MuJoCo never collides is not checked."""
+    pytest.importorskip("mujoco")
+    from tinode.robot import load_robot
+
+    xml = tmp_path / "arm.xml"
+    xml.write_text("""<mujoco model="arm">
+  <worldbody>
+    <body name="base"><geom type="box" size="0.1 0.1 0.05"/>
+      <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" range="-3 3"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.04"/>
+        <body name="l2" pos="0 0 0.3"><joint name="j2" axis="0 1 0" range="-2.5 2.5"/>
+          <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03"/>
+          <body name="l3" pos="0.3 0 0"><joint name="j3" axis="0 1 0" range="-2.5 2.5"/>
+            <geom type="sphere" size="0.04" pos="0.1 0 0"/>
+            <body name="l4" pos="0.15 0 0"><joint name="j4" axis="0 0 1" range="-2.5 2.5"/>
+              <geom type="sphere" size="0.03" contype="0" conaffinity="0"/>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <contact><exclude body1="base" body2="l3"/></contact>
+</mujoco>
+""")
+    robot = load_robot(xml, ee="l4")
+    model = build_collision_model(robot, where=str(xml))
+    reasons = {frozenset((a, b)): why for a, b, why in model.disabled}
+    assert reasons[frozenset(("base", "l3"))] == "mjcf-exclude"
+    # A geom that collides with nothing (contype = conaffinity = 0) is no collision geometry at all.
+    assert "l4" not in model.links and {"base", "l1", "l2", "l3"} <= set(model.links)
+    assert frozenset(("l1", "l3")) not in reasons or reasons[frozenset(("l1", "l3"))] in ("default", "always")

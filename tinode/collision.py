@@ -89,7 +89,8 @@ class CollisionModel:
         geom_size: (G, 3) sizes in the kernels' layout [m]; geom_origin: (G, 12) in the link frame.
         pairs: (Q, 2) int link index pairs that are checked.
         disabled: ((link, link, reason), ...) pairs left out: 'adjacent', 'default' (in contact at
-            the zero configuration), 'always' (in contact in >= ALWAYS of random ones) or 'srdf'.
+            the zero configuration), 'always' (in contact in >= ALWAYS of random ones), 'srdf', or
+            an MJCF's own ('mjcf-parent', 'mjcf-exclude', 'mjcf-contype').
         unchecked: ((link, why), ...) collision elements that could not be read.
     """
 
@@ -471,6 +472,16 @@ def build_collision_model(robot: Robot, text: str | None = None, where: str | No
                 candidates.append((a, b))
             # Else no joint the robot moves lies between them: their distance never changes, and a
             # pair in contact at rest would be left out as 'default' anyway.
+    # Pairs a robot's MJCF says MuJoCo never collides (parent filter, <exclude>, contype/conaffinity).
+    from .mjcf import mjcf_exclusions
+
+    index = {name: k for k, name in enumerate(links)}
+    for la, lb, why in mjcf_exclusions(robot):
+        if la in index and lb in index:
+            key = (min(index[la], index[lb]), max(index[la], index[lb]))
+            if key in candidates:
+                disabled[key] = why
+                candidates.remove(key)
     if srdf is not None:
         for a, b, _ in read_srdf(srdf, links):
             key = (min(a, b), max(a, b))
@@ -534,7 +545,8 @@ def read_srdf(path: str | Path, links) -> list[tuple[int, int, str]]:
     return out
 
 
-_SRDF_REASONS = {"adjacent": "Adjacent", "default": "Default", "always": "Always", "srdf": "User"}
+_SRDF_REASONS = {"adjacent": "Adjacent", "default": "Default", "always": "Always", "srdf": "User",
+                 "mjcf-parent": "User", "mjcf-exclude": "User", "mjcf-contype": "User"}
 
 
 def to_srdf(model: CollisionModel, robot_name: str) -> str:
