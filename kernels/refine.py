@@ -582,6 +582,16 @@ def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params, c
     ``budget``: (max_iters, give_up_after, give_up_pos) as :func:`refine` takes them;
     ``collide``: None or (CollisionSet, margin, reach).
     """
+    args, result = _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide)
+    if args is not None:
+        _refine_kernel(*args)
+    if collide is None:
+        result.clearance[:] = 1e30
+    return result._replace(converged=result.converged != 0)
+
+
+def _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide):
+    """(the kernel's arguments or None for no samples, the RefineResult its outputs will hold)."""
     n_ee, dof, n = chain.n_ee, chain.dof, int(q0.shape[0])
     max_iters, give_up_after, give_up_pos = budget
     if max_iters < 0 or give_up_after < 0:
@@ -599,8 +609,9 @@ def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params, c
 
     q_out, pos_out, rot_out, clear_out = new((n, dof)), new(n), new(n), new(n)
     iters_out, conv_out = new(n, np.int32), new(n, np.int32)
+    result = RefineResult(q_out, pos_out, rot_out, iters_out, conv_out, clear_out)
     if n == 0:
-        return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0, clear_out)
+        return None, result
     m = 6 * n_ee
     # The collision hinge adds to the joint-space normal equations: the primal form.
     dual = m <= dof and collide is None
@@ -613,11 +624,54 @@ def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params, c
               new((workers, dof), np.int32), new((workers, k, m + dof - k)), new((workers, dof)),
               q_out, pos_out, rot_out, iters_out, conv_out)
     *c_arrays, margin, reach = _collision_arrays(chain, collide, workers, rows, new)
-    _refine_kernel(*(launchable(a) for a in arrays), int(max_iters), int(give_up_after), float(give_up_pos),
-                   *(float(p) for p in params),
-                   launchable(beside(bounds, q0)), *(launchable(beside(a, q0) if isinstance(a, np.ndarray) else a)
-                                                     for a in c_arrays),
-                   launchable(clear_out), float(margin), float(reach), dual, bool(bounds.any()), collide is not None)
-    if collide is None:
-        clear_out[:] = 1e30
-    return RefineResult(q_out, pos_out, rot_out, iters_out, conv_out != 0, clear_out)
+    args = (*(launchable(a) for a in arrays), int(max_iters), int(give_up_after), float(give_up_pos),
+            *(float(p) for p in params),
+            launchable(beside(bounds, q0)), *(launchable(beside(a, q0) if isinstance(a, np.ndarray) else a)
+                                              for a in c_arrays),
+            launchable(clear_out), float(margin), float(reach), dual, bool(bounds.any()), collide is not None)
+    # converged is read as bool from the int32 output after each launch (RefineResult.converged).
+    return args, result
+
+
+class Refiner:
+    """:func:`refine` of ``k`` samples on arrays held between calls, its launch prepared once.
+
+    For a loop that refines the same number of samples again and again (a controller
+    tracking targets): a call copies the starts and targets in, launches, and returns
+    views of the held outputs, which the next call overwrites. Numpy on the CPU only.
+
+    Args:
+        chain, lower, upper: as for :func:`refine` (the limits are copied once).
+        k: samples per call.
+        collision, margin, reach, bounds, tolerances and damping: as for :func:`refine`.
+    """
+
+    def __init__(self, chain: _fk.Chain, k: int, lower, upper, tol_pos: float = 1e-4,
+                 tol_rot: float = math.radians(0.1), max_iters: int = 30, rot_weight: float = 0.3,
+                 lam0: float = 1e-4, lam_down: float = 3.0, lam_up: float = 4.0, lam_cost: float = 0.1,
+                 lam_min: float = 1e-9, lam_max: float = 1e9, bounds=None, collision=None,
+                 margin: float = 0.0, reach: float = COLLISION_REACH):
+        ensure_init()
+        dof, n_ee = chain.dof, chain.n_ee
+        self.k = int(k)
+        self.q0 = np.zeros((self.k, dof))
+        self.targets = np.zeros((self.k, n_ee, 7))
+        self.targets[..., 3] = 1.0
+        self.lower = np.array(lower, dtype=np.float64).reshape(dof)
+        self.upper = np.array(upper, dtype=np.float64).reshape(dof)
+        collide = None if collision is None or collision.n_pairs == 0 else (collision, float(margin), float(reach))
+        self.collide = collide is not None
+        params = (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max)
+        args, self._out = _arguments(chain, self.q0, self.targets, self.lower, self.upper, None,
+                                     _bounds(bounds, n_ee), (max_iters, 0, math.inf), params, collide)
+        self._launch = _refine_kernel.bind(*args) if args is not None else None
+        if not self.collide:
+            self._out.clearance[:] = 1e30
+
+    def __call__(self, q0, targets) -> RefineResult:
+        """Refine (k, dof) starts towards (k, n_ee, 7) unit-quaternion targets; views of the held outputs."""
+        self.q0[...] = q0
+        self.targets[...] = targets
+        if self._launch is not None:
+            self._launch()
+        return self._out._replace(converged=self._out.converged != 0)

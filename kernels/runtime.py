@@ -292,6 +292,35 @@ class Launcher:
                     prog.config(), prog.get_device_caps(), t_kernel))
             return
         prog, t_kernel, compiled = hit
+        prog.launch_kernel(compiled, self._context(t_kernel, args))
+
+    def bind(self, *args):
+        """A call of the kernel on these very arrays, repeatable: ``launch()`` runs it again
+        with whatever the arrays hold then, the launch context filled once.
+
+        For loops that write new inputs into the same arrays (a control loop), a launch
+        then costs Taichi's launch alone. Every array must be a C-contiguous numpy array
+        that outlives the returned callable (the context keeps their addresses).
+        """
+        signature = self._signature(args) if self.plain and len(args) == len(self.kinds) else None
+        if signature is None:
+            raise ValueError("bind needs the kernel's arguments as C-contiguous numpy arrays and plain values")
+        from taichi.lang import impl
+
+        prog = impl.get_runtime().prog
+        if (id(prog), signature) not in self._compiled:
+            self(*args)   # compiles and keeps the kernel
+        prog, t_kernel, compiled = self._compiled[(id(prog), signature)]
+        ctx = self._context(t_kernel, args)
+        kept = args     # the arrays stay alive as long as the launch may read them
+
+        def launch():
+            prog.launch_kernel(compiled, ctx)
+            return kept
+        return launch
+
+    def _context(self, t_kernel, args):
+        """A launch context filled from ``args`` (arrays by address and shape, plain values)."""
         ctx = t_kernel.make_launch_context()
         slot = 0
         for kind, a in zip(self.kinds, args):
@@ -307,7 +336,7 @@ class Launcher:
             else:
                 ctx.set_arg_uint((slot,), int(a))
             slot += 1
-        prog.launch_kernel(compiled, ctx)
+        return ctx
 
 
 def launcher(kernel) -> Launcher:

@@ -115,6 +115,9 @@ UNIFORM_BELOW = 0.2
 # (diversity 3.15 -> 2.97 rad: mass no longer piled on the limits). A solve's refinement
 # starts are not redrawn: a start that fails is replaced by the next round's.
 REDRAWS = 4
+# The largest joint change a tracked answer may make [rad]: a controller's step at 1 kHz
+# is far smaller, so a larger one is a jump to another branch, which the flow replaces.
+TRACK_STEP = 0.1
 # What a solve's ``collision`` may check (IKSolver.collision_check).
 COLLISION_MODES = ("self", "scene", "none")
 
@@ -325,6 +328,8 @@ class IKSolver:
         # Compiled collision sets per (mode, scene), and what compiling them told the user.
         self._collision_sets: dict = {}
         self.notes: tuple[str, ...] = ()
+        # Refiners of track() per (k, settings): their buffers and prepared launch are reused.
+        self._trackers: dict = {}
         self.device = select_device(device)
         dev = self.device.torch
         self.sampler = ChainSampler(model.robot, model.space, model.flow.to(dev), backend=backend,
@@ -686,6 +691,69 @@ class IKSolver:
         checked = check is not None
         return Solutions(joints, pos, rot, ok, starts.cpu().numpy(), iters, timings, mode,
                          clear if checked else None, clear > margin_mm if checked else None)
+
+    def track(self, targets, current, max_step: float = TRACK_STEP, tol_pos_mm: float = 0.1,
+              tol_rot_deg: float = 0.1, max_iters: int = 30, locked: dict | None = None,
+              collision: str | None = None, scene=None, margin_mm: float = 0.0, seed: int | None = None) -> Solutions:
+        """One solution per target, from the configuration the robot is in: the call of a control loop.
+
+        Each target is refined from its current configuration, every target in one launch on
+        buffers the solver keeps per (k, settings) between calls; a target that does not
+        converge there, or only by moving some joint more than ``max_step``, is solved with
+        the flow (:meth:`solve` with ``near=current``: its starts near the target, the nearest
+        exact one kept). Limits, locked joints and collisions hold as in :meth:`solve`.
+
+        Args:
+            targets: (k, 7 * n_ee) or (7 * n_ee,) poses; current: (k, dof) or (dof,) [rad, m].
+            max_step: the largest joint change a tracked answer may make [rad, m]; beyond it the
+                answer is a jump, and the flow looks for a nearer one.
+            tol_pos_mm, tol_rot_deg, max_iters, locked, collision, scene, margin_mm: as for
+                :meth:`solve`; seed: the fallback solve's.
+        Returns:
+            :class:`Solutions` with n = 1; ``starts`` counts the fallback's latents (0 where the
+            current configuration sufficed). ``clearance_mm`` is exact within the hinge's reach.
+        """
+        targets = as_targets(targets, self.robot.n_ee)
+        k, dof = len(targets), self.robot.dof
+        current = np.asarray(current, dtype=np.float64)
+        current = current.reshape(1, dof) if current.shape == (dof,) else current
+        if current.shape != (k, dof) or not np.isfinite(current).all():
+            raise TinodeError(f"current must be {k} finite configurations of {dof} joints, got shape {np.shape(current)}")
+        t0 = time.perf_counter()
+        check = self.check_for(collision, scene, margin_mm)
+        mode = self.collision_check(collision, scene)[0]
+        key = (k, tol_pos_mm, tol_rot_deg, max_iters, tuple(sorted((locked or {}).items())), mode,
+               None if check is None else (id(check[0]), check[1]))
+        refiner = self._trackers.get(key)
+        if refiner is None:
+            lower, upper, _ = self.locked_limits(locked or {})
+            cset, margin = check if check is not None else (None, 0.0)
+            refiner = self._trackers[key] = _refine.Refiner(
+                self.robot.chain, k, lower, upper, tol_pos=tol_pos_mm / 1000.0, tol_rot=math.radians(tol_rot_deg),
+                max_iters=max_iters, collision=cset, margin=margin)
+        res = refiner(current, targets)
+        q = res.q.copy()
+        pos, rot, clear = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err, 1000.0 * res.clearance
+        ok = res.converged & (np.abs(q - current).max(axis=1) <= max_step)
+        iters, starts = res.iters.copy(), np.zeros(k, dtype=np.int64)
+        if not ok.all():
+            rows = np.flatnonzero(~ok)
+            far = self.solve(targets[rows], n=1, seed=seed, near=current[rows], tol_pos_mm=tol_pos_mm,
+                             tol_rot_deg=tol_rot_deg, max_iters=max_iters, locked=locked, collision=mode,
+                             scene=scene, margin_mm=margin_mm)
+            took = far.success[:, 0]
+            at = rows[took]
+            q[at], pos[at], rot[at], iters[at] = far.joints[took, 0], far.pos_err_mm[took, 0], \
+                far.rot_err_deg[took, 0], far.iterations[took, 0]
+            if far.clearance_mm is not None:
+                clear[at] = far.clearance_mm[took, 0]
+            ok[at] = True
+            starts[rows] = far.starts
+        checked = check is not None
+        free = clear > margin_mm if checked else None
+        return Solutions(q[:, None], pos[:, None], rot[:, None], ok[:, None], starts, iters[:, None].astype(np.int32),
+                         {"total": time.perf_counter() - t0}, mode, clear[:, None] if checked else None,
+                         free[:, None] if checked else None)
 
     def refine(self, q0: np.ndarray, targets: np.ndarray, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
                max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None,
