@@ -713,15 +713,29 @@ class IKSolver:
             :class:`Solutions` with n = 1; ``starts`` counts the fallback's latents (0 where the
             current configuration sufficed). ``clearance_mm`` is exact within the hinge's reach.
         """
-        targets = as_targets(targets, self.robot.n_ee)
-        k, dof = len(targets), self.robot.dof
+        if not margin_mm >= 0:
+            raise TinodeError(f"margin must not be negative, got {margin_mm}")
+        t0 = time.perf_counter()
+        n_ee, dof = self.robot.n_ee, self.robot.dof
+        flat = np.asarray(targets, dtype=np.float64)
+        # The common call's checks in a few array operations; anything odd gets as_targets' messages.
+        if flat.ndim in (1, 2) and flat.shape[-1] == 7 * n_ee and np.isfinite(flat).all():
+            targets = flat.reshape(-1, n_ee, 7)
+            norms = np.sqrt((targets[..., 3:] ** 2).sum(-1))
+            if not (norms > 1e-9).all():
+                targets = as_targets(flat, n_ee)
+            elif np.abs(norms - 1).max() > 1e-12:
+                targets = targets.copy()
+                targets[..., 3:] /= norms[..., None]
+        else:
+            targets = as_targets(targets, n_ee)
+        k = len(targets)
         current = np.asarray(current, dtype=np.float64)
         current = current.reshape(1, dof) if current.shape == (dof,) else current
         if current.shape != (k, dof) or not np.isfinite(current).all():
             raise TinodeError(f"current must be {k} finite configurations of {dof} joints, got shape {np.shape(current)}")
-        t0 = time.perf_counter()
-        check = self.check_for(collision, scene, margin_mm)
-        mode = self.collision_check(collision, scene)[0]
+        mode, compiled = self.collision_check(collision, scene)
+        check = None if compiled is None else (compiled.cset, margin_mm / 1000.0)
         key = (k, tol_pos_mm, tol_rot_deg, max_iters, tuple(sorted((locked or {}).items())), mode,
                None if check is None else (id(check[0]), check[1]))
         refiner = self._trackers.get(key)
