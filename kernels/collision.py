@@ -159,7 +159,22 @@ def clearance(s, w, frames: ti.template(), node_int: ti.template(), node_float: 
             rhs[s, a] = 0.0
             for b in range(a + 1):
                 hess[s, a, b] = 0.0
-    for c in range(pairs.shape[0]):
+    n_pairs = pairs.shape[0]
+    first = 0
+    if exact_min:
+        # The pair nearest by its bounding spheres goes first: its distance then lets most
+        # others be skipped as farther (branch and bound).
+        nearest = active * 0 + 1e30
+        for c in range(n_pairs):
+            ga, gb = pairs[c, 0], pairs[c, 1]
+            _, pa = _placed(w, ga, geom_int, geom_float, placed)
+            _, pb = _placed(w, gb, geom_int, geom_float, placed)
+            lower = (pb - pa).norm() - geom_float[ga, G_BOUND] - geom_float[gb, G_BOUND]
+            if lower < nearest:
+                nearest, first = lower, c
+    for t in range(n_pairs):
+        # Visit order: ``first``, then the others as listed (``first`` takes slot 0's place).
+        c = first if t == 0 else (0 if t == first else t)
         ga, gb = pairs[c, 0], pairs[c, 1]
         Ra, pa = _placed(w, ga, geom_int, geom_float, placed)
         Rb, pb = _placed(w, gb, geom_int, geom_float, placed)

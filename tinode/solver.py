@@ -587,8 +587,9 @@ class IKSolver:
         rate = min(max(1.0 / starts_per_solution if starts_per_solution else self.start_rate(), MIN_RATE), 1.0)
         # Distinct solutions discard near-duplicates, so they get twice the starts; locked
         # joints three times, since the flow's starts do not know the lock (the same setting:
-        # 97.8 % of targets solved at 32 starts, 99.6 % at 100 with n = 3).
-        scale = (2 if min_distance > 0 else 1) * (3 if hold else 1)
+        # 97.8 % of targets solved at 32 starts, 99.6 % at 100 with n = 3); a collision check
+        # three times, since the flow's starts do not know the geometry either (bench/collision.py).
+        scale = (2 if min_distance > 0 else 1) * (3 if hold else 1) * (3 if check is not None else 1)
         budget = max(32, 4 * n) * scale if max_starts is None else int(max_starts)
         first = True
         while True:
