@@ -554,7 +554,7 @@ def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, pa
 _NO_COLLISION: dict = {}
 
 
-def _collision_arrays(chain: _fk.Chain, collide, workers: int, rows: int, new) -> tuple:
+def _collision_arrays(chain: _fk.Chain, collide, workers: int, rows: int, new, like) -> tuple:
     """The collision arguments of the kernel: the set's arrays and its scratch, or 1-element stand-ins."""
     if collide is None:
         # One set of stand-ins per chain shape, so their device copies are made once.
@@ -566,10 +566,9 @@ def _collision_arrays(chain: _fk.Chain, collide, workers: int, rows: int, new) -
             _NO_COLLISION[key] = (none, np.zeros((1, 1, 7)), np.zeros((1, 1, 6, 1)), np.zeros((1, 1, 12)),
                                   np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1)))
         cset, *stand_ins = _NO_COLLISION[key]
-        return (*_fk.chain_arrays(cset.frames, np.float64, None), stand_ins[0], stand_ins[1],
+        return (*_fk.chain_arrays(cset.frames, np.float64, like), stand_ins[0], stand_ins[1],
                 cset.node_parent, cset.geom_int, cset.geom_float, cset.pairs, *stand_ins[2:], 0.0, 0.0)
     cset, margin, reach = collide
-    like = None
     nodes, dof, G = cset.frames.ee_node.shape[0], chain.dof, len(cset.geom_int)
     return (*_fk.chain_arrays(cset.frames, np.float64, like), new((rows, nodes, 7)), new((1, 1, 6, 1)),
             cset.node_parent, cset.geom_int, cset.geom_float, cset.pairs, new((workers, G, 12)),
@@ -623,7 +622,7 @@ def _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params
               new((workers, k, k)), new((workers, max(m, dof))), new((workers, max(m, dof))),
               new((workers, dof), np.int32), new((workers, k, m + dof - k)), new((workers, dof)),
               q_out, pos_out, rot_out, iters_out, conv_out)
-    *c_arrays, margin, reach = _collision_arrays(chain, collide, workers, rows, new)
+    *c_arrays, margin, reach = _collision_arrays(chain, collide, workers, rows, new, q0)
     args = (*(launchable(a) for a in arrays), int(max_iters), int(give_up_after), float(give_up_pos),
             *(float(p) for p in params),
             launchable(beside(bounds, q0)), *(launchable(beside(a, q0) if isinstance(a, np.ndarray) else a)

@@ -682,7 +682,8 @@ class IKSolver:
             self._toward(ref, T, slots, limits, bounds, (tol_pos_mm, tol_rot_deg, max_iters), check)
             timings["refine"] += time.perf_counter() - ts
         # The one transfer of per-start data: the solutions themselves.
-        joints, iters, pos, rot, ok, clear = (a.cpu().numpy() for a in slots)
+        joints, iters, pos, rot, ok = (a.cpu().numpy() for a in slots[:5])
+        clear = None
         if check is not None:
             # Refinement knows distances within the hinge's reach; the answer reports the exact smallest.
             from .kernels.collision import min_distance
