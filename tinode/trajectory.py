@@ -276,7 +276,7 @@ def _tried(tries: list, source: str, part: dict, start, fresh: bool = False) -> 
 
 
 def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings,
-                limits, start, bounds, check) -> dict:
+                limits, start, bounds, check=None) -> dict:
     """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``.
 
     With a start, each raw trajectory is first moved by a constant (the same at every
@@ -325,7 +325,7 @@ def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_r
 
 
 def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
-            bounds, check) -> dict:
+            bounds, check=None) -> dict:
     """One candidate by continuation from ``anchor``: waypoint by waypoint, in the format of :func:`_candidates`.
 
     The first waypoint is refined from ``anchor``, each later one from the previous
