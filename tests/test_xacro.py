@@ -50,7 +50,7 @@ def arm_xacro(tmp_path, monkeypatch):
 def _xacro_command():
     exe = shutil.which("xacro") or str(Path(sys.executable).parent / "xacro")
     if not Path(exe).exists():
-        pytest.skip("the xacro command is not on PATH")
+        pytest.skip("the xacro package (its command) is not installed: pip install 'tinode[xacro]'")
     return exe
 
 
