@@ -319,9 +319,9 @@ def _primitive(element, where: str, base_dir: Path | None):
 def _fixed_groups(tree: _Tree) -> tuple[dict[str, int], set[tuple[int, int]]]:
     """Links joined by fixed joints as one group each ({link: group}), and the pairs of groups
     a single movable joint joins (sorted group pairs)."""
-    group = {link: k for k, link in enumerate(tree.links)}
-
-    parent_of = {k: k for k in range(len(group))}
+    index = {link: k for k, link in enumerate(tree.links)}
+    # Union-find over link indices: a fixed joint merges its two ends.
+    parent_of = {k: k for k in range(len(index))}
 
     def root(k):
         while parent_of[k] != k:
@@ -332,14 +332,14 @@ def _fixed_groups(tree: _Tree) -> tuple[dict[str, int], set[tuple[int, int]]]:
     ends = []
     for j in tree.joints:
         p, c = j.find("parent"), j.find("child")
-        if p is None or c is None or p.get("link") not in group or c.get("link") not in group:
+        if p is None or c is None or p.get("link") not in index or c.get("link") not in index:
             continue
-        a, b = group[p.get("link")], group[c.get("link")]
+        a, b = index[p.get("link")], index[c.get("link")]
         if j.get("type") == "fixed":
             parent_of[root(a)] = root(b)
         else:
             ends.append((a, b))
-    groups = {link: root(k) for link, k in group.items()}
+    groups = {link: root(k) for link, k in index.items()}
     adjacent = {tuple(sorted((root(a), root(b)))) for a, b in ends}
     return groups, adjacent
 
