@@ -8,6 +8,9 @@ refinement's start configurations were called starts say "seeds" for them;
 they stay as written and render as new ones do (:func:`current_names`). Plots: time against batch size
 (fk, sample) and exact rate against wall time (solve's budget rows). The NODE
 IK and IKFlow figures from DESIGN.md are shown beside ours, marked as quoted.
+The `tinode eval` records of the shipped models (``eval-panda.json``,
+``eval-tocabi.json``; the dated eval-*.json are the models they replaced) get
+a section each.
 
     python bench/report.py [--results DIR] [-o docs/RESULTS.md]
 """
@@ -109,8 +112,11 @@ def load_results(results: Path) -> list[tuple[Path, dict]]:
     return sorted(kept, key=lambda fp: (rank.get(fp[1]["benchmark"], len(ORDER)), fp[0].name))
 
 
-def load_evals(folder: Path = REPO / "docs") -> dict:
-    """The `tinode eval --json` records of the built-in models (docs/eval-<robot>.json), by robot, in today's keys."""
+def load_evals(folder: Path = common.RESULTS) -> dict:
+    """The `tinode eval --json` records in ``folder`` (bench/results/eval-<name>.json), by name, in today's keys.
+
+    ``eval-panda.json`` and ``eval-tocabi.json`` measure the shipped models; the dated ones
+    (``eval-panda-2026-12-12.json``, ...) are the records of models they replaced."""
     from tinode.evaluate import normalized
 
     found = {}
@@ -287,7 +293,7 @@ def side_by_side(runs: dict, evals: dict | None = None) -> list[dict]:
                          "tinode": f"median {pos['median']:.3g} mm / {rot['median']:.3g} deg, mean {pos['mean']:.3g} "
                                    f"mm / {rot['mean']:.3g} deg full angle ({p['targets']} x {p['samples']}, latent "
                                    f"std {p['latent_std']}, {integrator_name((p['method'], p['steps']))}, {e['machine']['date']}; "
-                                   f"docs/eval-{robot}.json)"})
+                                   f"bench/results/eval-{robot}.json)"})
     solve = runs.get("solve")
     if solve:
         defaults = [r for r in solve.get("raw", []) if r.get("default")]
@@ -325,8 +331,26 @@ def side_by_side(runs: dict, evals: dict | None = None) -> list[dict]:
     return rows
 
 
-def render(kept: list[tuple[Path, dict]], out: Path) -> str:
-    """The markdown of RESULTS.md; writes its plots into ``out``'s folder, img/."""
+def eval_sections(evals: dict) -> list[str]:
+    """A section per shipped model's `tinode eval` record (eval-<robot>.json of a built-in robot)."""
+    from tinode.evaluate import markdown
+
+    lines = []
+    for robot in ("panda", "tocabi"):
+        e = evals.get(robot)
+        if not e:
+            continue
+        m = e.get("machine", {})
+        lines += [f"## The built-in {robot} model: `tinode eval` (`eval-{robot}.json`)", "", markdown(e).rstrip(), "",
+                  f"*Date: {m.get('date')}; {m.get('processor')}, {m.get('device')}. Command: `tinode eval "
+                  f"--model {robot} --json eval-{robot}.json --save` (the protocol: "
+                  "[models.md](models.md#how-they-measure)).*", ""]
+    return lines
+
+
+def render(kept: list[tuple[Path, dict]], out: Path, results: Path = common.RESULTS) -> str:
+    """The markdown of RESULTS.md; writes its plots into ``out``'s folder, img/. ``results``: where the
+    `tinode eval` records (eval-*.json) are read from."""
     runs = {}
     for _, payload in kept:
         runs.setdefault(payload["benchmark"], payload)
@@ -340,7 +364,8 @@ def render(kept: list[tuple[Path, dict]], out: Path) -> str:
               "From DESIGN.md, as published by the papers and projects named; other hardware, other metrics "
               "where said. NODE IK's own scripts report half the geodesic angle; tinode reports the full angle.",
               "", common.markdown_table(QUOTED, ["system", "what", "figures"]), ""]
-    beside = side_by_side(runs, load_evals())
+    evals = load_evals(results)
+    beside = side_by_side(runs, evals)
     if beside:
         lines += ["### Ours beside them", "", "The right column is measured here (see the tables below for the "
                   "machine, date and command); the quoted column is not.", "",
@@ -351,6 +376,7 @@ def render(kept: list[tuple[Path, dict]], out: Path) -> str:
         lines += ["## Plots", ""]
         lines += [f"![{caption}](img/{path.name})" for caption, path in plots]
         lines.append("")
+    lines += eval_sections(evals)
     for file, payload in kept:
         name = payload["benchmark"]
         title = TITLES.get(name, name)
@@ -373,7 +399,7 @@ def main(argv=None) -> int:
     if not kept:
         print(f"error: no benchmark JSON in {args.results}", file=sys.stderr)
         return 1
-    text = render(kept, args.output)
+    text = render(kept, args.output, args.results)
     _write(args.output, text)
     print(f"wrote {args.output} from {len(kept)} result file(s): {', '.join(f.name for f, _ in kept)}")
     return 0

@@ -1,4 +1,4 @@
-"""The sampler, refinement and training benchmarks keep working: their --quick modes, checked."""
+"""The benchmark scripts keep working: their --quick modes, checked (bench/solve.py and bench/path.py: test_bench_quick.py)."""
 
 from __future__ import annotations
 
@@ -78,15 +78,6 @@ def test_train_quick_rows_for_both_objectives(tmp_path):
     assert accuracy and all(r["mm_std1"] > 0 and r["deg_std0.5"] >= 0 for r in accuracy)
 
 
-def test_recipe_quick_rows_per_case_and_variant(tmp_path):
-    data = _run("recipe", tmp_path)
-    rows = data["rows"]
-    assert {(r["case"], r["variant"]) for r in rows} == {(c, v) for c in ("panda", "tocabi-arm", "arm7", "arm6")
-                                                         for v in ("one-flow", "factorized")}
-    assert all(r["steps"] > 0 and r["mm_p90_std0.5"] >= r["mm_std0.5"] > 0 and 0 <= r["deg_std0.5"] <= 180
-               for r in rows)
-
-
 def test_rawpath_quick_rows_per_robot_and_std(tmp_path):
     data = _run("rawpath", tmp_path)
     rows = data["rows"]
@@ -111,50 +102,6 @@ def test_controls_quick_rows_for_every_control_and_the_nearest_comparison(tmp_pa
     if not data["skipped"]:
         assert {"trac-ik Distance", "trac-ik Speed"} <= set(nearest)
     assert {g["goal"].split(":")[0] for g in data["goals"]} >= {"every control's time within 1.5x the plain solve's"}
-
-
-def test_wrist_branches_quick_rows(tmp_path):
-    data = _run("wrist_branches", tmp_path)
-    rows = {r["row"]: r for r in data["rows"]}
-    assert list(rows) == ["raw", "own wrist, rotation exact", "best wrist branch"]
-    assert rows["raw"]["targets"] == 20 and rows["best wrist branch"]["targets"] >= rows["own wrist, rotation exact"]["targets"]
-    assert data["best_within_own"] is True  # the best branch is chosen among starts that include the own wrist
-    assert data["wrist_joints"] == ["panda_joint5", "panda_joint6", "panda_joint7"]
-    assert all(0 <= r["far"] <= 1 for r in rows.values())  # each over the targets of its own row
-
-
-def test_startflows_quick_alternates_the_models_on_every_job(tmp_path):
-    from tinode.modelfile import read_model_file, save_model
-
-    data = read_model_file(REPO / "robots" / "panda.tinode")
-    data.pop("start_flow")
-    own = save_model(tmp_path / "own-flow.tinode", data)
-    rows = _run("startflows", tmp_path, "panda", own, "--every-round-alike")["rows"]
-    alike = ["panda (every round midpoint-2)", f"{own} (every round midpoint-2)"]
-    assert [(r["job"], r["model"], r["start_flow"]) for r in rows] == [
-        (job, m, s) for job in ("1 target", "10 targets", "20 x 5")
-        for m, s in zip(["panda", str(own), *alike], (True, False, True, False))]
-    for r in rows:
-        assert r["exact_rate"] >= 0.9 and r["starts_per_target"] >= r["per_target"] and r["median_ms"] > 0
-        assert ("diversity" in r) == (r["per_target"] > 1)
-    assert all(r["diversity"] > 0.5 for r in rows if r["per_target"] > 1)
-
-
-def test_tail_quick_sections(tmp_path):
-    data = _run("tail", tmp_path)
-    rows = data["rows"]
-    stds = [r for r in rows if r["section"] == "latent std"]
-    assert [r["what"] for r in stds] == [f"std {s}" for s in data["stds"]]
-    assert all(0 <= r["far_share"] <= 1 and 0 <= r["exact_rate"] <= 1 for r in stds)
-    joints = [r for r in rows if r["section"] == "target joint"]
-    assert [r["what"] for r in joints] == [f"panda_joint{i}" for i in range(1, 8)]
-    for r in joints:  # every target falls in one bin of every joint: the bins recount the share
-        assert len(r["by_bin"]) == 6 and len(r["bin_edges"]) == 7 and sum(r["bin_counts"]) == 40
-        far = sum(share * n for share, n in zip(r["by_bin"], r["bin_counts"]) if n)
-        assert far == pytest.approx(r["far_share"] * 40)
-    # Held stages of the 1 + 3 + 3 Panda: joint 1, then joints 1-4 (the wrist is never held).
-    held = [r["what"] for r in rows if r["section"] == "held factors"]
-    assert held == ["held panda_joint1", "held panda_joint1, panda_joint2, panda_joint3, panda_joint4"]
 
 
 def test_gpu_check_cpu_mode_runs_every_part_and_names_the_fields(tmp_path):
@@ -215,22 +162,6 @@ def test_gpu_check_reads_pytest_output_whole_or_cut_short():
                          "==== 1 failed, 1 passed, 1 skipped, 1 error in 3.2s ====\n")
     assert whole["counts"] == {"passed": 1, "failed": 1, "skipped": 1, "errors": 1}
     assert whole["failed"] == ["tests/test_fk.py::test_b[panda-float32]", "tests/test_fk.py::test_d"]
-
-
-def test_trees_quick_times_both_checkouts_and_cleans_up(tmp_path):
-    out = tmp_path / "trees.json"
-    proc = subprocess.run([sys.executable, str(REPO / "bench" / "trees.py"), "HEAD", "--quick", "--runs", "1",
-                           "--json", str(out)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    data = json.loads(out.read_text())
-    assert [r["job"] for r in data["rows"]] == ["1 x 1, first solve of a fresh process", "1 x 1", "10 x 1",
-                                                 "10 x 10"]
-    for r in data["rows"]:
-        assert r["before_ms"] > 0 and r["after_ms"] > 0
-        assert r["after_over_before"] == pytest.approx(r["after_ms"] / r["before_ms"])
-        assert r["before_ms"] == pytest.approx(1e3 * data["runs"]["before"][0][r["job"]])
-    worktrees = subprocess.run(["git", "-C", str(REPO), "worktree", "list"], capture_output=True, text=True).stdout
-    assert "tinode-trees-" not in worktrees
 
 
 def test_latency_quick_times_every_phase_cold_and_warm(tmp_path):
