@@ -219,7 +219,7 @@ def open_view(view: bool, output, model) -> None:
     if not view:
         return
     from ..viewer import load_result
-    from .view import show
+    from .showing import show
 
     show(load_result(output, model.joint_names), model, "127.0.0.1", 8080, no_open=False)
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from .options import model_option
+from .options import collision_options, collision_settings, model_option
+from .showing import show
 
 host_option = click.option("--host", default="127.0.0.1", show_default=True,
                            help="Address the viewer listens on (0.0.0.0: every interface).")
@@ -25,7 +26,8 @@ open_option = click.option("--no-open", is_flag=True, help="Do not open a browse
 @click.option("--package-dir", "package_dir", multiple=True, metavar="NAME=PATH",
               help="With --meshes: where ROS package NAME lies, for package:// mesh names (repeat for several) "
                    "[default: ROS_PACKAGE_PATH, AMENT_PREFIX_PATH, then DIR].")
-def command(result, model, host, port, no_open, meshes, package_dir):
+@collision_options
+def command(result, model, host, port, no_open, meshes, package_dir, collision, scene, margin_mm, geometry, srdf):
     """Show RESULT, a `tinode solve` or `tinode path` output (.csv, .npz, .h5), in the browser.
 
     Solve results: a target selector, the target's solutions (one solid, the
@@ -34,23 +36,19 @@ def command(result, model, host, port, no_open, meshes, package_dir):
     largest joint step marked. The robot is drawn as capsules between its
     joint frames, or with its URDF's meshes given --meshes. Serves until
     Ctrl-C; the URL goes to stderr.
+
+    The --scene is drawn in the base frame. Where the robot has collision
+    geometry (the model's, or --geometry's) a box draws it, ticked at first
+    for a collision-checked solve; the links in collision in the shown
+    configuration are drawn red, by the check --collision, --scene,
+    --margin-mm and --srdf choose as for `tinode solve`, and their pairs
+    listed with their distances.
     """
     from ..modelfile import load_model
     from ..packages import parse_package_dirs, set_package_dirs
     from ..viewer import load_result
 
+    solver, solve = collision_settings(collision, scene, margin_mm, geometry, srdf)   # a bad file fails first
     set_package_dirs(parse_package_dirs(package_dir))
     ik = load_model(model)
-    show(load_result(result, ik.joint_names), ik, host, port, no_open, meshes)
-
-
-def show(result, model, host: str, port: int, no_open: bool, meshes=None) -> None:
-    """Serve ``result`` until Ctrl-C, saying where on stderr (also what `solve --view` and `path --view` call)."""
-    from ..viewer import Viewer
-
-    viewer = Viewer(result, model, host=host, port=port, meshes=meshes)
-    click.echo(f"viewer: {viewer.url} (Ctrl-C to stop)", err=True)
-    if not no_open:
-        import webbrowser
-        webbrowser.open(viewer.url)
-    viewer.serve()
+    show(load_result(result, ik.joint_names), ik, host, port, no_open, meshes, **solver, **solve)

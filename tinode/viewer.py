@@ -7,6 +7,13 @@ frames, n_nodes poses per robot. For a path every waypoint's frames are
 computed up front (one batched FK), so playing sends nothing heavier than a
 joint vector's worth of poses per frame and computes nothing.
 
+With collision geometry (the model's, or ``geometry=``) its primitives can be
+drawn on the shown configuration, and with a collision check (as a solve's:
+``collision=``, ``scene=``, ``margin_mm=``) the links in collision are drawn
+red. The check runs once per result, for every configuration in it, grouped
+by what touches what (two links, or a link and a scene object), so a slider
+or the player only looks its answer up. A scene is drawn in the base frame.
+
     viewer = Viewer(load_result("solutions.h5"), model)   # a Result from a solve or path output
     viewer.serve()                                          # until Ctrl-C
 """
@@ -14,6 +21,7 @@ joint vector's worth of poses per frame and computes nothing.
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -21,11 +29,20 @@ from pathlib import Path
 
 import numpy as np
 
+from .collision import collision_set
+from .csvfiles import joints_from_table, read_table
 from .errors import TinodeError
+from .kernels.collision import G_POS, G_ROT, G_SIZE, min_distance
+from .kernels.distance import BOX, CAPSULE, CYLINDER, SPHERE
+from .pose import matrix_to_quat, quat_to_matrix
+from .scene import as_scene
+from .solver import IKSolver, model_geometry
 
 SOLID, GHOST = (70, 130, 220), (160, 170, 185)
 RADIUS = 0.03                  # capsule radius [m]
 PLAY_FPS = 30
+GEOMETRY, CONTACT, OBSTACLE = (60, 190, 120), (230, 30, 30), (150, 150, 160)
+GEOMETRY_OPACITY, CONTACT_OPACITY, OBSTACLE_OPACITY = 0.35, 0.75, 0.45
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
            "#17becf")
 
@@ -41,6 +58,8 @@ class Result:
         pos_err_mm, rot_err_deg: (k, n) or (W,) errors; success: (k, n) bool (solve only, else None).
         joint_names: the columns' joints.
         source: the file it was read from.
+        clearance_mm, free: (k, n) smallest distance over the checked pairs [mm] and whether it is above
+            the margin, as a collision-checked solve wrote them; None where the file has none.
     """
 
     kind: str
@@ -51,6 +70,8 @@ class Result:
     success: np.ndarray | None
     joint_names: list
     source: str
+    clearance_mm: np.ndarray | None = None
+    free: np.ndarray | None = None
 
 
 def load_result(path, joint_names=None) -> Result:
@@ -79,8 +100,10 @@ def load_result(path, joint_names=None) -> Result:
     if "success" in arrays:
         if joints.ndim != 3:
             raise TinodeError(f"{path}: joints has shape {joints.shape}; a solve result has (k, n, dof)")
+        free = arrays.get("free")
         return Result("solve", joints, arrays.get("targets"), arrays["pos_err_mm"], arrays["rot_err_deg"],
-                      arrays["success"].astype(bool), names, path)
+                      arrays["success"].astype(bool), names, path, arrays.get("clearance_mm"),
+                      None if free is None else free.astype(bool))
     if joints.ndim == 3:  # `tinode path --all`: the first path is the chosen one
         joints, pos, rot = joints[0], arrays["pos_err_mm"][0], arrays["rot_err_deg"][0]
     else:
@@ -107,8 +130,6 @@ def _read_arrays(path: str) -> tuple[dict, dict]:
 
 
 def _from_csv(path: str, joint_names) -> Result:
-    from .csvfiles import joints_from_table, read_table
-
     table = read_table(path)
     names = list(joint_names)
     cols = set(table.header)
@@ -124,8 +145,10 @@ def _from_csv(path: str, joint_names) -> Result:
             raise TinodeError(f"{path}: {len(q)} rows for {k} targets x {n} solutions")
         success = table.floats(["success"])[:, 0].astype(bool).reshape(k, n) if "success" in cols else \
             np.ones((k, n), bool)
+        checked = {"clearance_mm", "free"} <= cols
+        clearance, free = table.floats(["clearance_mm", "free"]).T.reshape(2, k, n) if checked else (None, None)
         return Result("solve", q.reshape(k, n, -1), None, errors[:, 0].reshape(k, n), errors[:, 1].reshape(k, n),
-                      success, names, path)
+                      success, names, path, clearance, None if free is None else free.astype(bool))
     if "waypoint" in cols:
         if "path" in cols:  # --all: keep the first (chosen) path
             first = table.floats(["path"])[:, 0] == 0
@@ -160,7 +183,6 @@ def capsule(tip: np.ndarray, radius: float = RADIUS, sides: int = 12, rings: int
 
 def _quat_conj_rotate(q: np.ndarray, p: np.ndarray) -> np.ndarray:
     """p (…, 3) expressed in the frame whose rotation is the unit quaternion q (…, 4): R(q)^T p."""
-    from .pose import quat_to_matrix
     return np.einsum("...ji,...j->...i", quat_to_matrix(q), p)
 
 
@@ -288,19 +310,197 @@ def set_visible(handles, visible: bool) -> None:
             h.visible = visible
 
 
+def add_primitive(scene, name: str, shape: int, size, position, wxyz, color, opacity: float):
+    """Draw one convex primitive; returns its viser handle.
+
+    Args:
+        scene: a ViserServer's ``scene``; name: its scene-tree path (a child of a frame moves with it).
+        shape: a :mod:`tinode.kernels.distance` code; size: (3,) in that module's layout [m] (box half
+            extents; sphere radius; capsule and cylinder radius and half length, along the local z).
+        position: (3,) [m] and wxyz: (4,) its pose in the parent frame.
+    """
+    pose = {"position": tuple(np.asarray(position, float)), "wxyz": tuple(np.asarray(wxyz, float))}
+    if shape == BOX:
+        return scene.add_box(name, color=color, dimensions=tuple(2 * np.asarray(size[:3], float)), opacity=opacity,
+                             **pose)
+    if shape == SPHERE:
+        return scene.add_icosphere(name, radius=float(size[0]), color=color, opacity=opacity, **pose)
+    if shape == CYLINDER:
+        return scene.add_cylinder(name, radius=float(size[0]), height=2 * float(size[1]), color=color,
+                                  opacity=opacity, **pose)
+    if shape == CAPSULE:
+        verts, faces = capsule((0.0, 0.0, 2 * float(size[1])), radius=float(size[0]))
+        verts[:, 2] -= size[1]                      # centred on its pose, as the kernels place it
+        return scene.add_mesh_simple(name, verts, faces, color=color, opacity=opacity, **pose)
+    raise TinodeError(f"{name}: unknown shape code {shape}")
+
+
+# load_scene names the points of a cloud "<name>[i]" (tinode.scene).
+_CLOUD_POINT = re.compile(r"^(.*)\[\d+\]$")
+
+
+def scene_objects(scene) -> tuple[list[str], np.ndarray]:
+    """What a scene holds as a person names it: (object names, (M,) object index of each primitive).
+
+    A point cloud's spheres (named ``<name>[i]``) are one object; every other primitive is its own.
+    """
+    names, index, seen = [], [], {}
+    for i, (name, shape) in enumerate(zip(scene.names, scene.types)):
+        cloud = _CLOUD_POINT.match(name) if shape == SPHERE else None
+        key = ("cloud", cloud.group(1)) if cloud else ("one", i)
+        if key not in seen:
+            seen[key] = len(names)
+            names.append(cloud.group(1) if cloud else name)
+        index.append(seen[key])
+    return names, np.asarray(index, dtype=np.int64)
+
+
+def add_scene(server, scene, objects: tuple[list[str], np.ndarray]) -> list:
+    """Draw a :class:`tinode.scene.Scene` in the base frame under ``/scene``: one handle per object of
+    :func:`scene_objects` (a point cloud as viser points of its spheres' diameter)."""
+    names, index = objects
+    handles = []
+    for obj, name in enumerate(names):
+        members = np.flatnonzero(index == obj)
+        where = f"/scene/o{obj}"
+        if scene.names[members[0]] != name:                  # a cloud's points: "<name>[i]"
+            points = scene.poses[members, :3]
+            handles.append(server.scene.add_point_cloud(
+                where, points.astype(np.float32), colors=OBSTACLE, point_size=2 * float(scene.sizes[members[0], 0]),
+                point_shape="circle", precision="float32"))
+        else:
+            g = members[0]
+            handles.append(add_primitive(server.scene, where, int(scene.types[g]), scene.sizes[g], scene.poses[g, :3],
+                                         scene.poses[g, 3:], OBSTACLE, OBSTACLE_OPACITY))
+    return handles
+
+
+class CollisionFigure:
+    """A robot's collision primitives, translucent, each fixed in the frame of the joint that carries its link.
+
+    A link's primitives are sent only while it is shown (:meth:`show`), so hidden geometry costs the page
+    nothing; showing another configuration moves the n_nodes frames, as :class:`Figure` does.
+
+    Args:
+        robot: a :class:`tinode.Robot`; model: its :class:`tinode.collision.CollisionModel`.
+    Attributes:
+        links: the model's link names; drawn: {link index: (colour, handles)} of the links on the page.
+        frames, base: the frames the primitives hang from: per node (:meth:`Robot.joint_frames`' order), and
+            the base's (``node`` -1); node, geom_link: (G,) each primitive's node and link.
+    """
+
+    def __init__(self, robot, model):
+        cset = collision_set(robot, model, self_collision=False).cset
+        rows = cset.geom_float
+        self.node, self.shape = cset.geom_int[:, 0], cset.geom_int[:, 1]
+        self.size = rows[:, G_SIZE:G_SIZE + 3]
+        self.position = rows[:, G_POS:G_POS + 3]
+        self.wxyz = matrix_to_quat(rows[:, G_ROT:G_ROT + 9].reshape(-1, 3, 3))
+        self.geom_link, self.links = model.geom_link, model.links
+        self.n_nodes = len(robot.joint_parents)
+        self.drawn: dict[int, tuple] = {}
+
+    def add(self, server, name: str) -> None:
+        """Put the frames the primitives hang from into a ViserServer under ``name`` (no primitive yet)."""
+        self.scene, self.name = server.scene, name
+        self.frames = [self.scene.add_frame(f"{name}/f{k}", show_axes=False) for k in range(self.n_nodes)]
+        self.base = self.scene.add_frame(f"{name}/base", show_axes=False)
+
+    def show(self, frames: np.ndarray, everything: bool, colliding=frozenset()) -> None:
+        """Pose the frames at one configuration's (n_nodes, 7) and draw every link's primitives
+        (``everything``) or only the colliding links' (indices into :attr:`links`), these in red."""
+        for h, f in zip(self.frames, frames):
+            h.position, h.wxyz = f[:3], f[3:]
+        for link in range(len(self.links)):
+            red = link in colliding
+            color, opacity = (CONTACT, CONTACT_OPACITY) if red else (GEOMETRY, GEOMETRY_OPACITY)
+            was = self.drawn.get(link)
+            if not (everything or red):
+                if was is not None:
+                    for h in self.drawn.pop(link)[1]:
+                        h.remove()
+            elif was is None:
+                geoms = np.flatnonzero(self.geom_link == link)
+                self.drawn[link] = (color, [self._add(g, color, opacity) for g in geoms])
+            elif was[0] != color:
+                for h in was[1]:
+                    h.color, h.opacity = color, opacity
+                self.drawn[link] = (color, was[1])
+
+    def _add(self, g: int, color, opacity: float):
+        parent = f"{self.name}/f{self.node[g]}" if self.node[g] >= 0 else f"{self.name}/base"
+        return add_primitive(self.scene, f"{parent}/g{g}", int(self.shape[g]), self.size[g], self.position[g],
+                             self.wxyz[g], color, opacity)
+
+
+class Contacts:
+    """A solve's collision check, answered per group of primitive pairs that join the same two things:
+    two links, or a link and a scene object (a point cloud is one object), one kernel launch per group.
+
+    Args:
+        solver: an IKSolver (its :attr:`geometry` and :meth:`collision_check`, so the pairs and the scene
+            pairs left out are the solve's own).
+        collision, scene: as for :meth:`IKSolver.solve` (scene: a Scene or None).
+        margin_mm: pairs closer than this are in collision [mm].
+        objects: :func:`scene_objects` of the scene.
+    Attributes:
+        mode: what is checked: 'self', 'scene' or 'none'.
+        groups: (link a, link b or -1, scene object or -1) per column of :meth:`distances`.
+        labels: 'link a - link b' or 'link a - object' per group.
+    """
+
+    def __init__(self, solver, collision, scene, margin_mm: float, objects):
+        self.mode, compiled = solver.collision_check(collision, scene)
+        self.margin_mm = margin_mm
+        geo = solver.geometry
+        members: dict[tuple, list] = {}
+        if compiled is not None and geo is not None:
+            # collision_set lists the robot's primitives first, the scene's after them.
+            first = geo.n_geoms
+            for p, (ga, gb) in enumerate(compiled.cset.pairs):
+                key = ((int(geo.geom_link[ga]), int(geo.geom_link[gb]), -1) if gb < first
+                       else (int(geo.geom_link[ga]), -1, int(objects[1][gb - first])))
+                members.setdefault(key, []).append(p)
+        self.groups = list(members)
+        self.labels = [f"{geo.links[a]} - {geo.links[b] if b >= 0 else objects[0][o]}" for a, b, o in self.groups]
+        self._sets = [compiled.cset._replace(pairs=np.ascontiguousarray(compiled.cset.pairs[idx]))
+                      for idx in members.values()]
+
+    def distances(self, q: np.ndarray) -> np.ndarray:
+        """(N, groups) smallest signed distance [m] within each group for (N, dof) configurations."""
+        q = np.atleast_2d(q)
+        return np.stack([min_distance(s, q) for s in self._sets], axis=1) if self._sets else np.zeros((len(q), 0))
+
+    def colliding(self, distances: np.ndarray) -> np.ndarray:
+        """Indices of the groups in collision (closer than the margin) of one configuration's (groups,) row."""
+        return np.flatnonzero(distances <= self.margin_mm / 1000.0)
+
+
 class Viewer:
-    """The page for one result: robot, targets, and the controls of its kind.
+    """The page for one result: robot, targets, and the controls of its kind; collision geometry, a scene
+    and the links in collision where there are.
 
     Args:
         result: from :func:`load_result`.
         model: the IKModel whose robot the result is for.
         host, port: where the server listens (127.0.0.1 unless told otherwise).
         meshes: a directory the URDF's mesh files are found in: draw the meshes instead of capsules.
+        scene: obstacles in the base frame, drawn (a Scene, a scene file's path or its dict: :func:`as_scene`).
+        collision, margin_mm, geometry, srdf: the collision check whose colliding links are drawn red, as
+            for :class:`IKSolver` and :meth:`IKSolver.solve` (default: 'scene' with a scene, else 'self'
+            where the robot has geometry, else none); geometry's primitives are drawn when the
+            "Collision geometry" box is ticked (at first when the result was collision-checked).
+    Attributes:
+        contacts: the :class:`Contacts` of the check, or None where nothing is checked.
+        collision_figure: the :class:`CollisionFigure` of the geometry, or None where the robot has none.
+        colliding: names of the links in collision in the shown configuration.
+        notes: what compiling the check told (pairs left out, geometry unchecked).
     Raises:
-        TinodeError: viser is not installed, or the result's joints are not the model's.
+        TinodeError: viser is not installed, the result's joints are not the model's, a bad scene or geometry.
     """
 
-    def __init__(self, result: Result, model, host: str = "127.0.0.1", port: int = 8080, meshes=None):
+    def __init__(self, result: Result, model, host: str = "127.0.0.1", port: int = 8080, meshes=None, scene=None,
+                 collision: str | None = None, margin_mm: float = 0.0, geometry=None, srdf=None):
         try:
             import viser
         except ImportError:
@@ -310,12 +510,16 @@ class Viewer:
             raise TinodeError(f"{result.source}: its joints ({', '.join(result.joint_names[:3])}, ...) are not the "
                               f"model's ({', '.join(robot.joint_names[:3])}, ...); pass the model it came from")
         self.result, self.robot = result, robot
+        self._check(model, scene, collision, margin_mm, geometry, srdf)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="medium", show_share_button=False)
         self.figure = Figure(robot) if meshes is None else MeshFigure(robot, meshes)
         self.scene = self.server.scene
         self.scene.set_up_direction("+z")
         self.scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, plane="xy")
+        self.obstacle_handles = [] if self.obstacles is None else add_scene(self.server, self.obstacles, self.objects)
+        if self.collision_figure is not None:
+            self.collision_figure.add(self.server, "/collision")
         self._frame_camera()
         self._lock = threading.Lock()
         self.playing = False
@@ -323,6 +527,51 @@ class Viewer:
             self._build_solve()
         else:
             self._build_path()
+
+    def _check(self, model, scene, collision, margin_mm, geometry, srdf) -> None:
+        """The scene, geometry and collision check, and their answers for every configuration of the result
+        (before the server starts, so a bad file fails first)."""
+        self.obstacles = as_scene(scene)
+        self.objects = scene_objects(self.obstacles) if self.obstacles is not None else ([], np.zeros(0, np.int64))
+        geo = model_geometry(model, geometry, srdf)
+        configs = self.result.joints.reshape(-1, self.robot.dof)
+        self.contacts, self.distances, self.notes = None, None, ()
+        # By IKSolver's rule, no mode, no geometry and no scene check nothing: no solver needed.
+        if collision != "none" and (collision is not None or geo is not None or self.obstacles is not None):
+            solver = IKSolver(model, geometry=geo)
+            self.contacts = Contacts(solver, collision, self.obstacles, margin_mm, self.objects)
+            self.distances = self.contacts.distances(configs)          # (configurations, groups) [m]
+            self.notes = solver.notes
+        self.collision_figure = None if geo is None else CollisionFigure(self.robot, geo)
+        self.node_frames = None if geo is None else self.robot.joint_frames(configs)
+        self.colliding: tuple[str, ...] = ()
+
+    def _collision_controls(self, gui, refresh) -> None:
+        """The geometry box and the list of colliding pairs, where there is geometry or a check."""
+        if self.collision_figure is not None:
+            # On where the solve checked collisions: its verdicts are about this geometry.
+            self.show_geometry = gui.add_checkbox("Collision geometry", initial_value=self.result.free is not None)
+            self.show_geometry.on_update(lambda _: refresh())
+        if self.contacts is not None:
+            self.contact_text = gui.add_markdown("")
+
+    def _show_collisions(self, index: int) -> None:
+        """Geometry and colliding links of the result's configuration ``index`` (row of ``joints`` flattened
+        to (-1, dof))."""
+        hits = self.contacts.colliding(self.distances[index]) if self.contacts is not None else []
+        links = {link for g in hits for link in self.contacts.groups[g][:2] if link >= 0}
+        if self.collision_figure is not None:
+            self.collision_figure.show(self.node_frames[index], bool(self.show_geometry.value), links)
+            self.colliding = tuple(self.collision_figure.links[link] for link in sorted(links))
+        if self.contacts is not None and not self.contacts.groups:
+            self.contact_text.content = ("**In collision**: nothing to check" + (
+                "" if self.collision_figure is not None else " (the robot has no collision geometry: `geometry=`, "
+                                                             "`--geometry URDF`)"))
+        elif self.contacts is not None:
+            margin = f", margin {self.contacts.margin_mm:g} mm" if self.contacts.margin_mm else ""
+            rows = [f"- {self.contacts.labels[g]}: {1000 * self.distances[index, g]:.3g} mm" for g in hits]
+            self.contact_text.content = (f"**In collision** ({self.contacts.mode}{margin}): "
+                                         + ("\n\n" + "\n".join(rows) if rows else "none"))
 
     def _frame_camera(self) -> None:
         # Look at the workspace from a corner, far enough to see all of it.
@@ -351,9 +600,22 @@ class Viewer:
         self.solution = gui.add_slider("Solid solution", min=0, max=max(n - 1, 0), step=1, initial_value=0)
         self.show_all = gui.add_checkbox("Show the other solutions", initial_value=True)
         self.table = gui.add_markdown("")
+        self._collision_controls(gui, self.show_target)
+        self.clearance_mm, self.free = self._freedom()
         for handle in (self.target, self.solution, self.show_all):
             handle.on_update(lambda _: self.show_target())
         self.show_target()
+
+    def _freedom(self) -> tuple:
+        """(k, n) clearance [mm] and freedom of every solution: as the solve wrote them, else from this check;
+        (None, None) where there is neither."""
+        r = self.result
+        if r.free is not None:
+            return r.clearance_mm, r.free
+        if self.contacts is None:
+            return None, None
+        clearance = 1000 * self.distances.min(axis=1, initial=np.inf).reshape(r.success.shape)
+        return clearance, clearance > self.contacts.margin_mm
 
     def show_target(self) -> None:
         """Draw the selected target's solutions and fill the side panel."""
@@ -369,11 +631,16 @@ class Viewer:
             poses = r.targets[t] if r.targets is not None else self.robot.fk(q[solid][None])[0]
             for handle, pose in zip(self.targets, poses):
                 handle.position, handle.wxyz = pose[:3], pose[3:]
-        rows = ["| # | mm | deg | exact |", "| --- | --- | --- | --- |"]
+            self._show_collisions(t * len(q) + solid)
+        checked = self.free is not None
+        rows = ["| # | mm | deg | exact |" + (" free | clearance mm |" if checked else ""),
+                "| --- | --- | --- | --- |" + (" --- | --- |" if checked else "")]
         for i in range(len(q)):
             mark = "**" if i == solid else ""
             rows.append(f"| {mark}{i}{mark} | {r.pos_err_mm[t, i]:.4g} | {r.rot_err_deg[t, i]:.4g} | "
-                        f"{'yes' if r.success[t, i] else 'no'} |")
+                        f"{'yes' if r.success[t, i] else 'no'} |"
+                        + (f" {'yes' if self.free[t, i] else 'no'} | {self.clearance_mm[t, i]:.4g} |" if checked
+                           else ""))
         note = "" if r.targets is not None else "\n\n(the file has no targets: the frame shows the solid solution's pose)"
         self.table.content = "\n".join(rows) + note
 
@@ -401,6 +668,7 @@ class Viewer:
         self.play = gui.add_checkbox("Play", initial_value=False)
         self.speed = gui.add_slider("Speed [waypoints/s]", min=1, max=240, step=1, initial_value=60)
         self.errors = gui.add_markdown("")
+        self._collision_controls(gui, self.show_waypoint)
         self._joint_plot(gui)
         self.waypoint.on_update(lambda _: self.show_waypoint())
         self.play.on_update(lambda _: setattr(self, "playing", bool(self.play.value)))
@@ -424,6 +692,7 @@ class Viewer:
         i = int(self.waypoint.value)
         with self._lock:
             self.figure.pose(self.robots[0], self.path_frames[i])
+            self._show_collisions(i)
         r = self.result
         self.errors.content = f"waypoint {i}: {r.pos_err_mm[i]:.4g} mm, {r.rot_err_deg[i]:.4g} deg"
 
