@@ -21,8 +21,15 @@ import pytest
 
 from conftest import REPO
 
-# What pyproject.toml builds the wheel from: the package folders and the files the build reads.
-SOURCES = ["pyproject.toml", "README.md", "tinode", "kernels", "datasets", "cli", "robots"]
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+# What the build reads: pyproject.toml, its readme, and the folders its package-dir maps to the packages.
+_PROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
+SOURCES = ["pyproject.toml", _PROJECT["project"]["readme"],
+           *sorted(set(_PROJECT["tool"]["setuptools"]["package-dir"].values()))]
 
 CHILD = r"""
 import json, sys
