@@ -43,8 +43,8 @@ def cli():
 
 
 def _register():
-    from . import collisions, data, eval, export, fk, info, path, reach, robots, solve, train, tune, view
-    for module in (robots, fk, solve, path, reach, view, collisions, data, train, tune, eval, info, export):
+    from . import collisions, data, eval, export, fk, info, path, reach, robots, solve, track, train, tune, view
+    for module in (robots, fk, solve, track, path, reach, view, collisions, data, train, tune, eval, info, export):
         cli.add_command(module.command)
 
 
