@@ -1,4 +1,5 @@
-"""The browser viewer: joint frames against yourdfpy, capsules, result files, and a real browser's pixels."""
+"""The browser viewer: joint frames against yourdfpy, capsules, result files, collision geometry and scenes
+against yourdfpy and coal, and a real browser's pixels."""
 
 from __future__ import annotations
 
