@@ -67,6 +67,9 @@ def command(model, show_all):
                    f"{format_duration(st.get('elapsed_s') or 0.0)}"
                    + _reused_text(st.get("reused"), " (factor(s) {} copied from {}, held fixed)"))
         taught = (st.get("settings") or {}).get("distill")
+        if st.get("teacher_step") is not None:
+            # Made by `tinode train` at its end (tinode.distill), from the flow above.
+            taught = f"this model's own flow at the end of its training (step {st['teacher_step']:,})"
         if taught is not None:
             click.echo(f"          distilled from {taught}: trained on "
                        f"{st['settings'].get('distill_pairs') or 0:,} of its latents and the joints its flow "

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from ..choices import METHODS
+from ..distill import START_FLOW_SHARE
 from ..settings import TrainSettings
 from .options import base_option, device_errors, device_option, ee_option, load_robot_file, robot_file_options
 
@@ -85,6 +86,12 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
       "e.g. a start flow (docs/training.md, \"Distilled start flows\").", "MODEL")
 @_opt("--distill-pairs", int, "With --distill: pairs drawn from the model, once, at the start of the run (and "
       "again on --resume).")
+@click.option("--start-flow/--no-start-flow", "start_flow", default=None,
+              help="End with a start flow: a small flow distilled from the trained one, stored in the same "
+                   "file, that draws a solve's refinement starts (several times cheaper than the full flow). "
+                   f"With --time it takes the last {100 * START_FLOW_SHARE:.0f} % of the budget (docs/training.md, \"The start flow "
+                   "at the end of training\"). [default: start-flow, except for --distill runs; a resumed "
+                   "run keeps its own]")
 @click.option("--reuse", type=click.Path(dir_okay=False), default=None,
               help="New run: copy from this model the factors that are the same here (joints, condition, network) "
                    "and keep them fixed; only the others train (e.g. one factor with another recipe).")
@@ -96,7 +103,8 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
               help="Continue the run saved in this model file (a larger --steps/--time extends it).")
 @device_option
 @click.option("--threads", type=int, default=None, help="CPU threads for torch.")
-def command(robot, ee, base, xacro_arg, package_dir, output, time_text, data, cache, resume, reuse, device, threads, **options):
+def command(robot, ee, base, xacro_arg, package_dir, output, time_text, data, cache, resume, reuse, device, threads,
+            start_flow, **options):
     """Train a conditional CNF for ROBOT and save it as a .tinode model file.
 
     ROBOT is a built-in name or a URDF, MJCF (.xml) or xacro (.xacro) file
@@ -139,13 +147,16 @@ def command(robot, ee, base, xacro_arg, package_dir, output, time_text, data, ca
     stored = read_model_file(resume) if resume is not None else None
     reused = read_model_file(reuse) if reuse is not None else None
     settings = settings_for_run(given, stored)
+    if start_flow is None and stored is None:
+        # A new run ends with a start flow unless it is a distillation (itself one).
+        start_flow = settings.distill is None
     bot = load_robot_file(robot, ee, base, xacro_arg, package_dir)
     collision = _collision_model(bot, robot, stored)
     with device_errors(device):
         world = World(device)
     try:
         Trainer(bot, settings, out, world, data=data, cache=cache, resume=stored,
-                reuse=None if reused is None else (reuse, reused), collision=collision).run()
+                reuse=None if reused is None else (reuse, reused), collision=collision, start_flow=start_flow).run()
     finally:
         world.close()
 

@@ -17,6 +17,13 @@ The learning rate warms up linearly over ``warmup`` steps, then follows a
 cosine from ``lr`` down to ``lr * lr_floor`` over the budget. With a time
 budget the cosine follows elapsed / budget, so a run of any speed anneals
 fully by its deadline; with both budgets the further-along one rules.
+
+A run ends with a start flow (:mod:`tinode.distill`): a small flow distilled
+from the one it trained, stored in the same model file, that draws a solve's
+refinement starts. With a time budget the main flow trains for all but
+:data:`tinode.distill.START_FLOW_SHARE` of it and the start flow takes the
+rest; ``start_flow=False`` (`--no-start-flow`) gives the main flow the whole
+budget and makes none.
 """
 
 from __future__ import annotations
@@ -78,12 +85,15 @@ class Trainer:
             forcing trains every factor on true joints, so a factor learns
             the same alone as beside the others.
         progress: where status and log lines go (rank 0 only).
+        start_flow: end with a distilled start flow (tinode.distill), as `tinode train` does
+            unless told not to; None: a resumed run's own choice (none for a new run, or one
+            stored before start flows were made at the end of training).
     """
 
     def __init__(self, robot, settings: TrainSettings, output: str | os.PathLike, world: World,
                  data: str | os.PathLike | None = None, cache: str | os.PathLike | None = None,
                  resume: dict | None = None, reuse: tuple | None = None, progress: Progress | None = None,
-                 collision=None):
+                 collision=None, start_flow: bool | None = None):
         import torch
 
         from .chainflow import ChainFlow, FlowInputs, configs_for
@@ -134,8 +144,20 @@ class Trainer:
         # Loss since the last validation, kept in checkpoints so a resumed run's first
         # validation reports the same mean an uninterrupted one would.
         self.val_loss = RunningMean(world.device)
+        # The main flow's clock stops when it has trained (the start flow keeps its own).
+        self._main_done = False
         if resume is not None:
             self._restore(resume)
+        stored_choice = ((resume or {}).get("training") or {}).get("start_flow") or {}
+        if start_flow is None:
+            start_flow = stored_choice.get("enabled", False)
+        self.start_flow = bool(start_flow)
+        if self.start_flow and settings.distill is not None:
+            raise SettingError("distill", "a distillation is itself a start flow; train it without one "
+                                          "(--no-start-flow)")
+        # The start flow distilled from this main flow (its model-file entry), and the checkpoint of
+        # an unfinished distillation of it, from a resumed file; None where the main flow has moved on.
+        self.start_entry, self._start_resume = self._stored_start(resume)
         world.broadcast(self.net)
         if self.ema is not None:
             world.broadcast(self.ema)
@@ -182,6 +204,16 @@ class Trainer:
         return free
 
     # -- state -----------------------------------------------------------------------------------------
+
+    def _stored_start(self, data: dict | None) -> tuple:
+        """(start_flow entry, distillation checkpoint) of a resumed model dict that were made from
+        the main flow as restored (the same step), else None for each."""
+        if not data or not self.start_flow:
+            return None, None
+        entry, partial = data.get("start_flow"), (data.get("resume") or {}).get("start_flow")
+        def ours(d):
+            return d if isinstance(d, dict) and (d.get("training") or {}).get("teacher_step") == self.step else None
+        return ours(entry), ours(partial)
 
     def _check_robot(self, data: dict, setting: str, where: str = "") -> None:
         """SettingError naming ``setting`` unless the model dict was trained for this robot and end effectors."""
@@ -263,8 +295,25 @@ class Trainer:
 
     @property
     def elapsed(self) -> float:
-        """Training wall time [s] of the whole run, earlier sessions included."""
+        """Training wall time [s] of the main flow, earlier sessions included (the start flow's is its own)."""
+        if self._main_done:
+            return self.elapsed_prior
         return self.elapsed_prior + time.monotonic() - self._t0
+
+    def _stop_clock(self) -> None:
+        """The main flow has trained: its elapsed time stays as it is now."""
+        if not self._main_done:
+            self.elapsed_prior, self._main_done = self.elapsed, True
+
+    @property
+    def main_time_s(self) -> float | None:
+        """The main flow's share of a time budget: all of it, or all but the start flow's share."""
+        from .distill import START_FLOW_SHARE
+
+        s = self.settings
+        if s.time_s is None:
+            return None
+        return s.time_s * (1 - START_FLOW_SHARE) if self.start_flow else s.time_s
 
     @property
     def inference_net(self):
@@ -278,7 +327,7 @@ class Trainer:
         if s.steps is not None:
             parts.append(self.step / s.steps)
         if s.time_s is not None:
-            parts.append(self.elapsed / s.time_s)
+            parts.append(self.elapsed / self.main_time_s)
         return max(parts)
 
     def lr_at(self, fraction: float) -> float:
@@ -307,20 +356,39 @@ class Trainer:
                             "finished": finished, "world_size": self.world.size,
                             "device": self.world.device.type, "data": None if self.data is None else str(self.data),
                             "n_parameters": self.net.n_parameters(), "torch": str(torch.__version__),
-                            "reused": dict(self.reused)},
+                            "reused": dict(self.reused), "start_flow": self._start_choice()},
                "metrics": dict(self.metrics),
                "collision": {} if self.collision is None else self.collision.describe()}
+        if self.start_entry is not None:
+            out["start_flow"] = self.start_entry
         if with_resume:
             out["resume"] = {"weights": _to_cpu(self.net.state_dict()),
                              "optimizer": _to_cpu(self.opt.state_dict()), "val_loss": self.val_loss.state()}
         return out
 
-    def save(self, finished: bool = False) -> None:
-        """Write the model file atomically (rank 0 only)."""
+    def _start_choice(self) -> dict:
+        """What the model file records of the run's start flow: whether it makes one, and its share."""
+        from .distill import START_FLOW_SHARE
+
+        return {"enabled": self.start_flow, "share": START_FLOW_SHARE if self.start_flow else 0.0}
+
+    def save(self, finished: bool = False, start=None, start_finished: bool = False) -> None:
+        """Write the model file atomically (rank 0 only); ``start``: the start flow's run (a
+        tinode.distill StartFlowTrainer) whose checkpoint, or when ``start_finished`` its
+        entry, goes in too."""
+        from .distill import start_flow_entry
         from .modelfile import save_model
 
-        if self.world.main:
-            save_model(self.output, self.model_dict(finished=finished))
+        if not self.world.main:
+            return
+        data = self.model_dict(finished=finished)
+        if start is not None and start_finished:
+            data["start_flow"] = start_flow_entry(start, self.step)
+        elif start is not None:
+            partial = start.model_dict()
+            partial["training"]["teacher_step"] = self.step
+            data["resume"]["start_flow"] = partial
+        save_model(self.output, data)
 
     # -- training --------------------------------------------------------------------------------------
 
@@ -432,11 +500,19 @@ class Trainer:
         if s.distill is not None:
             p.line(f"distilling {s.distill}: {self.source.n:,} pairs of its latents and the joints its flow "
                    f"carries them to")
+        if self.start_flow:
+            from .distill import START_DEPTH, START_FLOW_SHARE, START_WIDTH
+
+            share = f"the last {100 * START_FLOW_SHARE:.0f} % of the time" if s.time_s else "as many steps"
+            p.line(f"then a start flow for the solver's refinement starts, distilled from this flow: width "
+                   f"{START_WIDTH} x {START_DEPTH}, {share} (--no-start-flow: none)")
         with deferred_interrupt() as interrupted:
             while True:
                 fraction, stop = self.world.agree(self.fraction(), interrupted())
                 if stop or fraction >= 1:
                     break
+                # The main flow moves on: a start flow stored for it as it was is stale.
+                self.start_entry = self._start_resume = None
                 loss, lr = self.train_step(fraction)
                 window.add(loss)
                 since_val.add(loss)
@@ -460,12 +536,30 @@ class Trainer:
                        f"--resume {self.output}")
                 raise KeyboardInterrupt
         p.close()
+        self._stop_clock()
         if self.world.main and not (self.history and self.history[-1]["step"] == self.step):
             self.validate(since_val.mean())
-        if self.world.main:
+        if self.world.main and not ("raw_integrator" in self.metrics and self.metrics.get("step") == self.step):
             self.tune_integrator()
+        if self.start_flow and self.start_entry is None:
+            self._distill_start_flow()
         self.save(finished=True)
         self.world.barrier()
-        p.line(f"done: {self.step} steps, {self.samples:,} samples in {format_duration(self.elapsed)}; "
+        start = ""
+        if self.start_entry is not None:
+            t = self.start_entry["training"]
+            start = f" and a start flow of {t['step']} steps in {format_duration(t['elapsed_s'])}"
+        p.line(f"done: {self.step} steps, {self.samples:,} samples in {format_duration(self.elapsed)}{start}; "
                f"saved {self.output}")
         return self.model_dict(with_resume=False, finished=True)
+
+    def _distill_start_flow(self) -> None:
+        """Distill the start flow from the main flow just trained (tinode.distill), the main flow
+        saved first so that an interrupted distillation loses none of it."""
+        from .distill import distill_start_flow
+
+        self.save()
+        self.world.barrier()
+        self.progress.line(f"main flow done: {self.step} steps in {format_duration(self.elapsed)}; saved "
+                           f"{self.output}")
+        self.start_entry = distill_start_flow(self)
