@@ -1,5 +1,9 @@
 """Where the time of a one-pose solve goes: the command line cold and warm, and a fresh process phase by phase.
 
+- ``help``: wall seconds of ``tinode --help``, each in a fresh process (it loads
+  the command table alone: no torch, no Taichi, no command's module); the
+  median of several.
+
 - ``cli``: wall seconds of ``tinode solve POSE.csv -n 1 --seed 0 -o OUT.csv`` on a
   one-pose CSV (the first pose of examples/panda_poses.csv, or --model's robot
   at a random configuration), each in a fresh process. Per run a new, empty
@@ -13,7 +17,7 @@
   loads them from the cache) and the median of 50 later solves of 1 and of 10
   targets.
 
-    python bench/latency.py [--model NAME|FILE] [--runs 3] [--threads 1] [--json PATH]
+    python bench/latency.py [--model NAME|FILE] [--runs 3] [--threads 1] [--json PATH] [--quick]
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from bench.common import parser, report  # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 WARM_RUNS = 2
 LATER_SOLVES, QUICK_LATER_SOLVES = 50, 3
+HELP_RUNS, QUICK_HELP_RUNS = 11, 5
 
 
 def probe(model_name: str, later: int, started: float) -> dict:
@@ -89,6 +94,20 @@ def one_pose_csv(model_name: str, path: Path) -> None:
     robot = load_model(model_name).robot
     pose = robot.fk(robot.uniform(1, np.random.default_rng(0))).reshape(1, -1)
     write_csv(path, pose_columns(robot.ee_links, robot.n_ee > 1), list(pose.T))
+
+
+def help_runs(runs: int, env: dict) -> list[dict]:
+    """Wall seconds of `tinode --help` in ``runs`` fresh processes (the console script, as a user runs it)."""
+    rows = []
+    for run in range(runs):
+        t0 = time.perf_counter()
+        proc = subprocess.run([str(Path(sys.executable).parent / "tinode"), "--help"], env=env,
+                              capture_output=True, text=True, timeout=120)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0 or "Commands:" not in proc.stdout:
+            raise SystemExit(f"tinode --help failed: {proc.stderr[-2000:]}")
+        rows.append({"section": "help", "run": run, "cache": "-", "phase": "tinode --help, wall", "s": wall})
+    return rows
 
 
 def cli_runs(model_name: str, runs: int, env: dict) -> list[dict]:
@@ -163,7 +182,8 @@ def main(argv=None) -> int:
     env = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}
     if args.threads:
         env.update(OMP_NUM_THREADS=str(args.threads), TI_CPU_MAX_NUM_THREADS=str(args.threads))
-    rows = cli_runs(args.model, runs, env)
+    rows = help_runs(QUICK_HELP_RUNS if args.quick else HELP_RUNS, env)
+    rows += cli_runs(args.model, runs, env)
     rows += phase_runs(args.model, runs, QUICK_LATER_SOLVES if args.quick else LATER_SOLVES, env)
     table = summary(rows)
     report("latency", args, table, ["section", "cache", "phase", "median ms", "min ms", "max ms", "runs"],

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
+
+from ..atomic import write_text_atomic
+from ..collision import SHAPE_NAMES, build_collision_model, to_srdf
+from ..errors import TinodeError
 
 from .options import base_option, ee_option, load_robot_file, robot_file_options
 
@@ -32,12 +38,6 @@ def command(robot, ee, base, srdf, srdf_only, write_srdf, as_list, xacro_arg, pa
     names (S) or an MJCF excludes (M: its parent filter, <exclude> and
     contype/conaffinity). Every other pair (x) is checked by solves.
     """
-    from pathlib import Path
-
-    from ..atomic import write_text_atomic
-    from ..collision import SHAPE_NAMES, build_collision_model, to_srdf
-    from ..errors import TinodeError
-
     if srdf_only and srdf is None:
         raise TinodeError("--srdf-only: needs --srdf FILE")
     r = load_robot_file(robot, ee, base, xacro_arg, package_dir)

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import click
 
+from ..datasets.shards import shard_meta, write_dataset
+from ..progress import Progress
+
 from .options import base_option, ee_option, load_robot_file, robot_file_options
 
 
@@ -27,9 +30,6 @@ def command(robot, ee, base, xacro_arg, package_dir, samples, output, shard_size
     end-effector poses into OUTPUT as shard-00000.h5, shard-00001.h5, ... Shard
     i is drawn from seed (SEED, i), so shards can be regenerated one by one.
     """
-    from ..datasets.shards import shard_meta, write_dataset
-    from ..progress import Progress
-
     bot = load_robot_file(robot, ee, base, xacro_arg, package_dir)
     progress = Progress()
 

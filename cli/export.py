@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from ..modelfile import export_model
+
 
 @click.command("export")
 @click.argument("model", type=click.Path(dir_okay=False))
@@ -19,7 +21,5 @@ def command(model, output, start_flow):
     it also carries a second, cheaper flow for refinement starts; raw output
     and paths keep MODEL's own.
     """
-    from ..modelfile import export_model
-
     path = export_model(model, output, start_flow=start_flow)
     click.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)", err=True)

@@ -5,6 +5,11 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from ..jobs import job_device, run_job
+from ..resultfiles import check_output_path, write_chunks
+from ..sources import Source
+from ..workers import FKWorker, pose_columns_of
+
 from .options import base_option, device_option, ee_option, load_robot_file, robot_file_options, use_device
 
 
@@ -32,11 +37,6 @@ def command(robot, joints, ee, base, xacro_arg, package_dir, output, chunk, resu
     effector when there are several (arrays: `poses`, (N, n_ee, 7)). Joint
     values outside their limits are computed anyway, with a warning on stderr.
     """
-    from ..jobs import job_device, run_job
-    from ..resultfiles import check_output_path, write_chunks
-    from ..sources import Source
-    from ..workers import FKWorker, pose_columns_of
-
     check_output_path(output)
     dev = use_device(device)
     bot = load_robot_file(robot, ee, base, xacro_arg, package_dir)

@@ -4,6 +4,13 @@ from __future__ import annotations
 
 import click
 
+from ..evaluate import normalized
+from ..integration import name as integrator_name
+from ..modelfile import load_model, measured_start_rate
+from ..progress import format_duration
+from ..solver import DISTILLED_FIRST_ROUND, START_INTEGRATOR
+from ..validation import format_raw
+
 
 def _settings_line(settings: dict) -> str:
     keys = ["objective", "width", "depth", "activation", "batch", "lr", "lr_floor", "warmup", "ema", "clip",
@@ -30,12 +37,6 @@ def command(model, show_all):
     """Describe MODEL (a .tinode file or a built-in robot's model): robot, joints,
     training settings, parameter count, training history and metrics.
     """
-    from ..integration import name as integrator_name
-    from ..modelfile import load_model, measured_start_rate
-    from ..solver import DISTILLED_FIRST_ROUND, START_INTEGRATOR
-    from ..progress import format_duration
-    from ..validation import format_raw
-
     m = load_model(model)
     r, t = m.robot, m.training
     click.echo(f"model     {m.path}")
@@ -135,8 +136,6 @@ def command(model, show_all):
     else:
         click.echo("raw       integrator rk4-8 (not measured for this model: `tinode tune`)")
     if metrics.get("eval"):
-        from ..evaluate import normalized
-
         e = normalized(metrics["eval"])
         p, cnf, uni = e["protocol"], e["refined"]["flow_starts"], e["refined"]["uniform_starts"]
         click.echo(f"eval      {p['targets']} x {p['samples']}, {integrator_name((p['method'], p['steps']))}, latent std "

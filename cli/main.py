@@ -1,22 +1,69 @@
 """The ``tinode`` command group.
 
-Each command lives in its own module and is registered here. Errors a user
-can fix (``TinodeError``, bad options) print one line and exit non-zero, a
-``SettingError`` under the name of the option that set it;
+Each command lives in its own module, named in :data:`VERBS` and imported only when that command
+runs (or its own ``--help`` is asked for): ``tinode --help`` lists the commands from the table
+without loading any, so it needs click alone. Errors a user can fix (``TinodeError``, bad options)
+print one line and exit non-zero, a ``SettingError`` under the name of the option that set it;
 Ctrl-C exits 130 after the command has saved what it must.
 """
 
 from __future__ import annotations
 
+import importlib
+import os
 import sys
 
 import click
 
 from ..errors import SettingError, TinodeError
-from .options import option_for
+
+# Each command: (its module in tinode.cli, which defines ``command``; its one line in `tinode --help`,
+# the start of the command's own help, which tests/test_imports.py checks).
+VERBS = {
+    "robots": ("robots", "List the built-in robots"),
+    "fk": ("fk", "Forward kinematics: poses of the configurations in JOINTS"),
+    "solve": ("solve", "Solve IK for every target pose in POSES"),
+    "track": ("track", "Answer poses read line by line from stdin"),
+    "path": ("path", "Joint trajectories for Cartesian end-effector paths"),
+    "reach": ("reach", "Which poses of the workspace have exact IK solutions"),
+    "view": ("view", "Show RESULT, a `tinode solve` or `tinode path` output"),
+    "collisions": ("collisions", "Show ROBOT's collision model"),
+    "data": ("data", "Draw training pairs of ROBOT into HDF5 shards"),
+    "train": ("train", "Train a conditional CNF for ROBOT"),
+    "tune": ("tune", "Choose the integrator of MODEL's raw samples, factor by factor"),
+    "eval": ("eval", "Raw errors, refinement, diversity and speed of a model"),
+    "info": ("info", "Describe MODEL (a .tinode file or a built-in robot's model)"),
+    "export": ("export", "Copy MODEL to OUTPUT without its resume state"),
+}
+
+
+# Library settings whose option is not simply "--" + the name with dashes.
+_OPTIONS = {"time_s": "--time"}
+
+
+def option_for(setting: str) -> str:
+    """The option that sets a library setting ('width' -> '--width', 'time_s' -> '--time')."""
+    return _OPTIONS.get(setting, "--" + setting.replace("_", "-"))
 
 
 class _Group(click.Group):
+    """The group: commands loaded from :data:`VERBS` on first use; one-line errors."""
+
+    def list_commands(self, ctx):
+        return sorted(VERBS)
+
+    def get_command(self, ctx, name):
+        if name not in VERBS:
+            return None
+        if name not in self.commands:
+            self.add_command(importlib.import_module(f".{VERBS[name][0]}", __package__).command, name)
+        return self.commands[name]
+
+    def format_commands(self, ctx, formatter):
+        # The table's lines, so that listing the commands imports none of them.
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, VERBS[name][1] + ".") for name in self.list_commands(ctx)])
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
@@ -40,15 +87,6 @@ def cli():
     file (MuJoCo's XML) or a .xacro file (docs/robots.md).
     Poses are x, y, z [m] and a unit quaternion qw, qx, qy, qz in the base frame.
     """
-
-
-def _register():
-    from . import collisions, data, eval, export, fk, info, path, reach, robots, solve, track, train, tune, view
-    for module in (robots, fk, solve, track, path, reach, view, collisions, data, train, tune, eval, info, export):
-        cli.add_command(module.command)
-
-
-_register()
 
 
 def main(argv=None):
@@ -75,9 +113,6 @@ def _quick_exit(code: int) -> None:
     standard streams are flushed. Every output file was already closed and renamed into place
     by the command. A process that started others (Ray, torch.distributed, multiprocessing)
     takes the normal exit, whose handlers stop them."""
-    import logging
-    import os
-
     started_others = "ray" in sys.modules or (
         "multiprocessing" in sys.modules and bool(sys.modules["multiprocessing"].active_children()))
     if "torch" in sys.modules:
@@ -87,7 +122,8 @@ def _quick_exit(code: int) -> None:
         sys.exit(code)
     if "taichi" in sys.modules:
         sys.modules["taichi"].reset()
-    logging.shutdown()
+    if "logging" in sys.modules:      # nothing to flush where nothing logged
+        sys.modules["logging"].shutdown()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

@@ -1,18 +1,25 @@
-"""Options shared by several commands."""
+"""Options shared by several commands.
+
+Imported by the commands that use them, never by `tinode --help` (cli/main.py); every such command
+runs the Taichi kernels, so what those need is imported here at the top. What needs torch is not:
+fk, data and collisions run without it.
+"""
 
 import contextlib
+import os
 
 import click
 
 from ..choices import BACKENDS, MATMULS, METHODS
-
-# Settings whose option is not simply "--" + the name with dashes.
-_OPTIONS = {"time_s": "--time"}
-
-
-def option_for(setting: str) -> str:
-    """The option that sets a library setting ('width' -> '--width', 'time_s' -> '--time')."""
-    return _OPTIONS.get(setting, "--" + setting.replace("_", "-"))
+from ..cluster import thread_env
+from ..device import select
+from ..errors import SettingError, TinodeError
+from ..jobs import DEFAULT_CHUNK
+from ..optional import install_hint, installed, require
+from ..packages import parse_package_dirs, set_package_dirs
+from ..robot import load_robot
+from ..scene import load_scene
+from ..xacrofile import parse_xacro_args
 
 ee_option = click.option("--ee", multiple=True, metavar="LINK",
                          help="End-effector link (repeat for several; MJCF: a body or a site). Default: the "
@@ -39,10 +46,6 @@ def robot_file_options(f):
 def load_robot_file(robot: str, ee, base, xacro_arg=(), package_dir=()):
     """load_robot of a ROBOT argument with its --ee, --base, --xacro-arg and --package-dir options
     (one-line errors naming the option)."""
-    from ..packages import parse_package_dirs, set_package_dirs
-    from ..robot import load_robot
-    from ..xacrofile import parse_xacro_args
-
     set_package_dirs(parse_package_dirs(package_dir))
     return load_robot(robot, ee=list(ee) or None, base=base, xacro_args=parse_xacro_args(xacro_arg))
 backend_option = click.option("--backend", type=click.Choice(BACKENDS),
@@ -67,8 +70,6 @@ def use_device(spec: str | None):
         SettingError: ("device", which the CLI prints as ``error: --device: ...``) an unknown choice, or
             CUDA asked for where there is none.
     """
-    from ..device import select
-
     with device_errors(spec):
         return select(spec)
 
@@ -76,10 +77,6 @@ def use_device(spec: str | None):
 @contextlib.contextmanager
 def device_errors(spec: str | None):
     """Device errors of a run without --device say that the choice came from TINODE_ARCH."""
-    import os
-
-    from ..errors import SettingError
-
     try:
         yield
     except SettingError as exc:
@@ -122,8 +119,7 @@ bounds_option = click.option(
 
 def parse_bounds(text: str | None, n_ee: int):
     """(n_ee, 6) bounds of a --bounds option, or None (one-line errors naming --bounds)."""
-    from ..errors import TinodeError
-    from ..solver import as_bounds
+    from ..solver import as_bounds  # here: the solver brings torch, which fk, data and collisions never need
 
     if text is None:
         return None
@@ -139,8 +135,7 @@ def parse_bounds(text: str | None, n_ee: int):
 
 def locked_joints(items, robot) -> dict:
     """{name: value} of --lock NAME=VALUE options, checked against the robot (one-line errors naming --lock)."""
-    from ..errors import TinodeError
-    from ..solver import locked_limits
+    from ..solver import locked_limits  # here: as parse_bounds says
 
     locked = {}
     for item in items:
@@ -160,8 +155,6 @@ def locked_joints(items, robot) -> dict:
 
 def chunk_options(f):
     """--chunk, --resume, --ray and --actors: big jobs in chunks (tinode.jobs)."""
-    from ..jobs import DEFAULT_CHUNK
-
     for option in reversed([
         click.option("--chunk", type=click.IntRange(min=1), default=DEFAULT_CHUNK, show_default=True,
                      help="Rows solved at a time: memory stays bounded whatever the input's size."),
@@ -186,14 +179,8 @@ def use_threads(threads: int | None) -> None:
     """Hold this process to ``threads`` CPU threads (torch now, Taichi when it starts); None leaves the defaults."""
     if threads is None:
         return
-    import os
-
-    import torch
-
-    from ..cluster import thread_env
-
     os.environ.update({k: v for k, v in thread_env(threads).items() if k.startswith("TI_")})
-    torch.set_num_threads(threads)
+    require("torch").set_num_threads(threads)
 
 
 view_option = click.option("--view", is_flag=True,
@@ -203,15 +190,12 @@ view_option = click.option("--view", is_flag=True,
 
 def check_view(view: bool, output) -> None:
     """--view needs a written result (and viser, checked before any work)."""
-    from ..errors import TinodeError
-
     if not view:
         return
     if output is None or str(output) == "-":
         raise TinodeError("--view: needs -o (the viewer opens the written result)")
-    import importlib.util
-    if importlib.util.find_spec("viser") is None:
-        raise TinodeError("--view: the viewer needs viser: pip install 'tinode[view]' (or pip install viser)")
+    if not installed("viser"):
+        raise TinodeError(f"--view: viser is not installed: {install_hint('viser')}")
 
 
 def open_view(view: bool, output, model) -> None:
@@ -249,11 +233,6 @@ def collision_options(f):
 def collision_settings(collision, scene, margin_mm, geometry, srdf) -> tuple[dict, dict]:
     """(IKSolver keyword arguments, solve keyword arguments) of the collision options, with files
     checked now (absolute paths, so Ray actors read the same; a bad scene fails before any work)."""
-    import os
-
-    from ..errors import TinodeError
-    from ..scene import load_scene
-
     for option, path in (("--scene", scene), ("--geometry", geometry), ("--srdf", srdf)):
         if path is not None and not os.path.isfile(path):
             raise TinodeError(f"{option} {path}: no such file")

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import click
 
+from ..robot import load_robot
+from ..robots import builtin, names
+
 
 @click.command("robots")
 @click.option("--joints", is_flag=True, help="Also list every joint with its limits.")
 def command(joints):
     """List the built-in robots (and whether a trained model ships with each)."""
-    from ..robot import load_robot
-    from ..robots import builtin, names
-
     for name in names():
         spec = builtin(name)
         robot = load_robot(name)

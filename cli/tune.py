@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import click
 
+from ..chainflow import ChainSampler
+from ..integration import LATENT_STD, cost, draw, name, tune
+from ..modelfile import load_model, read_model_file, save_model
+
 from .options import backend_option, device_option, use_device
 
 
@@ -27,10 +31,6 @@ def command(model, targets, seed, backend, device):
     Training measures it at its end; this is for models trained before, or
     to measure again on other targets.
     """
-    from ..chainflow import ChainSampler
-    from ..integration import LATENT_STD, cost, draw, name, tune
-    from ..modelfile import load_model, read_model_file, save_model
-
     dev = use_device(device)
     ik = load_model(model)
     if seed is None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import SettingError, TinodeError
 from ..atomic import atomic_path
+from ..optional import require
 from ..kernels import fk as _fk
 
 FORMAT = "tinode-shard"
@@ -92,8 +93,7 @@ def _checksum(q: np.ndarray, pose: np.ndarray) -> str:
 def write_shard(path: str | Path, q: np.ndarray, pose: np.ndarray, meta: ShardMeta, seed: int,
                 index: int) -> Path:
     """Write one shard atomically (a reader never sees a partial file); returns its path."""
-    import h5py
-
+    h5py = require("h5py")
     path = Path(path)
     n = q.shape[0]
     if pose.shape[0] != n or q.ndim != 2 or pose.ndim != 3:
@@ -120,8 +120,7 @@ def read_shard(path: str | Path, meta: ShardMeta | None = None) -> tuple[np.ndar
         TinodeError: unreadable or truncated file, another format version,
             another robot than ``meta`` (when given), or a checksum mismatch.
     """
-    import h5py
-
+    h5py = require("h5py")
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:

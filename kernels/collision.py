@@ -24,7 +24,7 @@ import taichi as ti
 
 from . import distance as _dist
 from . import fk as _fk
-from .runtime import ensure_init, is_tensor, launcher
+from .runtime import ensure_init, is_tensor, ti_func, ti_kernel, torch_module
 
 G_SIZE, G_ROT, G_POS, G_BOUND = 0, 3, 12, 15
 GEOM_FLOAT_COLS = 16
@@ -73,7 +73,7 @@ def geom_row(shape: int, size, rotation, position) -> np.ndarray:
     return row
 
 
-@ti.func
+@ti_func
 def quat_matrix(w, x, y, z):
     """Rotation matrix of a unit quaternion (w first)."""
     return ti.Matrix([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -81,13 +81,13 @@ def quat_matrix(w, x, y, z):
                       [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-@ti.func
+@ti_func
 def _node_frame(s, k, frames: ti.template()):
     R = quat_matrix(frames[s, k, 3], frames[s, k, 4], frames[s, k, 5], frames[s, k, 6])
     return R, ti.Vector([frames[s, k, 0], frames[s, k, 1], frames[s, k, 2]])
 
 
-@ti.func
+@ti_func
 def place(s, w, frames: ti.template(), geom_int: ti.template(), geom_float: ti.template(),
           placed: ti.template()):
     """World rotation and position of every node-borne primitive of sample ``s`` into ``placed[w]``."""
@@ -105,7 +105,7 @@ def place(s, w, frames: ti.template(), geom_int: ti.template(), geom_float: ti.t
                 placed[w, g, 9 + r] = p[r]
 
 
-@ti.func
+@ti_func
 def _placed(w, g, geom_int: ti.template(), geom_float: ti.template(), placed: ti.template()):
     """(R, p) of primitive ``g`` in the base frame: from ``placed[w]`` if a node carries it, else its own."""
     R = _fk._load_mat(geom_float, g, G_ROT)
@@ -116,7 +116,7 @@ def _placed(w, g, geom_int: ti.template(), geom_float: ti.template(), placed: ti
     return R, p
 
 
-@ti.func
+@ti_func
 def _point_velocity_into(s, k, point, scale, frames: ti.template(), node_int: ti.template(),
                          node_float: ti.template(), node_parent: ti.template(), normal,
                          grad: ti.template(), w):
@@ -134,7 +134,7 @@ def _point_velocity_into(s, k, point, scale, frames: ti.template(), node_int: ti
         m = node_parent[m]
 
 
-@ti.func
+@ti_func
 def clearance(s, w, frames: ti.template(), node_int: ti.template(), node_float: ti.template(),
               node_parent: ti.template(), geom_int: ti.template(), geom_float: ti.template(),
               pairs: ti.template(), placed: ti.template(), active, grad: ti.template(),
@@ -206,8 +206,7 @@ def clearance(s, w, frames: ti.template(), node_int: ti.template(), node_float: 
     return best, cost
 
 
-@launcher
-@ti.kernel
+@ti_kernel
 def _clearance_kernel(q: ti.types.ndarray(ndim=2), f_int: ti.types.ndarray(ndim=2),
                       f_float: ti.types.ndarray(ndim=2), f_ee: ti.types.ndarray(ndim=1),
                       f_tip: ti.types.ndarray(ndim=2), scratch: ti.types.ndarray(ndim=3),
@@ -262,9 +261,7 @@ def min_distance(cset: CollisionSet, q, exact: bool = True, active: float = 0.0)
     which is all a freedom test against a margin below ``active`` needs, for less work.
     """
     if is_tensor(q):
-        import torch
-
-        return torch.from_numpy(min_distance(cset, q.detach().cpu().numpy(), exact, active)).to(q.device)
+        return torch_module().from_numpy(min_distance(cset, q.detach().cpu().numpy(), exact, active)).to(q.device)
     ensure_init()
     q, n = _inputs(cset, q)
     out = np.full(n, 1e30)

@@ -61,7 +61,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, launcher
+from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, ti_func, ti_kernel
 
 ACTIVATIONS = {"silu": 0, "tanh": 1}
 
@@ -161,7 +161,7 @@ def static_rows(net: FlatNet, method: str) -> np.ndarray:
     return out
 
 
-@ti.func
+@ti_func
 def fast_exp(x):
     """exp(x) as 2^n e^r with |r| <= ln(2)/2 and a degree-6 polynomial for e^r.
 
@@ -186,12 +186,12 @@ def fast_exp(x):
     return p * ti.bit_cast((ti.cast(n, ti.i32) + 127) << 23, ti.f32)
 
 
-@ti.func
+@ti_func
 def sigmoid(x):
     return 1.0 / (1.0 + fast_exp(-x))
 
 
-@ti.func
+@ti_func
 def activate(y, act: ti.template()):
     r = y
     if ti.static(act == ACTIVATIONS["silu"]):
@@ -201,7 +201,7 @@ def activate(y, act: ti.template()):
     return r
 
 
-@ti.func
+@ti_func
 def squash(y, gate, shift):
     """y * sigmoid(gate) + shift, elementwise on lane vectors.
 
@@ -215,7 +215,7 @@ def squash(y, gate, shift):
     return r
 
 
-@ti.func
+@ti_func
 def activated(y, act: ti.template()):
     r = y
     for s in ti.static(range(y.n)):
@@ -236,7 +236,7 @@ def _fused_kernel(tile: int, act: int, block_dim: int):
     vlanes = ti.types.vector(lanes, ti.f32)
     vblock = ti.types.vector(OB, ti.f32)
 
-    @ti.kernel
+    @ti_kernel
     def fused(state: ti.types.ndarray(ndim=2), ints: ti.types.ndarray(ndim=1), consts: ti.types.ndarray(ndim=2),
               weights: ti.types.ndarray(dtype=vblock, ndim=1), scratch: ti.types.ndarray(dtype=vlanes, ndim=2),
               n_layers: ti.i32, stages: ti.i32, steps: ti.i32, width: ti.i32, iota_at: ti.i32, rows_at: ti.i32):
@@ -351,7 +351,7 @@ def _fused_kernel(tile: int, act: int, block_dim: int):
                                 state[first + s, d] = v[s]
                 t_idx += n_workers
 
-    _fused_kernels[key] = launcher(fused)
+    _fused_kernels[key] = fused
     return fused
 
 
@@ -439,8 +439,7 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, method: str, 
 _vec_lanes = ti.types.vector(LANES, ti.f32)
 
 
-@launcher
-@ti.kernel
+@ti_kernel
 def _split_layer(y: ti.types.ndarray(dtype=_vec_lanes, ndim=2), rows: ti.types.ndarray(ndim=1),
                  consts: ti.types.ndarray(dtype=_vec_lanes, ndim=2), col: ti.i32, t: ti.f32, act: ti.template()):
     # 16 units at a time, vectorized within (see ``squash``); a flat ndrange
@@ -455,8 +454,7 @@ def _split_layer(y: ti.types.ndarray(dtype=_vec_lanes, ndim=2), rows: ti.types.n
             y[i, b] = activated(v, act)
 
 
-@launcher
-@ti.kernel
+@ti_kernel
 def _split_last(k: ti.types.ndarray(ndim=2), rows: ti.types.ndarray(ndim=1), consts: ti.types.ndarray(ndim=2),
                 state: ti.types.ndarray(ndim=3), col: ti.i32, t: ti.f32, b_j: ti.f32, c_next_dt: ti.f32,
                 dt: ti.f32, last: ti.i32):

@@ -55,7 +55,7 @@ import math
 import numpy as np
 import taichi as ti
 
-from .runtime import ensure_init, launcher
+from .runtime import ensure_init, ti_func, ti_kernel
 
 SPHERE, CAPSULE, BOX, CYLINDER = 0, 1, 2, 3
 
@@ -82,13 +82,13 @@ SPHERE_GRID = 64
 NEWTON_EVALS = 20
 
 
-@ti.func
+@ti_func
 def _radius(t, s):
     """Radius swept around the core of shape ``t`` with size ``s`` [m]."""
     return ti.select((t == SPHERE) | (t == CAPSULE), s[0], s[0] * 0)
 
 
-@ti.func
+@ti_func
 def _support(t, s, R, p, d):
     """The point of shape ``t``'s core (size ``s``, pose R, p) farthest along world direction ``d``."""
     # Selects rather than branches, here and below: GPU threads of different
@@ -108,7 +108,7 @@ def _support(t, s, R, p, d):
     return p + R @ x
 
 
-@ti.func
+@ti_func
 def _supports(ta, sa, Ra, pa, tb, sb, Rb, pb, u):
     """Core support points of A along ``u`` and of B along ``-u``.
 
@@ -126,7 +126,7 @@ def _supports(ta, sa, Ra, pa, tb, sb, Rb, pb, u):
     return ya, yb
 
 
-@ti.func
+@ti_func
 def _closest_on_simplex(W, allowed):
     """Barycentric weights (4,) of the point nearest the origin in the hull of the rows of ``W`` in ``allowed``.
 
@@ -212,7 +212,7 @@ def _closest_on_simplex(W, allowed):
     return lam
 
 
-@ti.func
+@ti_func
 def _gjk(ta, sa, Ra, pa, tb, sb, Rb, pb):
     """Closest points of the two cores: (v = xb - xa, xa, xb), v of length 0 if they intersect."""
     zero = sa[0] * 0
@@ -260,13 +260,13 @@ def _gjk(ta, sa, Ra, pa, tb, sb, Rb, pb):
     return v, xa, xb
 
 
-@ti.func
+@ti_func
 def _column(R, j):
     """Column ``j`` (a runtime index) of R, by selects: no runtime index into R."""
     return ti.Vector([ti.select(j == 0, R[r, 0], ti.select(j == 1, R[r, 1], R[r, 2])) for r in ti.static(range(3))])
 
 
-@ti.func
+@ti_func
 def _candidate(k, ta, Ra, tb, Rb, c):
     """Candidate direction ``k`` of the penetration search (unit) and whether it exists.
 
@@ -305,13 +305,13 @@ def _candidate(k, ta, Ra, tb, Rb, c):
     return u, ok
 
 
-@ti.func
+@ti_func
 def _axis_count(t):
     """How many of shape ``t``'s axes carry a segment of its core (box 3, capsule and cylinder 1)."""
     return ti.select(t == BOX, 3, ti.select(t == SPHERE, 0, 1))
 
 
-@ti.func
+@ti_func
 def _kink_normal(ci, ta, Ra, tb, Rb):
     """Axis ``ci`` of the list of A's segment axes, then B's, and whether it exists.
 
@@ -330,7 +330,7 @@ def _kink_normal(ci, ta, Ra, tb, Rb):
     return g, ok
 
 
-@ti.func
+@ti_func
 def _tangent_basis(g):
     """Two unit vectors completing unit ``g`` to a right-handed orthonormal frame."""
     zero = g[0] * 0
@@ -341,7 +341,7 @@ def _tangent_basis(g):
     return e1, g.cross(e1)
 
 
-@ti.func
+@ti_func
 def _newton_direction(u, f, ya, yb, ra, rb, ta, sa, Ra, tb, sb, Rb):
     """Newton step on the sphere for the overlap f at unit ``u`` (core supports ``ya``, ``yb``).
 
@@ -394,7 +394,7 @@ _P_END = _P_NEWTON + 2 * NEWTON_EVALS
 _GOLDEN = (5 ** 0.5 - 1) / 2
 
 
-@ti.func
+@ti_func
 def _penetration(ta, sa, Ra, pa, tb, sb, Rb, pb):
     """Least overlap ``h_A(u) + h_B(-u)`` over unit u: (depth, u, ya, yb), ya, yb the core supports.
 
@@ -521,7 +521,7 @@ def _penetration(ta, sa, Ra, pa, tb, sb, Rb, pb):
     return best, best_u, best_ya, best_yb
 
 
-@ti.func
+@ti_func
 def signed_distance(ta, sa, Ra, pa, tb, sb, Rb, pb):
     """Signed distance between shape A (code ``ta``, size ``sa``, rotation ``Ra``, position ``pa``) and B.
 
@@ -552,7 +552,7 @@ def signed_distance(ta, sa, Ra, pa, tb, sb, Rb, pb):
     return d, n, wa, wb
 
 
-@ti.func
+@ti_func
 def _load_pose(pose: ti.template(), i):
     """Rotation and position of row ``i`` of a (N, 7) x, y, z, qw, qx, qy, qz array (q normalized)."""
     p = ti.Vector([pose[i, 0], pose[i, 1], pose[i, 2]])
@@ -565,8 +565,7 @@ def _load_pose(pose: ti.template(), i):
     return R, p
 
 
-@launcher
-@ti.kernel
+@ti_kernel
 def _distance_kernel(type_a: ti.types.ndarray(ndim=1), size_a: ti.types.ndarray(ndim=2),
                      pose_a: ti.types.ndarray(ndim=2), type_b: ti.types.ndarray(ndim=1),
                      size_b: ti.types.ndarray(ndim=2), pose_b: ti.types.ndarray(ndim=2),

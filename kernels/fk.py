@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import beside, empty, ensure_init, is_tensor, launchable, launcher
+from .runtime import beside, empty, ensure_init, is_tensor, launchable, ti_func, ti_kernel, torch_module
 
 REVOLUTE = 1
 PRISMATIC = 2
@@ -156,7 +156,7 @@ def _sincos_coefficients(dt) -> tuple:
     return (_SIN_COEF, _COS_COEF) if dt == ti.f64 else (_SIN_COEF[:4], _COS_COEF[:5])
 
 
-@ti.func
+@ti_func
 def _pair(z, coef: ti.template(), j: ti.template(), dt: ti.template()):
     """coef[2j] + coef[2j+1] z, as far as coef reaches (0 past its end)."""
     v = z * 0
@@ -167,7 +167,7 @@ def _pair(z, coef: ti.template(), j: ti.template(), dt: ti.template()):
     return v
 
 
-@ti.func
+@ti_func
 def _poly(z, coef: ti.template(), dt: ti.template()):
     """sum_j coef[j] z^j for up to 8 coefficients.
 
@@ -189,7 +189,7 @@ def _poly(z, coef: ti.template(), dt: ti.template()):
     return v
 
 
-@ti.func
+@ti_func
 def sincos(x, dt: ti.template()):
     """(sin x, cos x) in ``dt`` (ti.f32 or ti.f64) without libm or branches.
 
@@ -212,13 +212,13 @@ def sincos(x, dt: ti.template()):
     return sin_x, cos_x
 
 
-@ti.func
+@ti_func
 def _pick(cond, a, b):
     """``a`` where ``cond`` else ``b``, elementwise over two 4-vectors, without a branch."""
     return ti.Vector([ti.select(cond, a[j], b[j]) for j in ti.static(range(4))])
 
 
-@ti.func
+@ti_func
 def matrix_to_quat(R):
     """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix, without branches.
 
@@ -241,20 +241,20 @@ def matrix_to_quat(R):
     return v * (ti.select(v[0] < 0, -one, one) / v.norm())
 
 
-@ti.func
+@ti_func
 def _load_mat(arr: ti.template(), row, col):
     """3x3 matrix stored row-major from column ``col`` of ``arr[row]``."""
     return ti.Matrix([[arr[row, col + 3 * r + c] for c in ti.static(range(3))]
                       for r in ti.static(range(3))])
 
 
-@ti.func
+@ti_func
 def _load_rt(arr: ti.template(), row, col):
     """Rotation (row-major 9) and translation (3) stored from column ``col`` of ``arr[row]``."""
     return _load_mat(arr, row, col), ti.Vector([arr[row, col + 9 + r] for r in ti.static(range(3))])
 
 
-@ti.func
+@ti_func
 def _load_slot(scratch: ti.template(), i, slot):
     """Frame (axis-frame rotation, position) stored in ``scratch[i, slot]``."""
     F = ti.Matrix([[scratch[i, slot, 3 * r + c] for c in ti.static(range(3))]
@@ -262,14 +262,14 @@ def _load_slot(scratch: ti.template(), i, slot):
     return F, ti.Vector([scratch[i, slot, 9 + r] for r in ti.static(range(3))])
 
 
-@ti.func
+@ti_func
 def _turn_z(A, s, c):
     """A Rz, Rz the rotation about z with sine ``s`` and cosine ``c``: mixes A's first two columns."""
     return ti.Matrix([[c * A[r, 0] + s * A[r, 1], c * A[r, 1] - s * A[r, 0], A[r, 2]]
                       for r in ti.static(range(3))])
 
 
-@ti.func
+@ti_func
 def _joint_value(i, k, q: ti.template(), node_int: ti.template(), node_float: ti.template()):
     """Joint value of node ``k`` for sample ``i`` [rad or m]."""
     value = node_float[k, F_OFFSET]
@@ -279,7 +279,7 @@ def _joint_value(i, k, q: ti.template(), node_int: ti.template(), node_float: ti
     return value
 
 
-@ti.func
+@ti_func
 def sample_fk(i, q: ti.template(), node_int: ti.template(), node_float: ti.template(),
               ee_node: ti.template(), ee_tip: ti.template(), scratch: ti.template(),
               pose: ti.template(), jac: ti.template(), with_jac: ti.template()):
@@ -384,8 +384,7 @@ def sample_fk(i, q: ti.template(), node_int: ti.template(), node_float: ti.templ
                     jac[i, e, r, c] += lin[r]
 
 
-@launcher
-@ti.kernel
+@ti_kernel
 def _fk_kernel(q: ti.types.ndarray(ndim=2), node_int: ti.types.ndarray(ndim=2),
                node_float: ti.types.ndarray(ndim=2), ee_node: ti.types.ndarray(ndim=1),
                ee_tip: ti.types.ndarray(ndim=2), scratch: ti.types.ndarray(ndim=3),
@@ -481,8 +480,7 @@ def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False, out: tuple
 
 def _forward_tensor(chain: Chain, q, with_jacobian: bool):
     """:func:`forward` of a torch tensor: outputs allocated beside it, on its device."""
-    import torch
-
+    torch = torch_module()
     if q.dim() != 2 or q.shape[1] != chain.dof:
         raise ValueError(f"q must have shape (N, {chain.dof}), got {tuple(q.shape)}")
     if q.dtype not in (torch.float32, torch.float64):

@@ -43,7 +43,8 @@ import taichi as ti
 
 from . import collision as _kc
 from . import fk as _fk
-from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, launcher
+from .runtime import (beside, empty, ensure_init, gpu_layout, is_tensor, launchable, ti_func, ti_kernel,
+                      torch_module)
 
 # Workers per CPU launch: enough to balance two threads over samples that
 # converge at different speeds, few enough that the buffers stay in cache.
@@ -80,7 +81,7 @@ class RefineResult(NamedTuple):
     clearance: np.ndarray
 
 
-@ti.func
+@ti_func
 def _residual(s, i, pose: ti.template(), targets: ti.template(), res: ti.template(), rot_weight):
     """Residual of buffer row ``s`` against target ``i`` into ``res[s]``; (cost, pos_err, rot_err)."""
     zero = pose[s, 0, 0] * 0
@@ -115,7 +116,7 @@ def _residual(s, i, pose: ti.template(), targets: ti.template(), res: ti.templat
     return cost, pos_err, rot_err
 
 
-@ti.func
+@ti_func
 def _bound(s, i, targets: ti.template(), res: ti.template(), jac: ti.template(), bounds: ti.template(),
            rot_weight):
     """Turn row ``s``'s base-frame residual and Jacobian into the target-frame, dead-zoned ones.
@@ -167,7 +168,7 @@ def _bound(s, i, targets: ti.template(), res: ti.template(), jac: ti.template(),
     return cost, pos_err, rot_err
 
 
-@ti.func
+@ti_func
 def _cholesky_solve(w, k, A: ti.template(), b: ti.template()) -> ti.i32:
     """Solve A[w] x = b[w] in place (x into b[w]) for the lower triangle of SPD A; 0 if not SPD."""
     ok = 1
@@ -201,7 +202,7 @@ def _cholesky_solve(w, k, A: ti.template(), b: ti.template()) -> ti.i32:
     return ok
 
 
-@ti.func
+@ti_func
 def _gram(w, k, length, G: ti.template(), A: ti.template()):
     """Lower triangle of A[w] = G[w] G[w]^T over the first ``k`` rows and ``length`` columns.
 
@@ -222,7 +223,7 @@ def _gram(w, k, length, G: ti.template(), A: ti.template()):
                     A[w, a, c0 + u] = acc[u]
 
 
-@ti.func
+@ti_func
 def _solve_free(w, cur, mu, rot_weight, jac: ti.template(), rvec: ti.template(),
                 fix: ti.template(), G: ti.template(), A: ti.template(), b: ti.template(),
                 dq: ti.template(), c_hess: ti.template(), c_rhs: ti.template(), dual: ti.template(),
@@ -303,7 +304,7 @@ def _solve_free(w, cur, mu, rot_weight, jac: ti.template(), rvec: ti.template(),
     return ok
 
 
-@ti.func
+@ti_func
 def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.template(),
                 qbuf: ti.template(), rvec: ti.template(), fix: ti.template(), G: ti.template(),
                 A: ti.template(), b: ti.template(), dq: ti.template(), lower: ti.template(),
@@ -350,8 +351,7 @@ def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.templ
     return ok
 
 
-@launcher
-@ti.kernel
+@ti_kernel
 def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=3),
                    lower: ti.types.ndarray(ndim=1), upper: ti.types.ndarray(ndim=1),
                    node_int: ti.types.ndarray(ndim=2), node_float: ti.types.ndarray(ndim=2),
@@ -533,8 +533,7 @@ def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, pa
     The checks that would need the values on the host (finite, non-zero
     quaternions) are left to the caller, which made the tensors.
     """
-    import torch
-
+    torch = torch_module()
     n_ee, dof = chain.n_ee, chain.dof
     if q0.dim() != 2 or q0.shape[1] != dof:
         raise ValueError(f"q0 must have shape (N, {dof}), got {tuple(q0.shape)}")

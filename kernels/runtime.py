@@ -17,78 +17,78 @@ import contextlib
 import functools
 import io
 import os
+import sys
 
 import numpy as np
 
-os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")   # before Taichi's import, which prints it
 
 import taichi as ti  # noqa: E402
+from taichi.lang import impl, kernel_impl  # noqa: E402
+from taichi.lang.ast import ast_transformer_utils  # noqa: E402
+from taichi.lang.matrix import MatrixType  # noqa: E402
 from taichi.lang.misc import is_arch_supported  # noqa: E402
+from taichi.lang.util import cook_dtype  # noqa: E402
+from taichi.types import ndarray_type, primitive_types, template  # noqa: E402
+from taichi.types.utils import is_signed  # noqa: E402
 
 
-def _patch_class_check() -> None:
-    # Taichi asks, for every @ti.func and @ti.kernel it decorates (about 150 in a
-    # solve: the fused kernels are made per tile size), whether the definition
-    # sits in a class body, by inspect.getframeinfo of the defining frame: a
-    # search of every loaded module for the frame's file, 2-5 ms a call once
-    # torch's thousands of modules are loaded. The line itself answers it.
-    import linecache
-    import sys
+def ti_func(fn):
+    """``@ti.func``, for tinode's kernels: the same function, decorated one call deeper.
 
-    from taichi.lang import kernel_impl
+    Taichi asks of every function it decorates whether it sits in a class body, by
+    ``inspect.getframeinfo`` of the frame 3 levels up. For a function defined at a module's
+    top that frame is importlib's (``<frozen importlib._bootstrap>``), a file no cache knows,
+    so every decoration searched all of ``sys.modules`` (CPython's gh-92041), twice: 20-50 ms
+    each once torch's thousand modules are loaded, about 0.6 s to import the kernels. From
+    here the frame looked at is the decorating module's own, which ``inspect`` caches after
+    its first search. (Taichi's own fix of this check, taichi-dev/taichi#3653, left the
+    search; the Taichi fork quadrants reads the line instead, Genesis-Embodied-AI/quadrants#804;
+    nothing is filed against Taichi itself.) Not for functions in a ``@ti.data_oriented``
+    class: tinode has none.
+    """
+    return ti.func(fn)
 
-    patterns = getattr(kernel_impl, "_KERNEL_CLASS_STACKFRAME_STMT_RES", None)
-    if patterns is None or not hasattr(kernel_impl, "_inside_class"):
+
+def ti_kernel(fn):
+    """``@ti.kernel`` with :class:`Launcher`'s cheap calls, decorated as :func:`ti_func` says."""
+    return Launcher(ti.kernel(fn))
+
+
+def _front_end_workarounds() -> None:
+    """Two shortcuts through Taichi 1.7's Python front end, which runs in every process (the
+    offline cache skips only the compile): applied once, by :func:`_try_init`, when tinode
+    starts Taichi, so that importing tinode changes nothing in Taichi. Each returns what Taichi
+    would, and is skipped where a Taichi version lacks what it replaces.
+
+    - Position messages: the front end renders one for nearly every name and statement it
+      transforms (for errors, should one come), with a caret line under the source wrapped by
+      textwrap: some 13,000 messages, over half of the front end's time on a process's first
+      solve. The message keeps its file, line, function and source line; only the caret line
+      goes. The same change is proposed in the fork quadrants (Genesis-Embodied-AI/quadrants#804,
+      part 2); nothing is filed against Taichi itself.
+    - Source reads: Taichi reads a function's source again (inspect's tokenizer over its file)
+      every time it inlines the function at a call site, some 160 reads on a first solve. A
+      function's source does not change while the process runs, so one read each is kept.
+      Nothing is filed against Taichi.
+    """
+    global _worked_around
+    if _worked_around:
         return
-
-    def inside_class(level_of_class_stackframe):
-        try:
-            frame = sys._getframe(level_of_class_stackframe)
-        except ValueError:
-            return False
-        line = linecache.getline(frame.f_code.co_filename, frame.f_lineno).strip()
-        return any(p.match(line) for p in patterns)
-
-    kernel_impl._inside_class = inside_class
-
-
-def _patch_position_info() -> None:
-    # Taichi's front end renders a position message for nearly every name and
-    # statement it transforms (for errors, should one come), with a caret line
-    # under the source wrapped by textwrap: some 13,000 messages and over half of
-    # the front end's time on a process's first solve, paid in every process (the
-    # offline cache skips only the compile). The message keeps its file, line,
-    # function and source line; only the caret line goes.
-    from taichi.lang.ast import ast_transformer_utils
-
+    _worked_around = True
     context = getattr(ast_transformer_utils, "ASTTransformerContext", None)
-    if context is None or not hasattr(context, "get_pos_info"):
-        return
+    if context is not None and hasattr(context, "get_pos_info"):
+        def get_pos_info(self, node):
+            return (f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n'
+                    f"{self.src[node.lineno - 1]}\n")
 
-    def get_pos_info(self, node):
-        return (f'File "{self.file}", line {node.lineno + self.lineno_offset}, in {self.func.func.__name__}:\n'
-                f"{self.src[node.lineno - 1]}\n")
-
-    context.get_pos_info = get_pos_info
-
-
-def _patch_source_reads() -> None:
-    # Taichi reads a function's source again (inspect's tokenizer over its file)
-    # every time it inlines the function at a call site: some 160 reads on a
-    # process's first solve. A function's source does not change while the
-    # process runs, so one read each is kept.
-    from taichi.lang import kernel_impl
-
+        context.get_pos_info = get_pos_info
     read = getattr(kernel_impl, "getsourcelines", None)
-    if read is None or hasattr(read, "cache_info"):
-        return
-    kernel_impl.getsourcelines = functools.lru_cache(maxsize=None)(read)
+    if read is not None and not hasattr(read, "cache_info"):
+        kernel_impl.getsourcelines = functools.lru_cache(maxsize=None)(read)
 
 
-_patch_class_check()
-_patch_position_info()
-_patch_source_reads()
-
+_worked_around = False
 _ARCHS = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
 _chosen = None
 
@@ -100,6 +100,7 @@ class ArchError(RuntimeError):
 def _try_init(arch) -> bool:
     # Taichi silently falls back to the CPU when a GPU backend fails, so the
     # arch it ended up on is checked after init.
+    _front_end_workarounds()
     ti.set_logging_level(ti.ERROR)
     if not is_arch_supported(arch):
         return False
@@ -187,6 +188,12 @@ def is_tensor(x) -> bool:
     return type(x).__module__.startswith("torch") and hasattr(x, "data_ptr")
 
 
+def torch_module():
+    """torch, for a branch that holds a tensor: whoever made the tensor imported it, so this imports
+    nothing. The kernels never import torch themselves, so numpy callers never load it."""
+    return sys.modules["torch"]
+
+
 def launchable(x):
     """What a launch takes for array ``x``: a CPU tensor's numpy view (no copy), else ``x`` itself."""
     if is_tensor(x) and x.device.type == "cpu" and not PASS_TENSORS_ON_CPU:
@@ -200,8 +207,7 @@ def empty(like, shape, dtype):
     ``dtype`` is a numpy dtype (float32, float64, int32).
     """
     if is_tensor(like):
-        import torch
-
+        torch = torch_module()
         tdt = {np.dtype(np.float32): torch.float32, np.dtype(np.float64): torch.float64,
                np.dtype(np.int32): torch.int32}[np.dtype(dtype)]
         return torch.empty(shape, dtype=tdt, device=like.device)
@@ -216,8 +222,7 @@ def beside(arr, like):
     device, cached (a view on the CPU, a copy on a GPU: constants cross the bus once)."""
     if not is_tensor(like):
         return arr
-    import torch
-
+    torch = torch_module()
     key = (id(arr), str(like.device))
     hit = _beside.get(key)
     if hit is None or hit[0] is not arr:
@@ -243,11 +248,6 @@ class Launcher:
     """
 
     def __init__(self, kernel):
-        from taichi.lang.matrix import MatrixType
-        from taichi.types import ndarray_type, primitive_types, template
-        from taichi.types.utils import is_signed
-        from taichi.lang.util import cook_dtype
-
         self.kernel = kernel
         self.primal = kernel._primal
         # Per argument: 'template', ('array', element dims), 'float', 'int' or 'uint'.
@@ -279,8 +279,6 @@ class Launcher:
         return tuple(key)
 
     def __call__(self, *args):
-        from taichi.lang import impl
-
         signature = self._signature(args) if self.plain and len(args) == len(self.kinds) else None
         prog = impl.get_runtime().prog
         hit = self._compiled.get((id(prog), signature)) if signature is not None else None
@@ -305,8 +303,6 @@ class Launcher:
         signature = self._signature(args) if self.plain and len(args) == len(self.kinds) else None
         if signature is None:
             raise ValueError("bind needs the kernel's arguments as C-contiguous numpy arrays and plain values")
-        from taichi.lang import impl
-
         prog = impl.get_runtime().prog
         if (id(prog), signature) not in self._compiled:
             self(*args)   # compiles and keeps the kernel
@@ -340,5 +336,6 @@ class Launcher:
 
 
 def launcher(kernel) -> Launcher:
-    """Decorator under ``@ti.kernel``'s result: the kernel with :class:`Launcher`'s cheap calls."""
+    """Decorator over ``@ti.kernel``: the kernel with :class:`Launcher`'s cheap calls (tinode's own
+    kernels take :func:`ti_kernel`, which also decorates cheaply)."""
     return Launcher(kernel)

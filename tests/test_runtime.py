@@ -1,13 +1,22 @@
 """kernels.runtime: the Launcher's cheap path gives what Taichi's own launcher gives, and is taken;
-the class-body check Taichi makes per decorated function still tells class kernels from others; a
-kernel's compile error still says where it is; a function's source, read once, is its source."""
+importing the kernels changes nothing in Taichi, and its front-end shortcuts come with Taichi's start;
+the class-body check Taichi makes per decorated function looks at the decorating module (cheap) and
+still tells class kernels from others; a kernel's compile error still says where it is; a function's
+source, read once, is its source."""
 
 # No "from __future__ import annotations": Taichi reads the kernels' annotations as objects.
 
 
+import importlib
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 import taichi as ti
+from taichi.lang import _wrap_inspect, kernel_impl
+from taichi.lang.ast import ast_transformer_utils
 
 import tinode
 from conftest import REPO
@@ -117,10 +126,67 @@ def test_errors_come_from_taichi(bad, rng):
             _affine(x, v, np.zeros((3, 4)), 1.0, 0)               # a missing argument
 
 
-def test_class_kernels_are_still_told_apart():
-    from taichi.lang import kernel_impl
+def test_importing_the_kernels_changes_nothing_in_taichi():
+    # A fresh process: this one started Taichi above. The shortcuts come with tinode's start of Taichi.
+    script = textwrap.dedent("""
+        from taichi.lang import _wrap_inspect, kernel_impl
+        from taichi.lang.ast import ast_transformer_utils as utils
+        from tinode.kernels import fk, refine, runtime
 
-    assert kernel_impl._inside_class.__module__ == runtime.__name__   # the cheap check is in place
+        def state():
+            return (kernel_impl.getsourcelines is _wrap_inspect.getsourcelines,
+                    utils.ASTTransformerContext.get_pos_info.__module__ == utils.__name__,
+                    kernel_impl._inside_class.__module__ == kernel_impl.__name__)
+
+        assert state() == (True, True, True), state()
+        runtime.start("cpu")
+        assert state() == (False, False, True), state()
+    """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+
+
+def _frames_checked(monkeypatch):
+    """The file of each frame Taichi's class-body check looks at, as decorations happen."""
+    files = []
+    check = kernel_impl._inside_class
+
+    def spy(level_of_class_stackframe):
+        files.append(sys._getframe(level_of_class_stackframe).f_code.co_filename)
+        return check(level_of_class_stackframe + 1)
+    monkeypatch.setattr(kernel_impl, "_inside_class", spy)
+    return files
+
+
+def test_the_class_check_looks_at_the_decorating_module(monkeypatch, tmp_path):
+    # At a module's top, ti.func's check would look at importlib's frame (a search of every loaded
+    # module); through runtime's decorators it looks at the module's own frame, which inspect caches.
+    path = tmp_path / "decorated_here.py"
+    path.write_text(textwrap.dedent("""
+        import taichi as ti
+        from tinode.kernels.runtime import ti_func, ti_kernel
+
+        @ti_func
+        def twice(x):
+            return 2.0 * x
+
+        @ti_kernel
+        def apply(x: ti.types.ndarray(ndim=1)):
+            for i in x:
+                x[i] = twice(x[i])
+    """))
+    files = _frames_checked(monkeypatch)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    decorated_here = importlib.import_module("decorated_here")
+
+    assert files == [str(path), str(path)]
+    x = np.ones(3)
+    decorated_here.apply(x)
+    assert x.tolist() == [2.0, 2.0, 2.0]
+
+
+def test_class_kernels_are_still_told_apart():
+    assert kernel_impl._inside_class.__module__ == kernel_impl.__name__   # Taichi's own check, unpatched
 
     @ti.data_oriented
     class Scaled:
@@ -144,8 +210,6 @@ def test_class_kernels_are_still_told_apart():
 
 
 def test_compile_errors_still_name_file_line_and_source():
-    from taichi.lang.ast import ast_transformer_utils
-
     assert ast_transformer_utils.ASTTransformerContext.get_pos_info.__module__ == runtime.__name__
 
     @ti.kernel
@@ -163,8 +227,6 @@ def test_compile_errors_still_name_file_line_and_source():
 
 
 def test_source_reads_are_kept_and_still_right():
-    from taichi.lang import _wrap_inspect, kernel_impl
-
     assert kernel_impl.getsourcelines.__wrapped__ is _wrap_inspect.getsourcelines
     func = fk.sincos.func.func   # the Python function under Taichi's Func
     lines, start = kernel_impl.getsourcelines(func)

@@ -9,9 +9,12 @@ leaves its device and a numpy caller sees numpy.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-from .kernels.runtime import beside, is_tensor
+from .kernels import runtime
+from .kernels.runtime import beside, is_tensor, torch_module
 
 # beside(arr, like): a numpy constant (a robot's limits, an offset) where ``like`` lives,
 # cached per device so it crosses to a GPU once; re-exported for the modules here.
@@ -21,18 +24,14 @@ __all__ = ["beside", "cast", "float64", "is_tensor", "namespace"]
 def namespace(*xs):
     """torch if any of ``xs`` is a tensor, else numpy."""
     if any(is_tensor(x) for x in xs):
-        import torch
-
-        return torch
+        return torch_module()
     return np
 
 
 def float64(x):
     """``x`` as float64: a numpy array (from anything array-like) or a tensor on its device."""
     if is_tensor(x):
-        import torch
-
-        return x.to(torch.float64)
+        return x.to(torch_module().float64)
     return np.asarray(x, dtype=np.float64)
 
 
@@ -51,10 +50,6 @@ def numpy_on_cpu(fn):
     branches on the CPU (``runtime.PASS_TENSORS_ON_CPU``) sends CPU tensors
     through as tensors too.
     """
-    import functools
-
-    from .kernels import runtime
-
     def host(x):
         return x.numpy() if is_tensor(x) and x.device.type == "cpu" else x
 
@@ -69,10 +64,9 @@ def numpy_on_cpu(fn):
 
 
 def _tensors(out):
-    import torch
-
+    # Only called with CPU tensors among the arguments: torch is imported.
     if isinstance(out, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(out))
+        return torch_module().from_numpy(np.ascontiguousarray(out))
     if isinstance(out, dict):
         return {k: _tensors(v) for k, v in out.items()}
     if isinstance(out, (list, tuple)):

@@ -7,6 +7,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from .errors import TinodeError
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
@@ -18,7 +20,6 @@ def atomic_path(path: str | os.PathLike):
     path = Path(path)
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
-        from .errors import TinodeError
         raise TinodeError(f"{path}: directory {directory} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     os.close(fd)

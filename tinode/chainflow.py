@@ -24,6 +24,7 @@ from .kernels import fk as _fk
 from .kernels.runtime import is_tensor
 from .integration import per_factor
 from .network import Dynamics, NetworkConfig
+from .odeint import odeint
 from .sampler import Sampler
 
 
@@ -196,8 +197,6 @@ class ChainSampler:
         Returns:
             (M, dof) float32 latents, on the scale :meth:`sample` takes them.
         """
-        from .odeint import odeint
-
         qn, conds = self.inputs(np.asarray(q, dtype=np.float64), targets)
         z = np.empty_like(qn)
         with torch.inference_mode():

@@ -10,3 +10,11 @@ METHODS = ("euler", "midpoint", "rk4")
 BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
 # Dtypes of the split backend's hidden-layer products: 'auto' picks bfloat16 where the CPU has AMX.
 MATMULS = ("auto", "float32", "bfloat16")
+# Activations of the dynamics network (tinode.network).
+ACTIVATIONS = ("tanh", "silu")
+# Training: how flow matching draws its times, and the likelihood objective's trace and probes (tinode.flow).
+TIME_SAMPLINGS = ("uniform", "logit-normal")
+TRACES = ("hutchinson", "exact")
+PROBES = ("rademacher", "gaussian")
+# What a wrist factor is conditioned on (tinode.factors).
+WRIST_CONDITIONS = ("auto", "rotation", "pose")

@@ -15,6 +15,7 @@ from typing import Iterable, Iterator
 
 from .errors import TinodeError
 from .jobs import Done, Work
+from .optional import require
 
 # Chunks queued per actor: one computing, one waiting, so an actor never idles
 # while the driver stores a result.
@@ -67,10 +68,7 @@ class RayPool:
 
     def __init__(self, worker, address: str = "local", actors: int | None = None, threads: int = 1,
                  gpus: bool = False):
-        try:
-            import ray
-        except ImportError:
-            raise TinodeError("--ray needs Ray: pip install 'tinode[ray]' (or pip install ray)") from None
+        ray = require("ray", "--ray")
         self.ray = ray
         env = {**thread_env(threads), "ENABLE_TAICHI_HEADER_PRINT": "0",
                **{k: v for k, v in os.environ.items() if k.startswith(("TINODE_", "TI_OFFLINE"))}}

@@ -19,11 +19,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lxml import etree
 
 from .errors import TinodeError
 from .kernels import collision as _kc
 from .kernels import distance as _dist
-from .robot import Robot, node_parents, node_frames_chain
+from .mjcf import mjcf_exclusions
+from .optional import install_hint, installed, require
+from .packages import resolve_mesh
+from .pose import quat_to_matrix
+from .robot import Robot, node_frames_chain, node_parents, robot_from_urdf
 
 # A pair in contact in at least this share of random configurations is always
 # in contact, so checking it tells nothing (MoveIt's setup assistant's rule).
@@ -169,8 +174,6 @@ class _Tree:
 
 
 def _tree(text: str, where: str) -> _Tree:
-    from lxml import etree
-
     try:
         root = etree.fromstring(text.encode("utf-8"))
     except etree.XMLSyntaxError as exc:
@@ -215,8 +218,6 @@ def node_joints(robot: Robot) -> tuple[str, ...]:
     not store them, is compiled again from its URDF for them."""
     if robot.node_joints:
         return robot.node_joints
-    from .robot import robot_from_urdf
-
     again = robot_from_urdf(robot.urdf_text, ee=list(robot.ee_links), base=robot.base, name=robot.name)
     if not np.array_equal(again.chain.node_int, robot.chain.node_int):
         raise TinodeError(f"{robot.name}: the stored chain does not match its URDF")
@@ -263,12 +264,9 @@ def _mesh_box(element, where: str, base_dir: Path | None):
     """(size (3,), T (4, 4)) of a mesh's oriented bounding box in the element's frame, or a reason it is unread."""
     mesh = element.find("geometry/mesh")
     name = mesh.get("filename", "")
-    try:
-        import trimesh
-    except ImportError:
-        return f"mesh {name}: install tinode[mesh] (trimesh) to bound meshes"
-    from .packages import resolve_mesh
-
+    if not installed("trimesh"):
+        return f"mesh {name}: trimesh is not installed ({install_hint('trimesh')}) to bound meshes"
+    trimesh = require("trimesh")
     path, why = resolve_mesh(name, base_dir)
     if path is None:
         return f"mesh {name}: {why}"
@@ -473,8 +471,6 @@ def build_collision_model(robot: Robot, text: str | None = None, where: str | No
             # Else no joint the robot moves lies between them: their distance never changes, and a
             # pair in contact at rest would be left out as 'default' anyway.
     # Pairs a robot's MJCF says MuJoCo never collides (parent filter, <exclude>, contype/conaffinity).
-    from .mjcf import mjcf_exclusions
-
     index = {name: k for k, name in enumerate(links)}
     for la, lb, why in mjcf_exclusions(robot):
         if la in index and lb in index:
@@ -522,8 +518,6 @@ def read_srdf(path: str | Path, links) -> list[tuple[int, int, str]]:
     Raises:
         TinodeError: unreadable XML, a missing attribute, a link that ``links`` does not hold.
     """
-    from lxml import etree
-
     path = Path(path)
     try:
         root = etree.fromstring(path.read_bytes())
@@ -622,6 +616,4 @@ def collision_set(robot: Robot, model: CollisionModel | None, scene=None, self_c
 
 
 def _quat_matrix(q) -> np.ndarray:
-    from .pose import quat_to_matrix
-
     return quat_to_matrix(np.asarray(q, dtype=np.float64) / np.linalg.norm(q))

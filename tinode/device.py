@@ -20,6 +20,8 @@ import os
 from dataclasses import dataclass
 
 from .errors import SettingError
+from .kernels import runtime
+from .optional import require
 
 CHOICES = ("auto", "cpu", "cuda", "cuda:N")
 
@@ -41,23 +43,18 @@ class Device:
     @property
     def torch(self):
         """The torch.device that holds the pipeline's tensors (the CPU unless Taichi runs on CUDA)."""
-        import torch
-
+        torch = require("torch")
         return torch.device("cuda", self.index or 0) if self.arch == "cuda" else torch.device("cpu")
 
     @property
     def resident(self) -> bool:
         """Whether kernels take the tensors themselves (on CUDA: no copy) rather than host arrays."""
-        from .kernels import runtime
-
         return self.arch == "cuda" or runtime.PASS_TENSORS_ON_CPU
 
     def __str__(self) -> str:
         if self.arch != "cuda":
             return self.arch
-        import torch
-
-        return f"cuda:{self.index or 0} ({torch.cuda.get_device_name(self.index or 0)})"
+        return f"cuda:{self.index or 0} ({require('torch').cuda.get_device_name(self.index or 0)})"
 
 
 def parse(spec: str) -> tuple[str, int | None]:
@@ -83,8 +80,6 @@ def select(spec: str | None = None) -> Device:
             this process already made.
     """
     global _selected
-    from .kernels import runtime
-
     kind, index = parse(spec if spec is not None else os.environ.get("TINODE_ARCH", "auto") or "auto")
     if _selected is None and runtime.started() is not None:
         # A kernel ran before any choice was made (TINODE_ARCH decided).
@@ -116,8 +111,7 @@ def select(spec: str | None = None) -> Device:
 
 def _cuda_count() -> int:
     try:
-        import torch
-
+        torch = require("torch")
         return torch.cuda.device_count() if torch.cuda.is_available() else 0
     except Exception:  # a broken CUDA install reads as no GPU  # noqa: BLE001
         return 0

@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import os
 
+import torch
+import torch.distributed as dist
+
 from .device import parse, select
 from .errors import SettingError
 
@@ -57,8 +60,6 @@ def _visible() -> str:
 def gpu_count() -> int:
     """CUDA GPUs torch sees (within CUDA_VISIBLE_DEVICES); 0 without CUDA."""
     try:
-        import torch
-
         return torch.cuda.device_count() if torch.cuda.is_available() else 0
     except Exception:  # a broken CUDA install reads as no GPU  # noqa: BLE001
         return 0
@@ -89,9 +90,6 @@ class World:
         self.selected = select(spec)
         self.device = self.selected.torch
         if self.size > 1:
-            import torch
-            import torch.distributed as dist
-
             if self.device.type == "cuda":
                 torch.cuda.set_device(self.device)
             if not dist.is_initialized():
@@ -110,9 +108,6 @@ class World:
         """
         if self.size == 1:
             return progress, stop
-        import torch
-        import torch.distributed as dist
-
         t = torch.tensor([progress if self.main else 0.0, float(stop)], dtype=torch.float64,
                          device=self.device)
         dist.all_reduce(t)
@@ -122,9 +117,6 @@ class World:
         """Replace each gradient with its mean over the ranks (one flat all_reduce)."""
         if self.size == 1:
             return
-        import torch
-        import torch.distributed as dist
-
         grads = [p.grad for p in params]
         flat = torch.cat([g.reshape(-1) for g in grads])
         dist.all_reduce(flat)
@@ -138,8 +130,6 @@ class World:
         """Give every rank rank 0's parameters."""
         if self.size == 1:
             return
-        import torch.distributed as dist
-
         for p in module.state_dict().values():
             dist.broadcast(p, 0)
 
@@ -153,14 +143,10 @@ class World:
         with it, on the 2-core CPU machine).
         """
         if self.size > 1:
-            import torch.distributed as dist
-
             dist.barrier()
 
     def close(self) -> None:
         """Leave the process group (when one was joined)."""
         if self.size > 1:
-            import torch.distributed as dist
-
             if dist.is_initialized():
                 dist.destroy_process_group()

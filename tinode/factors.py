@@ -41,14 +41,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .arrays import beside, cast, float64, namespace, numpy_on_cpu
+from .choices import WRIST_CONDITIONS
 from .errors import TinodeError
 from .kernels import fk as _fk
 from .pose import FEATURES_PER_EE, pose_features, quat_to_matrix
+from .robot import node_frames_chain
 
 WRIST_JOINTS = 3
 # Joints of an automatic reach factor: three place a point (split's reach).
 AUTO_REACH = 3
-WRIST_CONDITIONS = ("auto", "rotation", "pose")
 # A wrist whose axes pass within this share of the robot's reach of one point is
 # spherical: a rotation then gives the tool's position too, and the wrist sees the
 # rotation alone under "auto" (offsets: Panda 0.053 m, TOCABI 0.026 m, a UR-like
@@ -356,8 +357,6 @@ def framed(factors) -> list[Factor]:
 
 def frames_chain(chain: _fk.Chain, factors) -> _fk.Chain | None:
     """A chain whose "end effectors" are the frame links of :func:`framed` factors, for one FK launch (None: none)."""
-    from .robot import node_frames_chain
-
     wrists = framed(factors)
     if not wrists:
         return None

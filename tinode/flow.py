@@ -19,12 +19,9 @@ import math
 
 import torch
 
+from .choices import PROBES, TIME_SAMPLINGS, TRACES
 from .network import Dynamics
 from .odeint import odeint
-
-TIME_SAMPLINGS = ("uniform", "logit-normal")
-TRACES = ("hutchinson", "exact")
-PROBES = ("rademacher", "gaussian")
 
 
 def sample(net: Dynamics, cond: torch.Tensor, z0: torch.Tensor, steps: int = 8,

@@ -33,21 +33,13 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from .errors import SettingError, TinodeError
-from .notes import note
+from .optional import require
 
 # mjtJoint and mjtGeom codes (stable across MuJoCo 2 and 3).
 _FREE, _BALL, _SLIDE, _HINGE = 0, 1, 2, 3
 _PLANE, _HFIELD, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX, _MESH, _SDF = range(9)
 _UNREAD = {_PLANE: "plane", _HFIELD: "hfield", _SDF: "sdf"}
 _DSBL_FILTERPARENT = 1 << 9   # mjDSBL_FILTERPARENT
-
-
-def _mujoco():
-    try:
-        import mujoco
-    except ImportError:
-        raise TinodeError("reading MJCF needs MuJoCo: pip install 'tinode[mjcf]' (or pip install mujoco)") from None
-    return mujoco
 
 
 def _one_line(text: str) -> str:
@@ -60,8 +52,8 @@ def compile_mjcf(path: str | Path, where: str | None = None):
     Raises:
         TinodeError: the file does not compile (MuJoCo's message, in one line, naming the file).
     """
-    mujoco = _mujoco()
     where = where or str(path)
+    mujoco = require("mujoco", f"{where}: reading MJCF")
     try:
         spec = mujoco.MjSpec.from_file(str(path))
         try:
@@ -210,7 +202,7 @@ def mjcf_to_urdf(model, ee=None, base: str | None = None, where: str = "model", 
             ball joint between the base and an end effector.
         SettingError: ("ee") no end effector given and not exactly one leaf body.
     """
-    mujoco = _mujoco()
+    mujoco = require("mujoco", "reading MJCF")
     m = model
     obj = mujoco.mjtObj
     notes: list[str] = []
@@ -541,34 +533,6 @@ def _exclusions(m, geom_bodies: dict[int, list[int]], link_of_body: dict[int, st
                 continue
             out.append((link_of_body[a], link_of_body[b], why))
     return out
-
-
-def robot_from_mjcf(path: str | Path, ee=None, base: str | None = None, name: str | None = None,
-                    where: str | None = None):
-    """A :class:`tinode.robot.Robot` of an MJCF file (see the module's description).
-
-    Its ``source`` holds {"format": "mjcf", "file", "text" (MuJoCo's rewrite, includes resolved),
-    "exclusions", "unread"}.
-    """
-    from .robot import robot_from_urdf
-
-    path = Path(path)
-    where = where or str(path)
-    model, text, meshdir = compile_mjcf(path, where)
-    name = name or path.stem
-    made = mjcf_to_urdf(model, ee=ee, base=base, where=where, name=name, meshdir=meshdir, folder=path.parent)
-    robot = robot_from_urdf(made.urdf_text, ee=list(made.ee_links), base=made.base, name=name,
-                            where=f"{where} (as URDF)")
-    for line in made.notes:
-        note(line)
-    source = {"format": "mjcf", "file": path.name, "text": text,
-              "exclusions": [list(x) for x in made.exclusions], "unread": made.unread}
-    return _with_source(robot, source)
-
-
-def _with_source(robot, source: dict):
-    import dataclasses
-    return dataclasses.replace(robot, source=source)
 
 
 def mjcf_exclusions(robot) -> list[tuple[str, str, str]]:

@@ -23,14 +23,25 @@ The file is a ``torch.save``'d dict of tensors and JSON-like values only, so
 
 from __future__ import annotations
 
+import hashlib
 import os
+import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from .errors import TinodeError
+from . import robots
 from .atomic import atomic_path
+from .chainflow import ChainFlow
+from .collision import collision_from_description
+from .errors import TinodeError
+from .factors import Factor, describe, from_description
+from .folding import FlowSpace
+from .integration import STAGES
+from .network import NetworkConfig
+from .robot import robot_from_description, robot_from_urdf
 
 FORMAT = "tinode-model"
 VERSION = 2
@@ -41,8 +52,6 @@ _REQUIRED = {1: ("network", "weights", "robot", "training", "metrics"),
 
 def _check_plain(obj, where: str = "model") -> None:
     """Refuse anything ``torch.load(weights_only=True)`` would not read back (a bug, not user input)."""
-    import torch
-
     if isinstance(obj, dict):
         for k, v in obj.items():
             if type(k) not in (str, int):
@@ -63,10 +72,6 @@ def _digest(obj, h=None) -> str:
     torch archives do not verify their records' CRCs on load, so a flipped
     byte inside a tensor would otherwise load as silently altered weights.
     """
-    import hashlib
-
-    import torch
-
     top = h is None
     h = hashlib.sha256() if top else h
     if isinstance(obj, dict):
@@ -95,8 +100,6 @@ def save_model(path: str | os.PathLike, model: dict) -> Path:
     Raises:
         TypeError: the dict holds something other than tensors and JSON-like values.
     """
-    import torch
-
     model = {k: v for k, v in model.items() if k != "checksum"}
     _check_plain(model)
     model["checksum"] = _digest(model)
@@ -113,10 +116,6 @@ def read_model_file(path: str | os.PathLike) -> dict:
         TinodeError: missing, truncated or corrupt file, a file that is not a
             tinode model, one that needs pickled code, or another version.
     """
-    import pickle
-
-    import torch
-
     path = Path(path)
     if not path.is_file():
         raise TinodeError(f"{path}: no such model file")
@@ -242,8 +241,6 @@ def robot_from_model(data: dict, where: str):
     yourdfpy import: a command starts faster); else from the stored URDF, checked
     against the stored joint names and limits.
     """
-    from .robot import robot_from_description, robot_from_urdf
-
     stored = data["robot"]
     if isinstance(stored, dict) and "chain" in stored:
         robot = robot_from_description(stored, where)
@@ -269,21 +266,12 @@ def robot_from_model(data: dict, where: str):
 
 def flow_description(flow, robot, fold: bool) -> dict:
     """The model file's "flow" entry of a ChainFlow."""
-    from .factors import describe
-
     return {"factors": describe(robot, flow.factors), "networks": [c.to_dict() for c in flow.configs],
             "fold": bool(fold)}
 
 
 def build_flow(data: dict, robot, where: str):
     """(ChainFlow, FlowSpace) of a model dict, version 1 or 2 (float32, CPU, eval mode)."""
-    import torch
-
-    from .chainflow import ChainFlow
-    from .factors import Factor, from_description
-    from .folding import FlowSpace
-    from .network import NetworkConfig
-
     try:
         if data["version"] == 1:
             factors = (Factor(tuple(range(robot.dof))),)
@@ -307,8 +295,6 @@ def build_flow(data: dict, robot, where: str):
 
 
 def _model_file(name_or_path: str | os.PathLike) -> Path:
-    from . import robots
-
     spec = robots.builtin(str(name_or_path))
     if spec is not None:
         if spec.model_path is None:
@@ -351,8 +337,6 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
     _check_integrator(data["metrics"].get("raw_integrator"), len(flow.factors), str(path))
     collision = None
     if data.get("collision"):
-        from .collision import collision_from_description
-
         collision = collision_from_description(data["collision"], str(path))
     start = data.get("start_flow")
     start_flow = start_space = None
@@ -368,8 +352,6 @@ def load_model(name_or_path: str | os.PathLike) -> IKModel:
 
 def _check_integrator(stored, n_factors: int, where: str) -> None:
     """Refuse a stored raw integrator (`tinode tune`) that does not fit the model's factors."""
-    from .integration import STAGES
-
     if stored is None:
         return
     try:

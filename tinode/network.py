@@ -20,7 +20,9 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-ACTIVATIONS = {"tanh": torch.tanh, "silu": nn.functional.silu}
+from . import choices
+
+ACTIVATIONS = dict(zip(choices.ACTIVATIONS, (torch.tanh, nn.functional.silu)))
 
 
 @dataclass(frozen=True)

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import SettingError
 from .atomic import atomic_path
+from .errors import SettingError, TinodeError
+from .optional import require
 
 
 def _pyplot():
     try:
-        import matplotlib
-    except ModuleNotFoundError:
-        raise SettingError("plot", "needs matplotlib: pip install 'tinode[plot]'") from None
+        matplotlib = require("matplotlib")
+    except TinodeError as exc:
+        raise SettingError("plot", str(exc)) from None
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+    return require("matplotlib.pyplot")
 
 
 def _save(fig, path) -> None:

@@ -17,9 +17,10 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from .errors import TinodeError
 from .atomic import atomic_path
 from .csvfiles import format_rows
+from .errors import TinodeError
+from .optional import require
 
 FORMATS = (".csv", ".npz", ".h5", ".hdf5")
 
@@ -91,8 +92,7 @@ def _write_csv(fh, chunks, columns: Columns) -> None:
 
 
 def _write_h5(tmp, chunks, attrs: dict) -> None:
-    import h5py
-
+    h5py = require("h5py")
     with h5py.File(tmp, "w") as f:
         for name, value in attrs.items():
             f.attrs[name] = value if isinstance(value, (int, float, str)) else json.dumps(value)

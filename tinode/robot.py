@@ -9,6 +9,7 @@ and computes batched FK and geometric Jacobians with one kernel launch.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -17,12 +18,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from lxml import etree
 
 from . import robots as _robots
 from .arrays import beside, numpy_on_cpu
 from .errors import SettingError, TinodeError
 from .kernels import fk as _fk
 from .kernels.runtime import is_tensor
+from .mjcf import compile_mjcf, mjcf_to_urdf
+from .notes import note
+from .optional import require
+from .xacrofile import expand_xacro
 
 _MOVABLE = ("revolute", "continuous", "prismatic")
 _MAX_MIMIC_DEPTH = 16
@@ -30,9 +36,7 @@ _MAX_MIMIC_DEPTH = 16
 
 def _parse_urdf(text: str, where: str):
     """yourdfpy's parse of a URDF document, meshes never opened."""
-    import yourdfpy
-    from lxml import etree
-
+    yourdfpy = require("yourdfpy")     # it imports trimesh: a second or more, and robots from model files skip it
     logging.getLogger("yourdfpy").setLevel(logging.CRITICAL)
     data = text.encode("utf-8")
     try:
@@ -172,12 +176,6 @@ class Robot:
     def uniform(self, n: int, rng: np.random.Generator, dtype=np.float64) -> np.ndarray:
         """(n, dof) configurations drawn uniformly within the joint limits [rad, m]."""
         return (self.lower + (self.upper - self.lower) * rng.random((n, self.dof))).astype(dtype)
-
-    def sample(self, n: int, rng: np.random.Generator, dtype=np.float64) -> np.ndarray:
-        """Deprecated name of :meth:`uniform` ("sample" is the flow's word)."""
-        import warnings
-        warnings.warn("Robot.sample is now Robot.uniform", DeprecationWarning, stacklevel=2)
-        return self.uniform(n, rng, dtype)
 
     @numpy_on_cpu
     def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
@@ -460,6 +458,38 @@ def _compile(paths, qidx, leader, where) -> tuple[_fk.Chain, list[str]]:
                      n_slots=len(needs_slot), dof=len(qidx)), ordered
 
 
+def robot_from_mjcf(path: str | Path, ee=None, base: str | None = None, name: str | None = None,
+                    where: str | None = None) -> Robot:
+    """A Robot of an MJCF file: MuJoCo compiles it, :mod:`tinode.mjcf` writes it as URDF.
+
+    Its ``source`` holds {"format": "mjcf", "file", "text" (MuJoCo's rewrite, includes resolved),
+    "exclusions", "unread"}.
+    """
+    path = Path(path)
+    where = where or str(path)
+    model, text, meshdir = compile_mjcf(path, where)
+    name = name or path.stem
+    made = mjcf_to_urdf(model, ee=ee, base=base, where=where, name=name, meshdir=meshdir, folder=path.parent)
+    robot = robot_from_urdf(made.urdf_text, ee=list(made.ee_links), base=made.base, name=name,
+                            where=f"{where} (as URDF)")
+    for line in made.notes:
+        note(line)
+    source = {"format": "mjcf", "file": path.name, "text": text,
+              "exclusions": [list(x) for x in made.exclusions], "unread": made.unread}
+    return dataclasses.replace(robot, source=source)
+
+
+def robot_from_xacro(path: str | Path, args=None, ee=None, base: str | None = None, name: str | None = None,
+                     where: str | None = None) -> Robot:
+    """A Robot of a xacro file: its expansion (:func:`tinode.xacrofile.expand_xacro`) read as URDF;
+    ``source`` holds {"format": "xacro", "file", "args"}."""
+    path = Path(path)
+    where = where or str(path)
+    text = expand_xacro(path, args, where)
+    robot = robot_from_urdf(text, ee=ee, base=base, name=name or path.stem, where=f"{where} (expanded)")
+    return dataclasses.replace(robot, source={"format": "xacro", "file": path.name, "args": dict(args or {})})
+
+
 def load_robot(source: str | Path, ee=None, base: str | None = None, xacro_args=None) -> Robot:
     """A robot from a built-in name (see ``tinode robots``) or a robot description file.
 
@@ -489,10 +519,8 @@ def load_robot(source: str | Path, ee=None, base: str | None = None, xacro_args=
         raise TinodeError(f"{source}: no such file, and not a built-in robot "
                           f"({', '.join(_robots.names())})")
     if kind == "mjcf":
-        from .mjcf import robot_from_mjcf
         return robot_from_mjcf(path, ee=ee, base=base, name=path.stem, where=source)
     if kind == "xacro":
-        from .xacrofile import robot_from_xacro
         name = path.stem.removesuffix(".urdf") or path.stem
         return robot_from_xacro(path, xacro_args or {}, ee=ee, base=base, name=name, where=source)
     try:
@@ -507,8 +535,6 @@ def _format_of(path: Path) -> str:
     named .xml too)."""
     if path.suffix.lower() == ".xacro":
         return "xacro"
-    from lxml import etree
-
     try:
         for _, element in etree.iterparse(str(path), events=("start",)):
             return "mjcf" if element.tag == "mujoco" else "urdf"

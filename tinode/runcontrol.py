@@ -7,6 +7,7 @@ import signal
 import threading
 import time
 
+from .optional import require
 from .settings import parse_interval
 
 
@@ -14,8 +15,7 @@ class RunningMean:
     """Running mean of detached loss tensors, summed on their device (no sync per step)."""
 
     def __init__(self, device, total: float = 0.0, n: int = 0):
-        import torch
-
+        torch = require("torch")
         self.device = device
         self.total, self.n = torch.tensor(float(total), device=device), int(n)
 

@@ -60,6 +60,11 @@ from pathlib import Path
 
 import numpy as np
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
 from .errors import SettingError, TinodeError
 from .kernels.distance import BOX, CAPSULE, CYLINDER, SPHERE
 
@@ -335,10 +340,6 @@ def _load_document(path: Path) -> dict:
             return json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             _fail(f"{path}: not valid JSON: {exc}")
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib
     try:
         return tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -10,7 +10,9 @@ import dataclasses
 import re
 from dataclasses import dataclass, field
 
+from .choices import ACTIVATIONS, METHODS, PROBES, TIME_SAMPLINGS, TRACES, WRIST_CONDITIONS
 from .errors import SettingError, TinodeError
+from .factors import WRIST_SHIFT_SHARE, robot_reach, wrists
 
 OBJECTIVES = ("fm", "ml")
 DEFAULT_BATCH = {"fm": 4096, "ml": 1024}
@@ -118,14 +120,9 @@ class TrainSettings:
 
     def validate(self) -> "TrainSettings":
         """Raise TinodeError naming the option of the first bad setting; return self."""
-        from .flow import PROBES, TIME_SAMPLINGS, TRACES
-        from .factors import WRIST_CONDITIONS
-        from .network import ACTIVATIONS
-        from .odeint import METHODS
-
-        choices = {"objective": OBJECTIVES, "wrist_condition": WRIST_CONDITIONS, "activation": tuple(ACTIVATIONS),
-                   "time_sampling": TIME_SAMPLINGS, "ml_method": tuple(METHODS), "trace": TRACES, "probe": PROBES,
-                   "val_method": tuple(METHODS)}
+        choices = {"objective": OBJECTIVES, "wrist_condition": WRIST_CONDITIONS, "activation": ACTIVATIONS,
+                   "time_sampling": TIME_SAMPLINGS, "ml_method": METHODS, "trace": TRACES, "probe": PROBES,
+                   "val_method": METHODS}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise SettingError(name, f"unknown value {getattr(self, name)!r}; choose one of {', '.join(allowed)}")
@@ -173,8 +170,6 @@ class TrainSettings:
     def shift_for(self, robot, factors) -> float:
         """The wrist shift [m] a run on ``robot`` with ``factors`` trains with: the given one, else
         automatic where a wrist sees the pose (none where every wrist sees the rotation alone)."""
-        from .factors import WRIST_SHIFT_SHARE, robot_reach, wrists
-
         rotation_only = all(factors[k].rotation_only for k in wrists(robot.chain, factors))
         if self.wrist_shift is not None:
             if self.wrist_shift > 0 and rotation_only:

@@ -20,8 +20,10 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .errors import TinodeError
 from .csvfiles import iter_tables, joints_from_table, poses_from_table
+from .errors import TinodeError
+from .jobs import fingerprint
+from .optional import require
 
 ARRAY_FORMATS = (".npz", ".h5", ".hdf5")
 POSE_ARRAYS = ("poses", "targets")
@@ -67,7 +69,6 @@ class Source:
 
     def fingerprint(self) -> dict:
         """What identifies this input for a resumed job (:func:`tinode.jobs.fingerprint`)."""
-        from .jobs import fingerprint
         return fingerprint(self.path)
 
     def count(self) -> int:
@@ -161,7 +162,7 @@ class _ArrayReader:
                           f"(the file has {', '.join(sorted(have)) or 'none'})")
 
     def _open_h5(self):
-        import h5py
+        h5py = require("h5py")
         try:
             self._file = h5py.File(self.path, "r")
         except OSError as exc:

@@ -12,9 +12,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from .chainflow import ChainSampler
+from .datasets.shards import draw, read_dataset, shard_meta, shard_name, write_shard
 from .distributed import World
 from .errors import SettingError
+from .solver import raw_integrator
 
 # Keep the frame noise's and the paired latents' random streams apart from the shards' (seeded by
 # (seed, index)).
@@ -29,8 +33,6 @@ def prepare(inputs, q: np.ndarray, pose: np.ndarray, device, rng: np.random.Gene
 
     ``rng`` draws the frame noise of :class:`tinode.chainflow.FlowInputs`.
     """
-    import torch
-
     qn, conds = inputs(np.asarray(q, dtype=np.float64), pose, rng)
     return torch.from_numpy(qn).to(device), [torch.from_numpy(c).to(device) for c in conds]
 
@@ -44,8 +46,6 @@ class FreshSamples:
     """
 
     def __init__(self, robot, inputs, seed: int, chunk: int, world: World, cache: Path | None = None, sample=None):
-        from .datasets.shards import shard_meta
-
         self.robot, self.inputs, self.seed, self.chunk, self.world, self.cache = robot, inputs, seed, chunk, world, cache
         # ``sample(n, rng)``: the configurations to learn (Robot.uniform unless told).
         self.sample = robot.uniform if sample is None else sample
@@ -58,8 +58,6 @@ class FreshSamples:
         self._chunks: dict[int, tuple] = {}
 
     def _get(self, j: int):
-        from .datasets.shards import draw, shard_name, write_shard
-
         if j not in self._chunks:
             index = j * self.world.size + self.world.rank
             q, pose = draw(self.sample, self.robot.chain, self.seed, index, self.chunk)
@@ -72,8 +70,6 @@ class FreshSamples:
 
     def batch(self, step: int, size: int, generator):
         """(size, dof) normalized joints and the factors' (size, cond_dim) conditions of this rank's step."""
-        import torch
-
         start, parts = step * size, []
         while size > 0:
             j, off = divmod(start, self.chunk)
@@ -91,8 +87,6 @@ class StoredSamples:
     """Training pairs from a data directory, read once; each step draws a batch with replacement."""
 
     def __init__(self, robot, inputs, directory: Path, world: World, seed: int):
-        from .datasets.shards import read_dataset, shard_meta
-
         q, pose = read_dataset(directory, shard_meta(robot))
         # Stored samples keep one draw of frame noise each: the set is read once.
         self.qn, self.conds = prepare(inputs, q, pose, world.device, np.random.default_rng((seed, _NOISE_STREAM)))
@@ -100,8 +94,6 @@ class StoredSamples:
 
     def batch(self, step: int, size: int, generator):
         """``size`` rows drawn with ``generator`` (seeded per step by the trainer): (qn, cond) tensors."""
-        import torch
-
         idx = torch.randint(0, self.n, (size,), generator=generator, device=self.qn.device)
         return self.qn[idx], [c[idx] for c in self.conds]
 
@@ -136,12 +128,6 @@ class DistilledPairs:
     """
 
     def __init__(self, robot, inputs, model, seed: int, n: int, chunk: int, world: World, progress=None):
-        import torch
-
-        from .chainflow import ChainSampler
-        from .datasets.shards import draw
-        from .solver import raw_integrator
-
         dev = world.device
         on_cpu = dev.type == "cpu"
         # On a CPU the kernels and pieces of "auto"; elsewhere the networks run where training does.
@@ -170,7 +156,5 @@ class DistilledPairs:
 
     def batch(self, step: int, size: int, generator):
         """``size`` pairs drawn with ``generator`` (seeded per step by the trainer): (qn, conds, z) tensors."""
-        import torch
-
         idx = torch.randint(0, self.n, (size,), generator=generator, device=self.qn.device)
         return self.qn[idx], [c[idx] for c in self.conds], self.z[idx]

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
+from .chainflow import ChainSampler
 from .metrics import error_summary
 from .pose import pose_errors
 from .settings import TrainSettings
@@ -17,8 +19,6 @@ class Validation:
     """
 
     def __init__(self, robot, space, settings: TrainSettings):
-        import torch
-
         self.robot, self.space, self.settings = robot, space, settings
         rng = np.random.default_rng(settings.val_seed)
         self.poses = robot.fk(robot.uniform(settings.val_targets, rng))
@@ -27,8 +27,6 @@ class Validation:
 
     def run(self, flow) -> list[dict]:
         """Per latent std: {'std', 'pos_mm', 'rot_deg'} error stats (worst end effector per sample)."""
-        from .chainflow import ChainSampler
-
         sampler = ChainSampler(self.robot, self.space, flow, backend="torch")
         out = []
         for std in self.settings.val_stds:

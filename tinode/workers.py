@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .csvfiles import pose_columns
 from .jobs import Done, Work, chunk_seed
+from .kernels import fk as _fk
+from .optional import require
 
 
 class SolverWorker:
@@ -31,8 +34,10 @@ class SolverWorker:
     def solver(self):
         """The IKSolver, loaded on first use."""
         if self._solver is None:
+            # Imported here: they bring torch, which `tinode fk` (FKWorker) never needs.
             from .modelfile import load_model
             from .solver import IKSolver
+
             self._solver = IKSolver(self._loaded or load_model(self.model), **self.solver_options)
         return self._solver
 
@@ -106,18 +111,12 @@ class FKWorker:
         q = work.inputs["joints"]
         if self.device is None or not self.device.resident:
             return Done(work.index, {"poses": self.robot.fk(q)})
-        import torch
-
-        from .kernels import fk as _fk
-
-        q = torch.as_tensor(np.asarray(q), device=self.device.torch)   # in its dtype, as robot.fk computes it
+        q = require("torch").as_tensor(np.asarray(q), device=self.device.torch)   # in its dtype, as robot.fk computes it
         return Done(work.index, {"poses": _fk.forward(self.robot.chain, q)[0].cpu().numpy()})
 
 
 def pose_columns_of(ee_links):
     """The CSV columns of an FK chunk: x..qz, or LINK.x..LINK.qz per end effector."""
-    from .csvfiles import pose_columns
-
     names = pose_columns(ee_links, prefixed=len(ee_links) > 1)
 
     def columns(arrays: dict, start: int) -> dict:

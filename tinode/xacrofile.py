@@ -10,10 +10,14 @@ Robot is compiled from and what model files store. Needs the ``xacro`` package (
 from __future__ import annotations
 
 import contextlib
+import io
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from .errors import TinodeError
+from .notes import note
+from .optional import require
+from .packages import find_package
 
 
 def parse_xacro_args(items: Iterable[str], option: str = "--xacro-arg") -> dict[str, str]:
@@ -31,9 +35,7 @@ def parse_xacro_args(items: Iterable[str], option: str = "--xacro-arg") -> dict[
 @contextlib.contextmanager
 def _find_by_tinode(where: str, near: Path):
     """$(find NAME) in this expansion: tinode's package search, one-line errors."""
-    from xacro import substitution_args as subst
-
-    from .packages import find_package
+    subst = require("xacro.substitution_args")
 
     def find(name):
         folder = find_package(name, near=near)
@@ -63,15 +65,8 @@ def expand_xacro(path: str | Path, args: Mapping[str, str] | None = None, where:
         TinodeError: xacro is not installed, or the file does not expand (a missing argument, an undefined
             property or macro, malformed XML): xacro's message in one line, naming the file.
     """
-    try:
-        import xacro
-    except ImportError:
-        raise TinodeError("reading xacro files needs xacro: pip install 'tinode[xacro]' (or pip install xacro)") from None
-    import io
-
-    from .notes import note
-
     where = where or str(path)
+    xacro = require("xacro", f"{where}: reading xacro files")
     said = io.StringIO()     # xacro's warnings, each with its location lines: one note per warning
     try:
         with _find_by_tinode(where, Path(path).parent), contextlib.redirect_stderr(said):
@@ -89,18 +84,3 @@ def expand_xacro(path: str | Path, args: Mapping[str, str] | None = None, where:
         if line.startswith("warning: "):
             note(f"{where}: xacro {line}")
     return doc.toprettyxml(indent="  ")
-
-
-def robot_from_xacro(path: str | Path, args: Mapping[str, str] | None = None, ee=None, base: str | None = None,
-                     name: str | None = None, where: str | None = None):
-    """A :class:`tinode.robot.Robot` of a xacro file: its expansion read as URDF; ``source`` holds
-    {"format": "xacro", "file", "args"}."""
-    import dataclasses
-
-    from .robot import robot_from_urdf
-
-    path = Path(path)
-    where = where or str(path)
-    text = expand_xacro(path, args, where)
-    robot = robot_from_urdf(text, ee=ee, base=base, name=name or path.stem, where=f"{where} (expanded)")
-    return dataclasses.replace(robot, source={"format": "xacro", "file": path.name, "args": dict(args or {})})
