@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import click
 
+from ..config import SolveConfig
 from .options import (bounds_option, check_view, collision_options, collision_settings, device_option, locked_joints,
                       model_option, open_view, parse_bounds, sampling_options, use_device, view_option)
+from .solveconfig import tolerance_options
 
 
 def _path_options(f):
@@ -23,12 +25,7 @@ def _path_options(f):
                      show_default=True, help="Largest joint change between waypoints [rad, m]."),
         click.option("--no-refine", is_flag=True, help="Keep the raw flow output (then raise the "
                                                        "tolerances: raw output rarely meets 0.1 mm)."),
-        click.option("--tol-pos-mm", type=click.FloatRange(min=0, min_open=True), default=0.1,
-                     show_default=True, help="Every waypoint's position tolerance."),
-        click.option("--tol-rot-deg", type=click.FloatRange(min=0, min_open=True), default=0.1,
-                     show_default=True, help="Every waypoint's rotation tolerance."),
-        click.option("--max-iters", type=click.IntRange(min=1), default=30, show_default=True,
-                     help="Refinement iterations per waypoint."),
+        tolerance_options("waypoint"),
         click.option("--choose", type=click.Choice(["motion", "error"]), default="motion", show_default=True,
                      help="Which accepted trajectory is written (first): least total joint motion, or least "
                           "mean error (mm + deg per waypoint; NODE IK's measure for raw paths)."),
@@ -137,11 +134,12 @@ def _run(model, spec, o):
         start = rows[0]
         if not model.robot.within_limits(start):
             raise TinodeError(f"--start {o['start_csv']}:{lines[0]}: the configuration lies outside the joint limits")
-    res = plan_path(solver, spec, candidates=o["candidates"], max_step=o["max_step"],
-                    refine=not o["no_refine"], latent_std=o["latent_std"], seed=o["seed"],
-                    tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
-                    rounds=o["rounds"], choose=o["choose"], locked=locked, start=start, bounds=bounds,
-                    **collision_solve)
+    config = SolveConfig(tol_pos_mm=o["tol_pos_mm"], tol_rot_deg=o["tol_rot_deg"], max_iters=o["max_iters"],
+                         latent_std=o["latent_std"], locked=locked, bounds=bounds, collision=collision_solve["collision"],
+                         margin_mm=collision_solve["margin_mm"])
+    res = plan_path(solver, spec, config, candidates=o["candidates"], max_step=o["max_step"],
+                    refine=not o["no_refine"], seed=o["seed"], rounds=o["rounds"], choose=o["choose"], start=start,
+                    scene=collision_solve["scene"])
     for note in solver.notes:
         click.echo(f"note: {note}", err=True)
     checked = solver.collision_check(collision_solve["collision"], collision_solve["scene"])[0] != "none"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from .options import chunk_options, collision_options, collision_settings, device_option, use_device, use_threads
+from .solveconfig import tolerance_options
 
 
 def _extent(text):
@@ -37,8 +38,7 @@ def _extent(text):
 @click.option("--max-starts", type=click.IntRange(min=1), default=8, show_default=True,
               help="Latents per pose before it counts as unreachable (bench/reach.py checks the verdicts "
                    "against 10x this).")
-@click.option("--tol-pos-mm", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True)
-@click.option("--tol-rot-deg", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True)
+@tolerance_options("pose", iterations=False)
 @click.option("--seed", type=int, default=None, help="Seed for the latents (repeatable runs).")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Horizontal slices of the reachability index (PNG).")
 @collision_options

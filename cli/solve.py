@@ -6,9 +6,11 @@ import os
 
 import click
 
+from ..config import SolveConfig
 from .options import (bounds_option, chunk_options, collision_options, collision_settings, device_option,
                       locked_joints, model_option, parse_bounds, sampling_options, use_device, use_threads,
                       view_option, check_view, open_view)
+from .solveconfig import tolerance_options
 
 
 @click.command("solve")
@@ -17,12 +19,7 @@ from .options import (bounds_option, chunk_options, collision_options, collision
 @click.option("-n", "--num", "n", type=click.IntRange(min=1), default=1, show_default=True,
               help="Solutions per target.")
 @click.option("--no-refine", is_flag=True, help="Return the raw flow output (clamped to limits).")
-@click.option("--tol-pos-mm", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True,
-              help="Success threshold on position error.")
-@click.option("--tol-rot-deg", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True,
-              help="Success threshold on rotation error (full geodesic angle).")
-@click.option("--max-iters", type=click.IntRange(min=1), default=30, show_default=True,
-              help="Refinement iterations per start.")
+@tolerance_options("start")
 @click.option("--near", "near_csv", type=click.Path(dir_okay=False), default=None,
               help="Joint configurations (named joint columns; one row for all targets or one per target): "
                    "each joins its target's starts, and solutions come sorted nearest first.")
@@ -94,9 +91,11 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     # Each Ray actor selects the arch in its own process ('cuda': the GPU Ray gave it).
     worker_solver = {**solver_options, "device": dev.arch}
     locked = locked_joints(locks, ik.robot)
-    options = {"n": n, "latent_std": latent_std, "refine": not no_refine, "tol_pos_mm": tol_pos_mm,
-               "tol_rot_deg": tol_rot_deg, "max_iters": max_iters, "min_distance": distinct or 0.0,
-               "locked": locked, "bounds": None if bounds is None else bounds.tolist(), **collision_solve}
+    config = SolveConfig(tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters, latent_std=latent_std,
+                         min_distance=distinct or 0.0, locked=locked, bounds=bounds,
+                         collision=collision_solve["collision"], margin_mm=margin_mm)
+    # Plain values, the settings of the config by name: they go to the manifest and to Ray actors.
+    options = {"n": n, "refine": not no_refine, "scene": collision_solve["scene"], **config.settings()}
 
     def inputs(chunk):
         if near is None:

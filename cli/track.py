@@ -31,8 +31,10 @@ import sys
 
 import click
 
+from ..config import SolveConfig
 from .options import (collision_options, collision_settings, device_option, locked_joints, model_option,
                       use_device, use_threads)
+from .solveconfig import tolerance_options
 
 # Field separator of the CSV answers; the error column's text never holds one (nor a quote).
 _SEP = ","
@@ -47,12 +49,7 @@ class BadLine(Exception):
 @click.option("--max-step", type=click.FloatRange(min=0, min_open=True), default=None,
               help="The largest joint change a tracked answer may make [rad, m]; a larger one is a jump, "
                    "and the flow looks for a nearer solution [default: the solver's, 0.1].")
-@click.option("--tol-pos-mm", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True,
-              help="Success threshold on position error.")
-@click.option("--tol-rot-deg", type=click.FloatRange(min=0, min_open=True), default=0.1, show_default=True,
-              help="Success threshold on rotation error (full geodesic angle).")
-@click.option("--max-iters", type=click.IntRange(min=1), default=30, show_default=True,
-              help="Refinement iterations per pose.")
+@tolerance_options("pose")
 @click.option("--lock", "locks", multiple=True, metavar="NAME=VALUE",
               help="Hold a joint at this value [rad, m] in every answer (repeatable).")
 @collision_options
@@ -142,10 +139,12 @@ def _run(out, model_name, max_step, tol_pos_mm, tol_rot_deg, max_iters, locks, c
     # The scene as one object: the solver keeps its compiled collision set (and its tracking
     # buffers) per scene object, so a path would compile a fresh set on every call.
     scene_obj = None if collision_solve["scene"] is None else load_scene(collision_solve["scene"])
-    common = {"tol_pos_mm": tol_pos_mm, "tol_rot_deg": tol_rot_deg, "max_iters": max_iters, "locked": locked,
-              "collision": collision_solve["collision"], "scene": scene_obj, "margin_mm": margin_mm, "seed": seed}
+    # One config for the whole stream: a call with settings would build and check one per pose.
+    config = SolveConfig(tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg, max_iters=max_iters, locked=locked,
+                         collision=collision_solve["collision"], margin_mm=margin_mm)
+    common = {"config": config, "scene": scene_obj, "seed": seed}
     track_options = dict(common, **({} if max_step is None else {"max_step": max_step}))
-    mode = solver.collision_check(common["collision"], scene_obj)[0]
+    mode = solver.collision_check(config.collision, scene_obj)[0]
     checked = mode != "none"
     for note in solver.notes:
         click.echo(f"note: {note}", err=True)
@@ -232,7 +231,7 @@ def _warm_up(solver, common: dict, track_options: dict) -> None:
 
     robot = solver.robot
     q = (robot.lower + robot.upper) / 2
-    for name, value in (common["locked"] or {}).items():
+    for name, value in common["config"].locked:
         q[list(robot.joint_names).index(name)] = value
     pose = robot.fk(q).reshape(1, -1)
     first = solver.solve(pose, n=1, **common)

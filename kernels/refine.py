@@ -55,6 +55,8 @@ GPU_WORKERS = 1 << 17
 # The collision hinge pulls a pair this far past the margin [m]: a step then clears the
 # margin with room to spare instead of creeping up to it.
 COLLISION_REACH = 0.002
+# The clearance [m] the kernels report where no pair lies within the hinge's reach (nor is checked).
+FAR = 1e30
 # With a collision set, per-worker buffers (placed primitives, the hinge's normal
 # equations) are kept under this many bytes in all.
 COLLISION_BUFFER_BYTES = 64 << 20

@@ -60,6 +60,15 @@ def panda_model():
 
 
 @pytest.fixture(scope="session")
+def panda_geometry(panda_model):
+    """(path, CollisionModel) of the upstream Panda URDF's primitive collision geometry on the built-in model."""
+    from tinode.collision import build_collision_model
+
+    path = upstream("panda_arm.urdf")
+    return path, build_collision_model(panda_model.robot, path.read_text(), where=str(path))
+
+
+@pytest.fixture(scope="session")
 def tocabi_model():
     """The built-in TOCABI dual-arm model (robots/tocabi.tinode)."""
     import tinode

@@ -18,19 +18,13 @@ from tinode.errors import TinodeError  # noqa: E402
 from tinode.kernels.collision import min_distance, pair_distances  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def panda_geometry(panda_model):
-    path = upstream("panda_arm.urdf")
-    text = path.read_text()
-    return text, build_collision_model(panda_model.robot, text, where=str(path))
-
-
 def _names(model, pairs):
     return [(model.links[a], model.links[b]) for a, b in pairs]
 
 
 def test_geometry_read_from_the_urdf(panda_geometry):
-    text, model = panda_geometry
+    urdf, model = panda_geometry
+    text = urdf.read_text()
     # The *_sc links carry the primitives; the mesh elements name absent files and are left unchecked.
     assert all(link.endswith("_sc") for link in model.links)
     assert len(model.links) == 8 and model.n_geoms == 30
@@ -39,7 +33,8 @@ def test_geometry_read_from_the_urdf(panda_geometry):
 
 
 def test_pairs_follow_the_rule_by_an_independent_check(panda_model, panda_geometry):
-    text, model = panda_geometry
+    urdf, model = panda_geometry
+    text = urdf.read_text()
     checker = Checker(text, panda_model.robot.joint_names, panda_model.robot.base)
     reasons = {(a, b): why for a, b, why in model.disabled}
     # Adjacent: the sub-links of consecutive arm links.
@@ -56,7 +51,8 @@ def test_pairs_follow_the_rule_by_an_independent_check(panda_model, panda_geomet
 
 
 def test_distances_match_coal_on_random_configurations(panda_model, panda_geometry, rng):
-    text, model = panda_geometry
+    urdf, model = panda_geometry
+    text = urdf.read_text()
     robot = panda_model.robot
     cset = collision_set(robot, model).cset
     q = robot.uniform(40, rng)
@@ -85,7 +81,8 @@ def test_description_round_trip(panda_geometry):
 
 
 def test_srdf_round_trip_and_errors(panda_model, panda_geometry, tmp_path):
-    text, model = panda_geometry
+    urdf, model = panda_geometry
+    text = urdf.read_text()
     path = tmp_path / "panda.srdf"
     path.write_text(to_srdf(model, "panda"))
     assert len(read_srdf(path, model.links)) == len(model.disabled)
@@ -109,7 +106,8 @@ def _free_targets(solver, robot, k, rng, scene=None):
 def test_solutions_are_free_by_the_independent_check(panda_model, panda_geometry, rng):
     from tinode.solver import IKSolver
 
-    text, model = panda_geometry
+    urdf, model = panda_geometry
+    text = urdf.read_text()
     robot = panda_model.robot
     solver = IKSolver(panda_model, geometry=model)
     targets = _free_targets(solver, robot, 40, rng)
@@ -155,7 +153,8 @@ def test_scene_obstacle_is_avoided(panda_model, panda_geometry, rng):
     from tinode.scene import as_scene
     from tinode.solver import IKSolver
 
-    text, model = panda_geometry
+    urdf, model = panda_geometry
+    text = urdf.read_text()
     robot = panda_model.robot
     solver = IKSolver(panda_model, geometry=model)
     targets = _free_targets(solver, robot, 20, rng)

@@ -134,7 +134,7 @@ def test_cli_table_json_and_save(tmp_path):
 
 
 def test_reports_written_before_starts_were_starts_read_the_same(report, tmp_path):
-    """Old reports (the shipped models' metrics, docs/eval-*.json) say cnf_seeds/uniform_seeds and "seeds"."""
+    """Old reports (the shipped models' metrics, bench/results/eval-*.json) say cnf_seeds/uniform_seeds and "seeds"."""
     new = {k: v for k, v in report.items() if not k.startswith("_")}
     new["refined"] = {name: {k: v for k, v in part.items() if not k.startswith("_")}
                       for name, part in new["refined"].items()}
@@ -145,7 +145,9 @@ def test_reports_written_before_starts_were_starts_read_the_same(report, tmp_pat
     assert normalized(old) == json.loads(json.dumps(new)) and normalized(new) == new
     assert "cnf_seeds" in old["refined"]  # the old report itself is left as it was
     assert markdown(old) == markdown(new)
-    for path in sorted((REPO / "docs").glob("eval-*.json")):
+    stored = sorted((REPO / "bench" / "results").glob("eval-*.json"))
+    assert stored, "the stored eval reports are in bench/results/"
+    for path in stored:
         refined = normalized(json.loads(path.read_text()))["refined"]
         assert {"flow_starts", "uniform_starts"} <= set(refined) <= {"flow_starts", "uniform_starts",
                                                                      "flow_solve_starts", "start_flow_starts"}, path

@@ -450,7 +450,7 @@ def test_short_training_learns_rotation_only_when_factorized(tmp_path):
 
     The wrist sees the rotation alone here: the automatic pose wrist, its frame shifted, orients the hand
     more slowly in the first few hundred steps (64 against 45 deg at these 600) and catches up within
-    minutes (docs/training.md, "The automatic wrist": 1.15 against 1.21 deg at ten)."""
+    minutes (docs/history.md, "The automatic wrist": 1.15 against 1.21 deg at ten)."""
     from tinode.distributed import World
     from tinode.progress import Progress
     from tinode.settings import TrainSettings

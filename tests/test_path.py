@@ -9,6 +9,7 @@ import pytest
 
 from conftest import REPO, assert_one_line_error, run_cli
 from reference import yourdfpy_fk
+from tinode.config import DEFAULTS
 from tinode.pathspec import load_spec
 from tinode.pose import matrix_to_quat, pose_errors, quat_to_matrix
 from tinode.trajectory import FOLLOW_ANCHORS
@@ -161,7 +162,7 @@ def _start_on(robot, solver, target, seed):
     """An exact solution of one target from uniform seeds (no flow involved): a start configuration."""
     rng = np.random.default_rng(seed)
     while True:
-        res = solver.refine(robot.uniform(64, rng), np.repeat(target[None], 64, axis=0), 0.1, 0.1, 100)
+        res = solver.refine(robot.uniform(64, rng), np.repeat(target[None], 64, axis=0), DEFAULTS.replace(max_iters=100))
         if res.ok.any():
             return res.q[np.flatnonzero(res.ok)[0]]
 
@@ -194,7 +195,7 @@ def test_panda_paths_from_starts_along_the_circle(panda_model):
     lr 1e-2 one), and with the latter one of them found no path. With the start shift the
     4 + 3 model of 2026-12-17 passed all 8 in the first round; the 1 + 3 + 3 model shipped
     since 2026-12-17 17:20Z passes 7 (start 5: none of its 8 candidates, then the continuation;
-    bench/startpath.py: 21 of 24 starts in the first round, 24 of 24 in all).
+    docs/history.md, "Paths from a start configuration": 21 of 24 starts in the first round, 24 of 24 in all).
     """
     results = _paths_from_starts(panda_model, "panda_circle.toml", 8)
     assert all(r.joints is not None for r in results), [r.tries for r in results]
@@ -206,7 +207,7 @@ def test_panda_paths_from_starts_along_the_circle(panda_model):
 def test_tocabi_paths_from_starts_along_the_circles(tocabi_model):
     """Four fixed starts along the dual circles (250 waypoints): paths from two of them.
 
-    Before 2026-12-17 none of these four (and none of 12 in bench/startpath.py) got a
+    Before 2026-12-17 none of these four (and none of 12 in the study of docs/history.md) got a
     path: midpoint-2 carried the start's latent 1-6 rad away from it. Now start 0 gets
     one by the continuation and start 3 from the flow (the 1h35m model) or by the
     continuation too (the 2h20m model shipped since 2026-12-17); starts 1 and 2 (joints at their
@@ -229,14 +230,14 @@ def test_the_continuation_from_a_start_holds_locked_joints_and_closes(panda_mode
     timings = {"sample": 0.0, "refine": 0.0}
     limits = solver.locked_limits({})
     start = _start_on(robot, solver, spec.targets[0], 0)
-    out = _follow(solver, spec, start, start, 0.1, 0.1, 0.1, 30, timings, limits, None)
+    out = _follow(solver, spec, start, start, 0.1, DEFAULTS, timings, limits, None)
     assert out["exact"].all() and out["smooth"].all() and timings["refine"] > 0
     _verify_joints(robot, spec.targets, out["traj"][0], closed=True)
     assert np.abs(out["traj"][0, 0] - start).max() <= 1e-9  # an exact start stays the first waypoint
     # Joint 1 locked where the start has it: held at every waypoint of a stretch of the circle.
     line = PathSpec(targets=spec.targets[:40], closed=False)
     locked = solver.locked_limits({"panda_joint1": float(start[0])})
-    out = _follow(solver, line, start, start, 0.1, 0.1, 0.1, 30, timings, locked, None)
+    out = _follow(solver, line, start, start, 0.1, DEFAULTS, timings, locked, None)
     assert out["exact"].all() and out["smooth"].all()
     assert (out["traj"][0, :, 0] == start[0]).all()
     _verify_joints(robot, line.targets, out["traj"][0], closed=False)

@@ -231,7 +231,7 @@ def test_near_and_distinct_refuse_bad_values(solver, targets):
         solver.solve(targets, near=np.zeros((3, 7)))
     with pytest.raises(TinodeError, match="non-finite"):
         solver.solve(targets, near=np.full(7, np.nan))
-    with pytest.raises(TinodeError, match="min distance"):
+    with pytest.raises(TinodeError, match="min_distance: must not be negative"):
         solver.solve(targets, min_distance=-1)
     with pytest.raises(TinodeError, match="need refinement"):
         solver.solve(targets, near=np.zeros(7), refine=False)

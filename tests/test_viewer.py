@@ -177,15 +177,6 @@ PANDA_HIT = np.array([-0.23, 0.026, 1.678, -2.793, 0.456, 0.726, 1.786])
 PANDA_FREE = np.array([0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0])
 
 
-@pytest.fixture(scope="module")
-def panda_geometry(panda_model):
-    from conftest import upstream
-    from tinode.collision import build_collision_model
-
-    path = upstream("panda_arm.urdf")
-    return path, build_collision_model(panda_model.robot, path.read_text(), where=str(path))
-
-
 def _solve_result(joints, names, **checked):
     """A solve Result of (k, n, dof) joints, every solution exact."""
     from tinode.viewer import Result
@@ -204,9 +195,7 @@ def _world(handle, frame) -> tuple[np.ndarray, np.ndarray]:
 
 
 @pytest.mark.parametrize("suffix", [
-    pytest.param(".csv", marks=pytest.mark.xfail(strict=True, reason="tinode.csvfiles.BOOKKEEPING lacks clearance_mm "
-                                                 "and free, so joints_from_table refuses them as unknown columns")),
-    ".h5", ".npz"])
+".csv", ".h5", ".npz"])
 def test_collision_columns_read_from_every_format(tmp_path, panda_model, suffix):
     from tinode.resultfiles import write_chunks
     from tinode.workers import solve_columns

@@ -19,7 +19,8 @@ from .atomic import atomic_path
 POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 # Columns tinode writes beside joints and poses; readers skip them so one
 # command's output feeds another (solve -> fk, fk -> solve).
-BOOKKEEPING = frozenset({"target", "solution", "waypoint", "path", "pos_err_mm", "rot_err_deg", "success"})
+BOOKKEEPING = frozenset({"target", "solution", "waypoint", "path", "pos_err_mm", "rot_err_deg", "success",
+                         "clearance_mm", "free"})
 
 
 @dataclass

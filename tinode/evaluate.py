@@ -14,10 +14,13 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from .config import DEFAULTS
 from .errors import TinodeError
 from .integration import name
+from .kernels.runtime import arch
 from .metrics import diversity, error_summary, rate_by_bins
 from .pose import pose_errors
+from .solver import IKSolver
 
 # Bins of a start's raw position error [mm] for the exact rate by start quality.
 START_ERROR_BINS_MM = (0.0, 10.0, 50.0, 100.0, 200.0)
@@ -25,14 +28,14 @@ START_ERROR_BINS_MM = (0.0, 10.0, 50.0, 100.0, 200.0)
 START_FLOW_SAMPLES = 25
 
 # Reports written before the refinement's start configurations were called starts (the shipped models' metrics,
-# docs/eval-*.json) name them seeds: these keys of report["refined"], and "seeds" for the count in each.
+# bench/results/eval-*.json) name them seeds: these keys of report["refined"], and "seeds" for the count in each.
 _OLD_REFINED_KEYS = {"cnf_seeds": "flow_starts", "uniform_seeds": "uniform_starts"}
 
 
 def normalized(report: dict) -> dict:
     """An evaluation report in today's keys, whenever it was written (a copy; ``report`` is left as it is).
 
-    Every reader of a stored report (``tinode info``, :func:`markdown`, bench/report.py's docs/eval-*.json)
+    Every reader of a stored report (``tinode info``, :func:`markdown`, bench/report.py's bench/results/eval-*.json)
     goes through this, so model files and JSON written by an older `tinode eval` read the same as new ones.
     """
     refined = {_OLD_REFINED_KEYS.get(key, key): ({("starts" if k == "seeds" else k): v for k, v in value.items()}
@@ -50,7 +53,8 @@ def _refined(solver, starts, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dic
     """Refine every start toward its target; exact rates overall and within 10 iterations, and how
     many of the starts left inexact end with a joint held on its limit."""
     t0 = time.perf_counter()
-    res = solver.refine(starts, targets, tol_pos_mm, tol_rot_deg, max_iters)
+    res = solver.refine(starts, targets, DEFAULTS.replace(tol_pos_mm=tol_pos_mm, tol_rot_deg=tol_rot_deg,
+                                                          max_iters=max_iters))
     elapsed = time.perf_counter() - t0
     ok, robot = res.ok, solver.robot
     on_limit = ((res.q <= robot.lower + 1e-9) | (res.q >= robot.upper - 1e-9)).any(axis=1)
@@ -63,7 +67,8 @@ def _refined(solver, starts, targets, tol_pos_mm, tol_rot_deg, max_iters) -> dic
 
 def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float = 0.5, steps: int | None = None,
              method: str | None = None, seed: int = 0, backend: str = "auto", matmul: str = "auto",
-             tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1, max_iters: int = 30, progress=None,
+             tol_pos_mm: float = DEFAULTS.tol_pos_mm, tol_rot_deg: float = DEFAULTS.tol_rot_deg,
+             max_iters: int = DEFAULTS.max_iters, progress=None,
              device: str | None = None, collision: str | None = "none", scene=None, geometry=None) -> dict:
     """Measure a model on ``targets`` x ``samples`` raw solutions.
 
@@ -90,8 +95,6 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
         the refined flow starts under '_refined' (targets, samples, dof) and whether each is exact
         under '_exact' (targets, samples).
     """
-    from .kernels.runtime import arch
-    from .solver import DEFAULT_LATENT_STD, IKSolver
 
     say = progress or (lambda _msg: None)
     robot = model.robot
@@ -130,14 +133,14 @@ def evaluate(model, targets: int = 1000, samples: int = 250, latent_std: float =
     # above as they were.
     per = min(samples, START_FLOW_SAMPLES)
     z = np.random.default_rng([seed, 1]).standard_normal((targets * per, robot.dof)).astype(np.float32)
-    z *= np.float32(DEFAULT_LATENT_STD)
+    z *= np.float32(DEFAULTS.latent_std)
 
     def solve_starts(drawing) -> dict:
         method, steps = drawing.integrator(refine=True, first_round=True)
         q = drawing.starter.sample(poses, z, steps=steps, method=method, repeats=per)
         rates = _refined(solver, q, np.repeat(poses, per, axis=0), tol_pos_mm, tol_rot_deg, max_iters)
         rates.pop("_q"), rates.pop("_ok")
-        return {**rates, "samples": per, "latent_std": DEFAULT_LATENT_STD, "integrator": name((method, steps))}
+        return {**rates, "samples": per, "latent_std": DEFAULTS.latent_std, "integrator": name((method, steps))}
 
     say("refining the flow's starts as a solve draws them")
     own = solver if solver.starter is solver.sampler else IKSolver(

@@ -20,106 +20,101 @@ take those tensors as numpy views; on CUDA they take them as they are.
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
+from .chainflow import ChainSampler
+from .collision import CollisionModel, build_collision_model, collision_set
+from .config import COLLISION_MODES, DEFAULTS, SolveConfig, configured
 from .device import select as select_device
 from .errors import TinodeError
+from .integration import DEFAULT as DEFAULT_RAW
 from .kernels import collision as _kc
 from .kernels import fk as _fk
 from .kernels import refine as _refine
 from .kernels.runtime import is_tensor
-from .pose import bounded_errors, pose_errors
-from .chainflow import ChainSampler
-from .integration import DEFAULT as DEFAULT_RAW
 from .modelfile import measured_start_rate
+from .pose import bounded_errors, pose_errors
+from .scene import Scene, as_scene
 
-# The integrator each job needs (docs/models.md, "Integrator per job"): raw
-# output is only as good as the integration, so the one measured per factor for
-# the model (tinode.integration.tune: `tinode tune`, and the end of training),
-# RK4-8 for a model never measured; a refined start only has to
-# land in the right basin, and midpoint with 2 steps keeps most of RK4's
-# diversity at an eighth of RK4-8's network evaluations. One solution per target
-# takes it too: Euler-2 was as fast but left more targets inexact (bench/solve.py,
-# 1000 Panda targets, n = 1: 99.6 % and 99.8 % exact against midpoint-2's 100 % in
-# two runs, 2026-12-16 and 2026-12-17, at equal wall time), and it lost more with
-# locked joints (joint 1 locked: 98.4 % against 99.8 %).
+# The integrator of refinement starts: a start only has to land in the right basin, and
+# midpoint-2 keeps most of RK4's diversity at an eighth of RK4-8's network evaluations
+# (bench/solve.py; docs/history.md, "Solver constants"). Raw output uses the model's own
+# measured integrator (raw_integrator).
 START_INTEGRATOR = ("midpoint", 2)
-# A distilled flow (`tinode train --distill`) learnt one destination per latent, along
-# paths that cross less, so two Euler steps land nearly where midpoint-2 does: its first
-# round draws with Euler-2, half the network evaluations, and the few hard targets its
-# starts miss are retried by later rounds at START_INTEGRATOR. The shipped Panda start
-# flow against midpoint-2 in every round (`python bench/startflows.py robots/panda.tinode
-# --every-round-alike`, 2026-12-18 07:30Z, the 2-core AMD VM; docs/latency.md): 1000 x 100
-# 1.11 against 1.37 s (3.61 against 3.76 rad), 200,000 targets 2.42 against 2.82 s, as many
-# targets left inexact (13 against 10 of 24,000 at 1000 a call); Euler-2 in every round
-# left more (200 x 100: 380 against 297 of 80,000 solutions). Not for a flow trained on
-# fresh samples: its Euler-2 starts were less diverse (2.85 rad at 200 x 100, under 3.0).
+# A distilled flow's first round: its paths cross less, so Euler-2 lands nearly where
+# midpoint-2 does at half the evaluations; later rounds use START_INTEGRATOR (bench/solve.py).
 DISTILLED_FIRST_ROUND = ("euler", 2)
-# Per-start exact rate assumed before the rate of the flow that draws the starts is known
-# (`tinode eval --save` stores the model's and its start flow's): two thirds, so an
-# unmeasured flow's first round errs towards more starts. And the floor that keeps round
-# sizes finite on hard targets.
+# Per-start exact rate assumed where none was measured (`tinode eval --save`): low, so an
+# unmeasured flow's first round errs towards more starts; and the floor of a round's rate.
 DEFAULT_EXACT_RATE = 0.67
 MIN_RATE = 0.05
-# Latent std of a solve unless told (refinement starts: wide for diversity, still near).
-DEFAULT_LATENT_STD = 1.0
 # Null-space rounds that move the nearest solution towards its reference (IKSolver._toward).
 NEAR_ROUNDS = 2
-# A round planned at this many starts or fewer costs its fixed part (launches, bookkeeping,
-# the sampler's floor: 3-12 ms on a 2-core CPU) more than its starts (bench/sample.py,
-# midpoint-2 on a 128-wide flow: the fused kernel at tile 1 takes 1 to 16 rows in 0.9-2.7 ms,
-# torch 17 to 32 in about 4.4 ms, a 64-wide one 64 rows in 3.0 ms), so it is sized for a sure
-# finish instead: enough starts that a target gets its solutions with 99 % (SURE deviations
-# above the mean). A small job then rarely needs a second round, and neither does the last
-# round of a large one. 128 rather than 32 (a throwaway script, calls alternating, 2026-12-18
-# 08:56Z, the 2-core AMD VM, nothing else running): 30 targets x 4 15.1 -> 11.2 ms (Panda),
-# 26.1 -> 18.0 ms (TOCABI); 100 targets 16.9 -> 16.2 and 31.2 -> 27.8 ms; 200 and 1000
-# targets the same within the spread.
+# A round of this many starts or fewer costs its fixed part more than its starts, so it is
+# sized for a sure finish (SURE deviations above the mean) instead (bench/solve.py, 1 to 100 targets).
 SMALL_ROUND = 128
 SURE = 2.33
-# A solve's starts still farther than GIVE_UP_MM from their targets after GIVE_UP_AFTER
-# iterations stop there: a fresh start costs less than their remaining iterations. Panda
-# start-flow starts as a solve draws them (20,000, a throwaway script, 2026-12-18, the 2-core
-# AMD VM): 15.9 % never converge in 30 iterations and take 55 % of all iterations; 14.5 % of
-# starts give up at 15 iterations and 3 mm, catching 87 % of the failures and 0.65 % of the
-# starts that would have converged.
-# A target left without its n solutions has its least wrong starts refined on, to max_iters.
-# Small rounds (SMALL_ROUND) do not give up: a hard target whose every start creeps (the
-# one-target row of bench/solve.py: all three starts 3.6-6.7 mm off at 15 iterations) took
-# 3-4 rounds and 11 ms instead of one round and 3.4 ms.
+# A round's start still GIVE_UP_MM off after GIVE_UP_AFTER iterations stops: a fresh start
+# costs less than its remaining iterations (bench/solve.py; docs/history.md).
 GIVE_UP_AFTER = 15
 GIVE_UP_MM = 3.0
-# A target whose own starts have refined exactly less often than this, counting one exact
-# start in two in advance ((exact + 1) / (starts + 2): after four failures and no success),
-# lies where the flow sends its latents astray: its later starts are uniform within the
-# limits (the locked ones included), which fail independently of the flow. The shipped
-# Panda model (a throwaway script, calls alternating, one thread of the 2-core AMD VM,
-# 2026-12-18 07:50Z): targets left inexact 14 -> 1 of 15,000 (1000 per call), 21 -> 8 of
-# 60,000, 387 -> 297 of 80,000 solutions (200 x 100); with a joint locked, n = 3 on 1000
-# targets: 99.56 -> 99.72 % (joint 1), 99.79 -> 99.94 % (joint 4), 7-15 % faster; times
-# otherwise within the spread.
+# A target whose starts refine exactly less often than this ((exact + 1) / (starts + 2)) lies
+# where the flow sends latents astray: its later starts are uniform within the limits.
 UNIFORM_BELOW = 0.2
-# A raw sample that the flow carried beyond a joint limit (clamped onto it) is drawn again
-# from a fresh latent, up to REDRAWS times, then kept clamped: the flow's mass outside the
-# limits is its error, and raw output is its density within them. The shipped Panda model,
-# 400 targets x 100 at latent std 0.5 (a throwaway script, 2026-12-18 09:03-09:05Z, one
-# thread of the 2-core AMD VM, nothing else running; `tinode eval --save` after it: 95.00 ->
-# 96.42 %, docs/models.md): 12.8 % of its samples had a joint on a limit, and those refined exactly
-# 84.9 % of the time against 96.9 %; redrawn (12.8 -> 3.4 -> 1.2 -> 0.6 -> 0.3 % still out),
-# the raw median fell 9.48 -> 8.84 mm, and the per-start exact rate rose 95.38 -> 96.63 %
-# (diversity 3.15 -> 2.97 rad: mass no longer piled on the limits). A solve's refinement
-# starts are not redrawn: a start that fails is replaced by the next round's.
+# Times a raw sample carried beyond a joint limit is drawn again before it is kept clamped:
+# the flow's mass outside the limits is its error (docs/history.md, "Solver constants").
 REDRAWS = 4
 # The largest joint change a tracked answer may make [rad]: a controller's step at 1 kHz
 # is far smaller, so a larger one is a jump to another branch, which the flow replaces.
 TRACK_STEP = 0.1
-# What a solve's ``collision`` may check (IKSolver.collision_check).
-COLLISION_MODES = ("self", "scene", "none")
+
+
+@dataclass
+class _Job:
+    """One solve's inputs, on the device, from its arguments to its answer."""
+
+    config: SolveConfig
+    targets: np.ndarray          # (k, n_ee, 7) poses
+    T: torch.Tensor              # the same, on the device
+    bounds: np.ndarray | None    # (n_ee, 6) per-axis bounds (as_bounds)
+    limits: tuple                # (lower, upper) (dof,) tensors, locked joints held
+    hold: dict                   # {joint index: value} of the locked joints
+    ref: torch.Tensor | None     # (k, dof) references of ``near``, within the limits
+    mode: str                    # the collision check: 'self', 'scene' or 'none'
+    check: tuple | None          # (CollisionSet, margin [m]), what refine() takes
+    gen: torch.Generator
+    timings: dict
+
+    def latents(self, m: int, dof: int) -> torch.Tensor:
+        """(m, dof) float32 latents scaled by the latent std, on the device."""
+        return torch.randn(m, dof, generator=self.gen, device=self.T.device, dtype=torch.float32) * \
+            self.config.latent_std
+
+
+class _Kept(NamedTuple):
+    """Each target's n slots, filled in order: ``slots`` are (k, n, dof) joints and (k, n) iterations,
+    errors [mm, deg], success and clearance [mm] as refinement measured them; ``found`` (k,) how many
+    of each target's are exact."""
+
+    slots: tuple
+    found: torch.Tensor
+
+    @classmethod
+    def empty(cls, k: int, n: int, dof: int, device) -> _Kept:
+        zeros = functools.partial(torch.zeros, device=device)
+        return cls((zeros((k, n, dof), dtype=torch.float64), zeros((k, n), dtype=torch.int32),
+                    zeros((k, n), dtype=torch.float64), zeros((k, n), dtype=torch.float64),
+                    zeros((k, n), dtype=torch.bool), zeros((k, n), dtype=torch.float64)),
+                   zeros(k, dtype=torch.int64))
 
 
 def model_geometry(model, geometry=None, srdf=None):
@@ -129,10 +124,6 @@ def model_geometry(model, geometry=None, srdf=None):
     model file stores, else one built from its stored URDF. With ``srdf``, the pairs are
     chosen again with its ``<disable_collisions>`` added.
     """
-    from pathlib import Path
-
-    from .collision import CollisionModel, build_collision_model
-
     if isinstance(geometry, CollisionModel) and srdf is None:
         return geometry
     if geometry is not None and not isinstance(geometry, CollisionModel):
@@ -327,6 +318,7 @@ class IKSolver:
         self.geometry = model_geometry(model, geometry, srdf)
         # Compiled collision sets per (mode, scene), and what compiling them told the user.
         self._collision_sets: dict = {}
+        self._scene_files: dict = {}     # scene file path -> its Scene, read on first use
         self.notes: tuple[str, ...] = ()
         # Refiners of track() per (k, settings): their buffers and prepared launch are reused.
         self._trackers: dict = {}
@@ -357,8 +349,10 @@ class IKSolver:
         Raises:
             TinodeError: an unknown mode, 'self' on a robot without geometry, 'scene' without a scene.
         """
-        from .scene import Scene, as_scene
-
+        if isinstance(scene, (str, os.PathLike)):
+            # A loop that passes the same file each call reads it once (and compiles its set once).
+            path = os.fspath(scene)
+            scene = self._scene_files.get(path) or self._scene_files.setdefault(path, as_scene(path))
         scene_obj = scene if isinstance(scene, Scene) or scene is None else as_scene(scene)
         if collision is None:
             collision = "scene" if scene_obj is not None else ("self" if self.geometry is not None else "none")
@@ -374,8 +368,6 @@ class IKSolver:
         key = (collision, id(scene_obj) if collision == "scene" else None)
         hit = self._collision_sets.get(key)
         if hit is None or hit[0] is not scene_obj:
-            from .collision import collision_set
-
             compiled = collision_set(self.robot, self.geometry, scene_obj if collision == "scene" else None)
             hit = self._collision_sets[key] = (scene_obj, compiled)
             self.notes += tuple(n for n in compiled.notes if n not in self.notes)
@@ -392,13 +384,11 @@ class IKSolver:
     def clearance(self, joints, collision: str | None = None, scene=None) -> np.ndarray | None:
         """Smallest signed distance [mm] over the checked pairs of (..., dof) joints, shaped (...);
         None when the check is 'none' (see :meth:`collision_check`)."""
-        from .kernels.collision import min_distance
-
         _, compiled = self.collision_check(collision, scene)
         if compiled is None:
             return None
         joints = np.asarray(joints, dtype=np.float64)
-        d = min_distance(compiled.cset, joints.reshape(-1, self.robot.dof))
+        d = _kc.min_distance(compiled.cset, joints.reshape(-1, self.robot.dof))
         return 1000.0 * d.reshape(joints.shape[:-1])
 
     def integrator(self, refine: bool, first_round: bool = False) -> tuple:
@@ -472,252 +462,287 @@ class IKSolver:
             q[rows] = self.flow(targets[rows], fresh(len(rows)), integrator, held=held)
         return q
 
-    def solve(self, targets, n: int = 1, latent_std: float = DEFAULT_LATENT_STD, refine: bool = True,
-              seed: int | None = None, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
-              max_iters: int = 30, starts_per_solution: float | None = None,
-              max_starts: int | None = None, near=None, min_distance: float = 0.0,
-              locked: dict | None = None, bounds=None, collision: str | None = None, scene=None,
-              margin_mm: float = 0.0) -> Solutions:
-        """Solve IK for every target.
+    def solve(self, targets, n: int = 1, config: SolveConfig | None = None, *, refine: bool = True,
+              seed: int | None = None, near=None, scene=None, **settings) -> Solutions:
+        """Solve IK for every target: n exact solutions each, or n raw ones.
+
+        The stages, each a method: :meth:`_job` (inputs onto the device), :meth:`_rounds`
+        (rounds of starts (:meth:`_starts`), refined, the exact ones kept (:meth:`_keep`)),
+        :meth:`_fall_back` (targets left short), :meth:`_nearest_first` (``near``) and
+        :meth:`_answer`.
 
         Args:
             targets: (k, 7 * n_ee) or (7 * n_ee,) poses, x, y, z [m], qw, qx, qy, qz per end effector.
             n: solutions per target (>= 1).
-            latent_std: standard deviation s of the latents z ~ N(0, s²I); smaller is more
-                accurate raw, larger more diverse.
+            config: a :class:`tinode.config.SolveConfig` (default: its defaults); ``settings``,
+                its field names as keywords (``tol_pos_mm=0.5``, ``locked={...}``), override it.
             refine: run the LM refinement; False returns the raw flow output, a sample beyond a
                 joint limit drawn again (:data:`REDRAWS`), then clamped to the limits.
             seed: seeds the latents, so a call is repeatable.
-            tol_pos_mm, tol_rot_deg: the success thresholds.
-            max_iters: refinement iterations per start.
-            starts_per_solution: latents per wanted solution in the first round (default: sized
-                from :meth:`start_rate`).
-            max_starts: latents per target over all rounds at most (default max(32, 4 n),
-                twice that with ``min_distance``, three times with ``locked``:
-                a hard target near the joint limits may need a few dozen starts for one
-                exact solution, while an unreachable one should not cost hundreds).
             near: (dof,) or (k, dof) reference configurations [rad, m], e.g. where the robot
                 is now: each joins its target's first starts (a target it already reaches is
                 solved from it), the nearest exact starts are kept, a target's solutions
                 come back sorted by joint-space distance to its reference, nearest first,
                 and the nearest is moved towards the reference along the null space.
-            min_distance: a target's solutions are pairwise at least this far apart
-                (Euclidean joint-space distance [rad, m]); near-duplicates are replaced
-                by further starts within ``max_starts``.
-            locked: {joint name: value [rad, m]}: those joints keep exactly that value in
-                every start and solution (refinement holds them as limits lower = upper).
-            bounds: a partial pose, TRAC-IK's convention: (6,) for every end effector or
-                (n_ee, 6), the deviation seen from the target's frame that counts as none per
-                axis, x, y, z [m] and rotation vector x, y, z [rad]; ``inf`` frees an axis.
-                Position only: (0, 0, 0, inf, inf, inf); free about the tool's z:
-                (0, 0, 0, 0, 0, inf). Refinement minimizes what lies beyond the bounds,
-                success is judged on it, and the returned errors are it.
-            collision: 'self', 'scene' (the scene and self-collision) or 'none'; default 'scene'
-                with a scene, else 'self' where the robot has collision geometry. Refinement
-                pushes checked pairs apart (a hinge on their signed distance), and a solution
-                succeeds only when every pair is farther apart than ``margin_mm``: a target
-                with no free exact solution within its starts comes back failed.
             scene: obstacles in the base frame: a :class:`tinode.scene.Scene`, a scene file's
-                path, or its dict (:func:`tinode.scene.as_scene`).
-            margin_mm: the distance below which a pair counts as in collision [mm].
+                path, or its dict (:func:`tinode.scene.as_scene`). With a collision check,
+                refinement pushes checked pairs apart (a hinge on their signed distance), and a
+                solution succeeds only when every pair is farther apart than the margin: a
+                target with no free exact solution within its starts comes back failed.
         Returns:
             :class:`Solutions`.
         """
+        t0 = time.perf_counter()
+        cfg = configured(config, settings)
         if n < 1:
             raise TinodeError(f"n must be at least 1, got {n}")
-        if not min_distance >= 0:
-            raise TinodeError(f"min distance must not be negative, got {min_distance}")
-        if not refine and (near is not None or min_distance > 0):
+        if not refine and (near is not None or cfg.min_distance > 0):
             raise TinodeError("near and min_distance choose among refined solutions; they need refinement")
-        if not latent_std > 0:
-            raise TinodeError(f"latent std must be positive, got {latent_std}")
-        t0 = time.perf_counter()
-        check = self.check_for(collision, scene, margin_mm)
-        mode = self.collision_check(collision, scene)[0]
+        job = self._job(targets, cfg, seed, near, scene)
+        if not refine:
+            return self._raw_solutions(job, n, t0)
+        kept, starts, failures = self._rounds(job, n)
+        self._fall_back(job, kept, failures, n)
+        if job.ref is not None:
+            kept = self._nearest_first(job, kept)
+        return self._answer(job, kept, starts, t0)
+
+    def _job(self, targets, cfg: SolveConfig, seed, near, scene) -> _Job:
+        """A solve's inputs checked and moved to the device once: from here to the answer every
+        per-start array stays there."""
+        mode, compiled = self.collision_check(cfg.collision, scene)
         targets = as_targets(targets, self.robot.n_ee)
-        bounds = as_bounds(bounds, self.robot.n_ee)
-        k, dof, dev = len(targets), self.robot.dof, self.device.torch
-        lower, upper, hold = self.locked_limits(locked or {})
-        ref = None if near is None else np.clip(self.references(near, k), lower, upper)
-        # The inputs cross to the device once; from here to the result every per-start array stays there.
-        T = torch.as_tensor(targets, device=dev)
-        ref = None if ref is None else torch.as_tensor(ref, device=dev)
-        limits = tuple(torch.as_tensor(v, device=dev) for v in (lower, upper))
+        k, dev = len(targets), self.device.torch
+        lower, upper, hold = self.locked_limits(dict(cfg.locked))
+        ref = None if near is None else torch.as_tensor(np.clip(self.references(near, k), lower, upper), device=dev)
         gen = torch.Generator(device=dev)
         gen.manual_seed(torch_seed(seed))
-        timings = {"sample": 0.0, "refine": 0.0}
-        def latents(m):
-            return torch.randn(m, dof, generator=gen, device=dev, dtype=torch.float32) * latent_std
+        return _Job(cfg, targets, torch.as_tensor(targets, device=dev), as_bounds(cfg.bounds, self.robot.n_ee),
+                    tuple(torch.as_tensor(v, device=dev) for v in (lower, upper)), hold, ref, mode,
+                    None if compiled is None else (compiled.cset, cfg.margin_mm / 1000.0), gen,
+                    {"sample": 0.0, "refine": 0.0})
 
-        def draw(at, counts, total, sampler, integrator):
-            return sampler.sample(T[at], latents(total), steps=integrator[1], method=integrator[0], repeats=counts,
-                                  held=hold)
+    def _raw_solutions(self, job: _Job, n: int, t0: float) -> Solutions:
+        """n raw flow samples per target, judged by the success rule (refine=False)."""
+        k, dof, cfg = len(job.targets), self.robot.dof, job.config
+        ts = time.perf_counter()
+        raw = self.integrator(False)
+        q = self.sampler.sample(job.T, job.latents(k * n, dof), steps=raw[1], method=raw[0], repeats=n,
+                                held=job.hold)
+        q = self.within_limits(q, job.T.repeat_interleave(n, 0), lambda m: job.latents(m, dof), raw,
+                               job.hold).cpu().numpy()
+        job.timings["sample"] = time.perf_counter() - ts
+        joints = q.reshape(k, n, dof)
+        pos, rot, ok = self.errors(joints, job.targets[:, None], cfg.tol_pos_mm, cfg.tol_rot_deg, job.bounds)
+        clear = free = None
+        if job.check is not None:
+            clear = 1000.0 * _kc.min_distance(job.check[0], q).reshape(k, n)
+            free = clear > cfg.margin_mm
+            ok = ok & free
+        job.timings["total"] = time.perf_counter() - t0
+        return Solutions(joints, pos, rot, ok, np.full(k, n), np.zeros((k, n), np.int32), job.timings,
+                         job.mode, clear, free)
 
-        if not refine:
-            ts = time.perf_counter()
-            raw = self.integrator(False)
-            q = draw(slice(None), n, k * n, self.sampler, raw)
-            q = self.within_limits(q, T.repeat_interleave(n, 0), latents, raw, hold).cpu().numpy()
-            timings["sample"] = time.perf_counter() - ts
-            joints = q.reshape(k, n, dof)
-            pos, rot, ok = self.errors(joints, targets[:, None], tol_pos_mm, tol_rot_deg, bounds)
-            clear = free = None
-            if check is not None:
-                from .kernels.collision import min_distance
-
-                clear = 1000.0 * min_distance(check[0], q).reshape(k, n)
-                free = clear > margin_mm
-                ok = ok & free
-            timings["total"] = time.perf_counter() - t0
-            return Solutions(joints, pos, rot, ok, np.full(k, n), np.zeros((k, n), np.int32), timings,
-                             mode, clear, free)
-
-        found = torch.zeros(k, dtype=torch.int64, device=dev)     # exact solutions kept per target
-        # Per slot: joints, refinement iterations, errors [mm, deg] and success, as refinement
-        # measured them (its FK is the one an extra check would run again).
-        slots = (torch.zeros((k, n, dof), dtype=torch.float64, device=dev),
-                 torch.zeros((k, n), dtype=torch.int32, device=dev),
-                 torch.zeros((k, n), dtype=torch.float64, device=dev),
-                 torch.zeros((k, n), dtype=torch.float64, device=dev),
-                 torch.zeros((k, n), dtype=torch.bool, device=dev),
-                 torch.zeros((k, n), dtype=torch.float64, device=dev))
+    def _rounds(self, job: _Job, n: int):
+        """Rounds of fresh starts, refined, until every target has its n exact solutions or has used
+        its start budget. Returns (kept, starts per target (k,), failures: (target, score, slot
+        values) per round, the starts that did not refine exactly)."""
+        k, dof, dev, cfg = len(job.targets), self.robot.dof, self.device.torch, job.config
+        kept = _Kept.empty(k, n, dof, dev)
         starts = torch.zeros(k, dtype=torch.int64, device=dev)
         exact = torch.zeros(k, dtype=torch.int64, device=dev)     # exact starts per target, kept or not
-        failures = []                                   # (target, score, slot values) per round
-        rate = min(max(1.0 / starts_per_solution if starts_per_solution else self.start_rate(), MIN_RATE), 1.0)
-        # Distinct solutions discard near-duplicates, so they get twice the starts; locked
-        # joints three times, since the flow's starts do not know the lock (the same setting:
-        # 97.8 % of targets solved at 32 starts, 99.6 % at 100 with n = 3); a collision check
-        # three times, since the flow's starts do not know the geometry either (bench/collision.py).
-        scale = (2 if min_distance > 0 else 1) * (3 if hold else 1) * (3 if check is not None else 1)
-        budget = max(32, 4 * n) * scale if max_starts is None else int(max_starts)
+        failures = []
+        rate = min(max(1.0 / cfg.starts_per_solution if cfg.starts_per_solution else self.start_rate(), MIN_RATE), 1.0)
+        budget = self._budget(job, n)
         first = True
         while True:
-            deficit = n - found
+            deficit = n - kept.found
             budget_left = budget - starts
             active = (deficit > 0) & (budget_left > 0)
-            # The round's size is the one value each round reads back (twice for a small round),
-            # with how many of its starts the flow draws: they size the arrays.
-            # The starts that meet each target's deficit on average at the exact rate
-            # seen so far, rounded: the targets left short retry in a smaller round.
-            # A large round's cost is its starts, so the fewest starts in all are
-            # the fastest: n = 1 at 84 % takes one start, not the two that the
-            # mean plus one binomial deviation (the rule until 2026-12-18) rounded
-            # to (50,000 Panda targets: 1.29 starts per target against 2.16 and
-            # 1.45x faster; 1000 x 100: 12 % faster; the same exact rates).
+            # The round's size is the one value each round reads back (twice for a small round):
+            # the starts that meet each target's deficit on average at the exact rate seen so
+            # far, rounded; the targets left short retry in a smaller round.
             counts, total = _round_counts(deficit, rate, active, budget_left, 0.0, torch.round)
             if total == 0:
                 break
             small = total <= SMALL_ROUND
             if small:
                 counts, total = _round_counts(deficit, rate, active, budget_left, SURE, torch.ceil)
-            idx = torch.repeat_interleave(torch.arange(k, device=dev), counts, output_size=total)
-            at = torch.nonzero(active).squeeze(1)
-
-            ts = time.perf_counter()
-            # A target whose flow starts keep failing lies where the flow sends its latents
-            # astray; from then on its starts are uniform within the limits, which fail
-            # independently of the flow (UNIFORM_BELOW).
             astray = (exact + 1) / (starts + 2) < UNIFORM_BELOW
-            flowing = ~astray[idx]
-            n_flow = int(flowing.sum())
-            integrator = self.integrator(True, first_round=first)
-            if n_flow == total:
-                q0 = draw(at, counts[at], total, self.starter, integrator)
-            else:
-                q0 = torch.empty((total, dof), dtype=torch.float64, device=dev)
-                q0[~flowing] = limits[0] + (limits[1] - limits[0]) * torch.rand(
-                    total - n_flow, dof, generator=gen, device=dev, dtype=torch.float64)
-                if n_flow:
-                    at_flow = at[~astray[at]]
-                    q0[flowing] = draw(at_flow, counts[at_flow], n_flow, self.starter, integrator)
-            timings["sample"] += time.perf_counter() - ts
-            if ref is not None and first:
-                # The references join the first round, each as its target's first start.
-                q0 = torch.cat([ref, q0])
-                idx = torch.cat([torch.arange(k, device=dev), idx])
-                order = torch.argsort(idx, stable=True)
-                q0, idx = q0[order], idx[order]
-                counts = counts + 1
+            q0, idx, counts = self._starts(job, counts, total, astray, first)
             first = False
             ts = time.perf_counter()
             # A small round's starts never give up: it is sized for a sure finish, and another
             # round would cost more than their remaining iterations.
-            res = self.refine(q0, T[idx], tol_pos_mm, tol_rot_deg, max_iters, limits, bounds, give_up=not small,
-                              check=check)
-            timings["refine"] += time.perf_counter() - ts
+            res = self.refine(q0, job.T[idx], cfg, job.limits, job.bounds, give_up=not small, check=job.check)
+            job.timings["refine"] += time.perf_counter() - ts
             starts += counts
             ok = res.ok
             exact += torch.bincount(idx[ok], minlength=k)
             rate = min(max(float(ok.double().mean()), MIN_RATE), 1.0)
             values = (res.q, res.iters, res.pos_err_mm, res.rot_err_deg, ok, res.clearance_mm)
-            # Exact starts fill free slots in draw order, so the kept set is as
-            # random, hence as diverse, as the latents; nearest first with a reference.
-            t_ok, v_ok = idx[ok], [v[ok] for v in values]
-            if ref is not None:
-                order = _grouped(t_ok, torch.linalg.norm(v_ok[0] - ref[t_ok], dim=1))
-                t_ok, v_ok = t_ok[order], [v[order] for v in v_ok]
-            if min_distance > 0:
-                _keep_distinct(slots, found, t_ok, v_ok, n, min_distance)
-            else:
-                found += _fill(slots, found, t_ok, v_ok, deficit)
-            score = torch.maximum(res.pos_err_mm / tol_pos_mm, res.rot_err_deg / tol_rot_deg)
+            self._keep(job, kept, idx[ok], [v[ok] for v in values], deficit, n)
+            score = torch.maximum(res.pos_err_mm / cfg.tol_pos_mm, res.rot_err_deg / cfg.tol_rot_deg)
             failures.append((idx[~ok], score[~ok], [v[~ok] for v in values]))
+        return kept, starts, failures
 
-        # Targets that used up their budget get their least wrong starts in the free slots.
-        if failures and bool((found < n).any()):
-            t_f, score = torch.cat([f[0] for f in failures]), torch.cat([f[1] for f in failures])
-            v_f = [torch.cat([f[2][i] for f in failures]) for i in range(len(slots))]
-            order = _grouped(t_f, score)
-            taken = _fill(slots, found, t_f[order], [v[order] for v in v_f], n - found)
-            ts = time.perf_counter()
-            self._refine_on(T, slots, found, taken, (tol_pos_mm, tol_rot_deg, max_iters), limits, bounds, check)
-            timings["refine"] += time.perf_counter() - ts
+    def _budget(self, job: _Job, n: int) -> int:
+        """Starts per target over all rounds: ``max_starts``, else max(32, 4 n) scaled up for the
+        controls the flow's starts do not know (see :class:`tinode.config.SolveConfig`)."""
+        cfg = job.config
+        if cfg.max_starts is not None:
+            return cfg.max_starts
+        scale = (2 if cfg.min_distance > 0 else 1) * (3 if job.hold else 1) * (3 if job.check is not None else 1)
+        return max(32, 4 * n) * scale
 
-        if ref is not None:
-            # Later rounds and fallbacks filled slots after nearer ones: sort each target's n.
-            order = torch.argsort(torch.linalg.norm(slots[0] - ref[:, None], dim=2), dim=1, stable=True)
-            slots = tuple(torch.take_along_dim(a, order[..., None] if a.dim() == 3 else order, 1) for a in slots)
-            ts = time.perf_counter()
-            self._toward(ref, T, slots, limits, bounds, (tol_pos_mm, tol_rot_deg, max_iters), check)
-            timings["refine"] += time.perf_counter() - ts
-        # The one transfer of per-start data: the solutions themselves.
-        joints, iters, pos, rot, ok = (a.cpu().numpy() for a in slots[:5])
-        clear = None
-        if check is not None:
-            # Refinement knows distances within the hinge's reach; the answer reports the exact smallest.
-            from .kernels.collision import min_distance
+    def _starts(self, job: _Job, counts, total: int, astray, first: bool):
+        """A round's starts: (q0 (m, dof), their targets idx (m,), counts (k,)), target-major.
 
-            clear = 1000.0 * min_distance(check[0], joints.reshape(-1, dof)).reshape(k, n)
-        timings["total"] = time.perf_counter() - t0
-        checked = check is not None
-        return Solutions(joints, pos, rot, ok, starts.cpu().numpy(), iters, timings, mode,
-                         clear if checked else None, clear > margin_mm if checked else None)
+        ``counts[i]`` starts for target i from the flow that draws starts, or uniform within the
+        limits for a target ``astray`` (its flow starts keep failing: :data:`UNIFORM_BELOW`). In
+        the first round each reference (``near``) joins its target's starts, first.
+        """
+        k, dof, dev = len(job.targets), self.robot.dof, self.device.torch
+        idx = torch.repeat_interleave(torch.arange(k, device=dev), counts, output_size=total)
+        at = torch.nonzero(counts).squeeze(1)
+        ts = time.perf_counter()
+        flowing = ~astray[idx]
+        n_flow = int(flowing.sum())
+        method, steps = self.integrator(True, first_round=first)
 
-    def track(self, targets, current, max_step: float = TRACK_STEP, tol_pos_mm: float = 0.1,
-              tol_rot_deg: float = 0.1, max_iters: int = 30, locked: dict | None = None,
-              collision: str | None = None, scene=None, margin_mm: float = 0.0, seed: int | None = None) -> Solutions:
+        def draw(rows, m):
+            return self.starter.sample(job.T[rows], job.latents(m, dof), steps=steps, method=method,
+                                       repeats=counts[rows], held=job.hold)
+
+        if n_flow == total:
+            q0 = draw(at, total)
+        else:
+            lower, upper = job.limits
+            q0 = torch.empty((total, dof), dtype=torch.float64, device=dev)
+            q0[~flowing] = lower + (upper - lower) * torch.rand(total - n_flow, dof, generator=job.gen, device=dev,
+                                                                dtype=torch.float64)
+            if n_flow:
+                q0[flowing] = draw(at[~astray[at]], n_flow)
+        job.timings["sample"] += time.perf_counter() - ts
+        if job.ref is not None and first:
+            q0 = torch.cat([job.ref, q0])
+            idx = torch.cat([torch.arange(k, device=dev), idx])
+            order = torch.argsort(idx, stable=True)
+            q0, idx, counts = q0[order], idx[order], counts + 1
+        return q0, idx, counts
+
+    def _keep(self, job: _Job, kept: _Kept, t_ok, v_ok, deficit, n: int) -> None:
+        """Exact starts (their targets ``t_ok``, grouped, and slot values ``v_ok``) into free slots, in
+        place: in draw order, so the kept set is as random, hence as diverse, as the latents; nearest
+        first with a reference; skipping near-duplicates with ``min_distance``."""
+        if job.ref is not None:
+            order = _grouped(t_ok, torch.linalg.norm(v_ok[0] - job.ref[t_ok], dim=1))
+            t_ok, v_ok = t_ok[order], [v[order] for v in v_ok]
+        if job.config.min_distance > 0:
+            _keep_distinct(kept.slots, kept.found, t_ok, v_ok, n, job.config.min_distance)
+        else:
+            kept.found.add_(_fill(kept.slots, kept.found, t_ok, v_ok, deficit))
+
+    def _fall_back(self, job: _Job, kept: _Kept, failures: list, n: int) -> None:
+        """Targets that used up their budget get their least wrong starts in the free slots, in place,
+        refined on to ``max_iters`` where they gave up early."""
+        if not failures or not bool((kept.found < n).any()):
+            return
+        t_f, score = torch.cat([f[0] for f in failures]), torch.cat([f[1] for f in failures])
+        v_f = [torch.cat([f[2][i] for f in failures]) for i in range(len(kept.slots))]
+        order = _grouped(t_f, score)
+        taken = _fill(kept.slots, kept.found, t_f[order], [v[order] for v in v_f], n - kept.found)
+        ts = time.perf_counter()
+        joints, iters, pos, rot, ok, clear = kept.slots
+        cfg = job.config
+        slot = torch.arange(joints.shape[1], device=joints.device)
+        mask = ((slot >= kept.found[:, None]) & (slot < (kept.found + taken)[:, None]) & ~ok
+                & (iters < cfg.max_iters))
+        t, j = torch.nonzero(mask, as_tuple=True)
+        if len(t):
+            left = int((cfg.max_iters - iters[t, j]).max())
+            res = self.refine(joints[t, j], job.T[t], cfg.replace(max_iters=left), job.limits, job.bounds,
+                              check=job.check)
+            joints[t, j], pos[t, j], rot[t, j], ok[t, j] = res.q, res.pos_err_mm, res.rot_err_deg, res.ok
+            clear[t, j] = res.clearance_mm
+            iters[t, j] += res.iters
+        job.timings["refine"] += time.perf_counter() - ts
+
+    def _nearest_first(self, job: _Job, kept: _Kept) -> _Kept:
+        """Each target's solutions sorted by distance to its reference (later rounds and fallbacks
+        filled slots after nearer ones), the nearest moved closer to it (:meth:`_toward`)."""
+        order = torch.argsort(torch.linalg.norm(kept.slots[0] - job.ref[:, None], dim=2), dim=1, stable=True)
+        slots = tuple(torch.take_along_dim(a, order[..., None] if a.dim() == 3 else order, 1) for a in kept.slots)
+        ts = time.perf_counter()
+        self._toward(job, slots)
+        job.timings["refine"] += time.perf_counter() - ts
+        return _Kept(slots, kept.found)
+
+    def _toward(self, job: _Job, slots) -> None:
+        """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
+
+        A refined start lands near, not at, the point of its self-motion manifold nearest the
+        reference. Each of :data:`NEAR_ROUNDS` rounds steps along the Jacobian's null space
+        towards the reference (first order: the pose stays), refines the result back to exact,
+        and keeps it where it is exact and nearer.
+        """
+        joints, iters, pos, rot, ok, clear = slots
+        rows = torch.nonzero(ok[:, 0]).squeeze(1)
+        if len(rows) == 0:
+            return
+        q, goal = joints[rows, 0], job.ref[rows]
+        lower, upper = job.limits
+        free = (upper > lower).double()
+        for _ in range(NEAR_ROUNDS):
+            J = _fk.forward(self.robot.chain, q, with_jacobian=True)[1].reshape(len(q), -1, len(free)) * free
+            step = (goal - q) * free
+            null = step - (torch.linalg.pinv(J) @ (J @ step[..., None]))[..., 0]
+            res = self.refine(torch.clamp(q + null, lower, upper), job.T[rows], job.config, job.limits, job.bounds,
+                              check=job.check)
+            better = res.ok & (torch.linalg.norm(res.q - goal, dim=1) < torch.linalg.norm(q - goal, dim=1))
+            q = torch.where(better[:, None], res.q, q)
+            at = rows[better]
+            joints[at, 0], iters[at, 0] = res.q[better], res.iters[better]
+            pos[at, 0], rot[at, 0] = res.pos_err_mm[better], res.rot_err_deg[better]
+            clear[at, 0] = res.clearance_mm[better]
+
+    def _answer(self, job: _Job, kept: _Kept, starts, t0: float) -> Solutions:
+        """The one transfer of per-start data, the solutions themselves, with the exact smallest
+        distance of each where collisions are checked (refinement knows it only within the hinge's
+        reach)."""
+        k, n, dof = kept.slots[0].shape
+        joints, iters, pos, rot, ok = (a.cpu().numpy() for a in kept.slots[:5])
+        clear = free = None
+        if job.check is not None:
+            clear = 1000.0 * _kc.min_distance(job.check[0], joints.reshape(-1, dof)).reshape(k, n)
+            free = clear > job.config.margin_mm
+        job.timings["total"] = time.perf_counter() - t0
+        return Solutions(joints, pos, rot, ok, starts.cpu().numpy(), iters, job.timings, job.mode, clear, free)
+
+    def track(self, targets, current, config: SolveConfig | None = None, *, max_step: float = TRACK_STEP,
+              scene=None, seed: int | None = None, **settings) -> Solutions:
         """One solution per target, from the configuration the robot is in: the call of a control loop.
 
         Each target is refined from its current configuration, every target in one launch on
-        buffers the solver keeps per (k, settings) between calls; a target that does not
+        buffers the solver keeps per (k, config) between calls; a target that does not
         converge there, or only by moving some joint more than ``max_step``, is solved with
         the flow (:meth:`solve` with ``near=current``: its starts near the target, the nearest
         exact one kept). Limits, locked joints and collisions hold as in :meth:`solve`.
 
         Args:
             targets: (k, 7 * n_ee) or (7 * n_ee,) poses; current: (k, dof) or (dof,) [rad, m].
+            config, settings, scene: as for :meth:`solve` (its tolerances, iterations, locked
+                joints and collision check; starts and distinctness are the fallback's).
             max_step: the largest joint change a tracked answer may make [rad, m]; beyond it the
                 answer is a jump, and the flow looks for a nearer one.
-            tol_pos_mm, tol_rot_deg, max_iters, locked, collision, scene, margin_mm: as for
-                :meth:`solve`; seed: the fallback solve's.
+            seed: the fallback solve's.
         Returns:
             :class:`Solutions` with n = 1; ``starts`` counts the fallback's latents (0 where the
-            current configuration sufficed). ``clearance_mm`` is exact within the hinge's reach.
+            current configuration sufficed). ``clearance_mm`` is exact within the hinge's reach
+            (``margin_mm`` + kernels.refine.COLLISION_REACH), inf beyond it.
         """
-        if not margin_mm >= 0:
-            raise TinodeError(f"margin must not be negative, got {margin_mm}")
         t0 = time.perf_counter()
+        cfg = configured(config, settings)
         n_ee, dof = self.robot.n_ee, self.robot.dof
         flat = np.asarray(targets, dtype=np.float64)
         # The common call's checks in a few array operations; anything odd gets as_targets' messages.
@@ -736,27 +761,26 @@ class IKSolver:
         current = current.reshape(1, dof) if current.shape == (dof,) else current
         if current.shape != (k, dof) or not np.isfinite(current).all():
             raise TinodeError(f"current must be {k} finite configurations of {dof} joints, got shape {np.shape(current)}")
-        mode, compiled = self.collision_check(collision, scene)
-        check = None if compiled is None else (compiled.cset, margin_mm / 1000.0)
-        key = (k, tol_pos_mm, tol_rot_deg, max_iters, tuple(sorted((locked or {}).items())), mode,
-               None if check is None else (id(check[0]), check[1]))
+        mode, compiled = self.collision_check(cfg.collision, scene)
+        key = (k, cfg, mode, None if compiled is None else id(compiled.cset))
         refiner = self._trackers.get(key)
         if refiner is None:
-            lower, upper, _ = self.locked_limits(locked or {})
-            cset, margin = check if check is not None else (None, 0.0)
+            lower, upper, _ = self.locked_limits(dict(cfg.locked))
             refiner = self._trackers[key] = _refine.Refiner(
-                self.robot.chain, k, lower, upper, tol_pos=tol_pos_mm / 1000.0, tol_rot=math.radians(tol_rot_deg),
-                max_iters=max_iters, collision=cset, margin=margin)
+                self.robot.chain, k, lower, upper, tol_pos=cfg.tol_pos_mm / 1000.0,
+                tol_rot=math.radians(cfg.tol_rot_deg), max_iters=cfg.max_iters,
+                collision=None if compiled is None else compiled.cset, margin=cfg.margin_mm / 1000.0)
         res = refiner(current, targets)
         q = res.q.copy()
-        pos, rot, clear = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err, 1000.0 * res.clearance
+        pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
+        # The kernel measures pairs within the hinge's reach; beyond it every pair is farther.
+        clear = np.where(res.clearance >= _refine.FAR, np.inf, 1000.0 * res.clearance)
         ok = res.converged & (np.abs(q - current).max(axis=1) <= max_step)
         iters, starts = res.iters.copy(), np.zeros(k, dtype=np.int64)
         if not ok.all():
             rows = np.flatnonzero(~ok)
-            far = self.solve(targets[rows], n=1, seed=seed, near=current[rows], tol_pos_mm=tol_pos_mm,
-                             tol_rot_deg=tol_rot_deg, max_iters=max_iters, locked=locked, collision=mode,
-                             scene=scene, margin_mm=margin_mm)
+            far = self.solve(targets[rows], n=1, config=cfg.replace(collision=mode), seed=seed, near=current[rows],
+                             scene=scene)
             took = far.success[:, 0]
             at = rows[took]
             q[at], pos[at], rot[at], iters[at] = far.joints[took, 0], far.pos_err_mm[took, 0], \
@@ -765,21 +789,20 @@ class IKSolver:
                 clear[at] = far.clearance_mm[took, 0]
             ok[at] = True
             starts[rows] = far.starts
-        checked = check is not None
-        free = clear > margin_mm if checked else None
+        checked = compiled is not None
+        free = clear > cfg.margin_mm if checked else None
         return Solutions(q[:, None], pos[:, None], rot[:, None], ok[:, None], starts, iters[:, None].astype(np.int32),
                          {"total": time.perf_counter() - t0}, mode, clear[:, None] if checked else None,
                          free[:, None] if checked else None)
 
-    def refine(self, q0: np.ndarray, targets: np.ndarray, tol_pos_mm: float = 0.1, tol_rot_deg: float = 0.1,
-               max_iters: int = 30, limits: tuple | None = None, bounds: np.ndarray | None = None,
-               give_up: bool = False, check: tuple | None = None) -> Refined:
+    def refine(self, q0, targets, config: SolveConfig = DEFAULTS, limits: tuple | None = None,
+               bounds: np.ndarray | None = None, give_up: bool = False, check: tuple | None = None) -> Refined:
         """Starts refined towards their targets, judged by the one success rule (:class:`Refined`).
 
         Args:
             q0: (N, dof) starts [rad, m]; targets: (N, n_ee, 7) poses. numpy arrays, or
                 tensors on the solver's device (the result is then tensors there too).
-            tol_pos_mm, tol_rot_deg: the tolerances; max_iters: iterations per start.
+            config: its tolerances and ``max_iters`` (iterations per start) are used.
             limits: (lower, upper) (dof,) arrays, e.g. from :meth:`locked_limits` (default: the robot's).
             bounds: None or (n_ee, 6) per-axis bounds (:func:`as_bounds`).
             give_up: stop a start still GIVE_UP_MM off after GIVE_UP_AFTER iterations
@@ -790,8 +813,8 @@ class IKSolver:
                 out exact but in collision are refined again with it, from there.
         """
         lower, upper = limits if limits is not None else (self.robot.lower, self.robot.upper)
-        args = dict(tol_pos=tol_pos_mm / 1000.0, tol_rot=math.radians(tol_rot_deg), max_iters=max_iters,
-                    bounds=bounds)
+        args = dict(tol_pos=config.tol_pos_mm / 1000.0, tol_rot=math.radians(config.tol_rot_deg),
+                    max_iters=config.max_iters, bounds=bounds)
         res = _refine.refine(self.robot.chain, q0, targets, lower, upper, **args,
                              give_up_after=GIVE_UP_AFTER if give_up else 0, give_up_pos=GIVE_UP_MM / 1000.0)
         q, pos_m, rot_r, iters, clear = res.q, res.pos_err, res.rot_err, res.iters, res.clearance
@@ -808,56 +831,10 @@ class IKSolver:
                 iters = iters + 0
                 iters[rows] += again.iters
         pos, rot = 1000.0 * pos_m, (180.0 / math.pi) * rot_r
-        ok = self.exact(q, pos, rot, tol_pos_mm, tol_rot_deg)
+        ok = self.exact(q, pos, rot, config.tol_pos_mm, config.tol_rot_deg)
         if check is not None:
             ok = ok & (clear > check[1])
         return Refined(q, pos, rot, iters, ok, 1000.0 * clear)
-
-    def _refine_on(self, targets, slots, found, taken, tolerances, limits, bounds, check) -> None:
-        """Refine on, in place, the least wrong starts just put in free slots (``taken`` per target
-        after ``found``) that gave up early, so each has had its ``max_iters`` iterations."""
-        joints, iters, pos, rot, ok, clear = slots
-        tol_pos_mm, tol_rot_deg, max_iters = tolerances
-        slot = torch.arange(joints.shape[1], device=joints.device)
-        mask = (slot >= found[:, None]) & (slot < (found + taken)[:, None]) & ~ok & (iters < max_iters)
-        t, j = torch.nonzero(mask, as_tuple=True)
-        if len(t) == 0:
-            return
-        left = int((max_iters - iters[t, j]).max())
-        res = self.refine(joints[t, j], targets[t], tol_pos_mm, tol_rot_deg, left, limits, bounds, check=check)
-        joints[t, j], pos[t, j], rot[t, j], ok[t, j] = res.q, res.pos_err_mm, res.rot_err_deg, res.ok
-        clear[t, j] = res.clearance_mm
-        iters[t, j] += res.iters
-
-    def _toward(self, ref, targets, slots, limits, bounds, tolerances, check) -> None:
-        """Move each target's nearest exact solution (slot 0) closer to its reference, in place.
-
-        A refined start lands near, not at, the point of its self-motion
-        manifold nearest the reference. Each round steps along the Jacobian's
-        null space towards the reference (first order: the pose stays),
-        refines the result back to exact, and keeps it where it is exact and
-        nearer (Panda, 1000 targets, references 0.3 rad per joint off a
-        solution: mean distance 0.686 -> 0.678 rad in two rounds, about 10 ms).
-        """
-        joints, iters, pos, rot, ok, clear = slots
-        rows = torch.nonzero(ok[:, 0]).squeeze(1)
-        if len(rows) == 0:
-            return
-        q, goal = joints[rows, 0], ref[rows]
-        lower, upper = limits
-        free = (upper > lower).double()
-        for _ in range(NEAR_ROUNDS):
-            J = _fk.forward(self.robot.chain, q, with_jacobian=True)[1].reshape(len(q), -1, len(free)) * free
-            step = (goal - q) * free
-            null = step - (torch.linalg.pinv(J) @ (J @ step[..., None]))[..., 0]
-            res = self.refine(torch.clamp(q + null, lower, upper), targets[rows], *tolerances, limits, bounds,
-                              check=check)
-            better = res.ok & (torch.linalg.norm(res.q - goal, dim=1) < torch.linalg.norm(q - goal, dim=1))
-            q = torch.where(better[:, None], res.q, q)
-            at = rows[better]
-            joints[at, 0], iters[at, 0] = res.q[better], res.iters[better]
-            pos[at, 0], rot[at, 0] = res.pos_err_mm[better], res.rot_err_deg[better]
-            clear[at, 0] = res.clearance_mm[better]
 
     def locked_limits(self, locked: dict) -> tuple[np.ndarray, np.ndarray, dict]:
         """:func:`locked_limits` of the solver's robot."""

@@ -18,29 +18,17 @@ jumping back by a full turn.
 
 A path from a given configuration (``start``, ``tinode path --start``) must
 begin within ``max_step`` of it. Its candidates are the latent the flow's
-inverse gives the start at the first waypoint and latents around it. Refined
-jobs integrate with midpoint-2, and there and back that misses the start: by
-0.3-0.4 rad at the median (a joint's largest difference) on the Panda circle
-and 3.8 rad on TOCABI's dual circles, where RK4-8 misses by 0.03 (12-36
-starts each, 2026-12-17). Candidates that began that far from the start refined to
-a first waypoint farther than ``max_step`` from it, or jumped on the way,
-unless a wider round happened to land nearer; so 18-19 of 24 Panda starts
-along the circle passed (either model) and none of 12 on TOCABI. Now each raw
-candidate is moved by a constant to begin at the start (an exact start then
-stays the first waypoint); if the first round still finds nothing, the path is
-followed from the start waypoint by waypoint (:func:`_follow`).
-``bench/startpath.py`` measures each part and docs/models.md has its table.
-
-A sharper flow gives fewer continuous candidates: with the TOCABI model of
-2026-12-17 none of 32 midpoint-2 candidates on the dual circles was
-continuous, raw or refined (the model before: some in the first round), while
-RK4-8 gives 8 of 64 raw; with the waist locked none of 128 was, with any
-integrator. So a refined path whose first round finds nothing is followed by
-continuation without a start too, from the round's exact first waypoints
+inverse gives the start at the first waypoint and latents around it, each raw
+candidate moved by a constant to begin at the start (a coarse integrator does
+not carry a latent back to where it came from); if the first round still finds
+nothing, the path is followed from the start waypoint by waypoint
+(:func:`_follow`). A refined path whose first round finds nothing is followed
+by continuation without a start too, from the round's exact first waypoints
 farthest from the joint limits (:func:`_roomiest_first`, up to
-:data:`FOLLOW_ANCHORS`), each with the pull towards itself; and every path's
-later rounds integrate with RK4-8, then RK4-16 (:data:`LATER_INTEGRATORS`),
-unless the solver was given an integrator.
+:data:`FOLLOW_ANCHORS`); and every path's later rounds integrate with RK4-8,
+then RK4-16 (:data:`LATER_INTEGRATORS`), unless the solver was given an
+integrator. docs/history.md ("Paths from a start configuration") has the measurements that
+chose each part.
 """
 
 from __future__ import annotations
@@ -50,9 +38,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .config import SolveConfig, configured
 from .errors import TinodeError
 from .folding import unwrap
 from .integration import name as integrator_name
+from .kernels.collision import min_distance
 from .pathspec import PathSpec
 from .solver import as_bounds
 
@@ -62,13 +52,6 @@ START_SPREAD = 0.05
 # The rounds after the first integrate their candidates with these, in turn (the last one for
 # the rounds beyond): the first round uses the job's own (midpoint-2 when refining).
 LATER_INTEGRATORS = (("rk4", 8), ("rk4", 16))
-# With a start, each raw candidate is moved by a constant so that it begins at the start
-# (before refinement). When no candidate of a refined path's first round passes, the path is
-# followed by continuation (from the start, or from the first round's roomiest first waypoints).
-# bench/startpath.py turns these and LATER_INTEGRATORS off to measure each part; all three off
-# is the behaviour before 2026-12-17.
-START_SHIFT = True
-FOLLOW = True
 # Without a start, continuations from at most this many of the first round's exact first waypoints.
 FOLLOW_ANCHORS = 4
 
@@ -143,11 +126,9 @@ class PathResult:
     chosen_from: str = ""
 
 
-def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1, refine: bool = True,
-              latent_std: float = 1.0, seed: int | None = None, tol_pos_mm: float = 0.1,
-              tol_rot_deg: float = 0.1, max_iters: int = 30, rounds: int = 4,
-              choose: str = "motion", locked: dict | None = None, start=None, bounds=None,
-              collision: str | None = None, scene=None, margin_mm: float = 0.0) -> PathResult:
+def plan_path(solver, spec: PathSpec, config: SolveConfig | None = None, *, candidates: int = 8,
+              max_step: float = 0.1, refine: bool = True, seed: int | None = None, rounds: int = 4,
+              choose: str = "motion", start=None, scene=None, **settings) -> PathResult:
     """Joint trajectories through every waypoint of ``spec``.
 
     Args:
@@ -155,10 +136,13 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         spec: waypoint targets (N, n_ee, 7) and whether the path is closed.
         candidates: K latents per round, one candidate trajectory each.
         max_step: the continuity limit per joint between waypoints [rad, m].
+        config, settings: a :class:`tinode.config.SolveConfig` and overrides of its fields, as for
+            :meth:`tinode.solver.IKSolver.solve`: the tolerances every waypoint must meet, the
+            iterations per waypoint, the latent std, the locked joints (held at every waypoint),
+            the bounds (a partial pose at every waypoint) and the collision check with its
+            margin (what every waypoint must be free of). Its starts and distinctness do not apply.
         refine: refine each waypoint from its raw solution (else keep the raw output).
-        latent_std, seed: latent spread and seed.
-        tol_pos_mm, tol_rot_deg: what every waypoint must meet.
-        max_iters: refinement iterations per waypoint.
+        seed: seeds the latents.
         rounds: while no candidate has passed, draw K fresh latents, this many times at most;
             the rounds after the first integrate with :data:`LATER_INTEGRATORS` (unless the
             solver was given an integrator).
@@ -166,8 +150,6 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             motion) or 'error' (least mean over waypoints of position error [mm] plus
             rotation error [deg]); with ``start``, the one whose first waypoint is nearest
             it, ties broken by this.
-        locked: {joint name: value}: joints held at that value at every waypoint
-            (see :meth:`tinode.solver.IKSolver.solve`).
         start: (dof,) where the robot is [rad, m]: a candidate is accepted only if no
             joint moves more than ``max_step`` from it to the first waypoint. The
             candidates are then the latent the flow's inverse gives ``start`` at the
@@ -179,10 +161,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             refined from the one before and pulled back towards ``start`` along the
             Jacobian's null space (so a closed path closes). Of the accepted, the one
             whose first waypoint is nearest ``start`` comes first, ties broken by ``choose``. The module's docstring has the figures.
-        bounds: a partial pose at every waypoint (see :meth:`tinode.solver.IKSolver.solve`).
-        collision, scene, margin_mm: what every waypoint must be free of, as for
-            :meth:`tinode.solver.IKSolver.solve` (default: self-collision where the robot has
-            geometry, the scene too when one is given).
+        scene: obstacles, as for :meth:`tinode.solver.IKSolver.solve`.
     """
     if choose not in CHOICES:
         raise TinodeError(f"choose must be one of {', '.join(CHOICES)}, got {choose!r}")
@@ -194,10 +173,11 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
     robot = solver.robot
     if spec.targets.shape[1] != robot.n_ee:
         raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
+    cfg = configured(config, settings)
     rng = np.random.default_rng(seed)
-    check = solver.check_for(collision, scene, margin_mm)
-    limits = solver.locked_limits(locked or {})
-    bounds = as_bounds(bounds, robot.n_ee)
+    check = solver.check_for(cfg.collision, scene, cfg.margin_mm)
+    limits = solver.locked_limits(dict(cfg.locked))
+    bounds = as_bounds(cfg.bounds, robot.n_ee)
     if start is not None:
         start = np.asarray(start, dtype=np.float64)
         if start.shape != (robot.dof,) or not np.isfinite(start).all():
@@ -216,7 +196,7 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
         fresh = r == 0 or integrator != ladder[min(r - 1, len(ladder) - 1)]
         z = rng.standard_normal((candidates, robot.dof), dtype=np.float32)
         if start is None:
-            z *= np.float32(latent_std)
+            z *= np.float32(cfg.latent_std)
         else:
             # Random latents almost never start next to a given configuration; latents around
             # the start's own do (the flow is smooth), wider each round, the start's own first
@@ -228,14 +208,13 @@ def plan_path(solver, spec: PathSpec, candidates: int = 8, max_step: float = 0.1
             z = z_start + np.float32(START_SPREAD * 2 ** r) * z
             if fresh:
                 z[0] = z_start[0]
-        parts.append(_candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg,
-                                 max_iters, timings, limits, start, bounds, check))
+        parts.append(_candidates(solver, spec, z, integrator, max_step, refine, cfg, timings, limits, start,
+                                 bounds, check))
         passed = _tried(tries, integrator_name(integrator), parts[-1], start, fresh)
-        if not passed and r == 0 and refine and FOLLOW:
+        if not passed and r == 0 and refine:
             anchors = [start] if start is not None else _roomiest_first(parts[0], limits, FOLLOW_ANCHORS)
             for anchor in anchors:
-                parts.append(_follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters,
-                                     timings, limits, bounds, check))
+                parts.append(_follow(solver, spec, anchor, start, max_step, cfg, timings, limits, bounds, check))
                 passed = _tried(tries, "continuation", parts[-1], start)
                 if passed:
                     break
@@ -275,8 +254,8 @@ def _tried(tries: list, source: str, part: dict, start, fresh: bool = False) -> 
     return accepted > 0
 
 
-def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_rot_deg, max_iters, timings,
-                limits, start, bounds, check=None) -> dict:
+def _candidates(solver, spec, z, integrator, max_step, refine, cfg, timings, limits, start, bounds,
+                check=None) -> dict:
     """One round: K latents (K, dof) through every waypoint, refined and judged. Adds to ``timings``.
 
     With a start, each raw trajectory is first moved by a constant (the same at every
@@ -300,22 +279,19 @@ def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_r
     if start is not None:
         raw = raw[:, 1:]
         miss = float(np.abs(raw[0, 0] - start).max())
-        if refine and START_SHIFT:
+        if refine:
             raw = np.clip(raw + (start - raw[:, :1]), lower, upper)
     raw = raw.reshape(-1, dof)
     if refine:
         ts = time.perf_counter()
-        res = solver.refine(raw, np.tile(spec.targets, (k, 1, 1)), tol_pos_mm, tol_rot_deg, max_iters,
-                            (lower, upper), bounds, check=check)
+        res = solver.refine(raw, np.tile(spec.targets, (k, 1, 1)), cfg, (lower, upper), bounds, check=check)
         timings["refine"] += time.perf_counter() - ts
         traj = res.q.reshape(k, n_way, dof)
         pos, rot, ok = (a.reshape(k, n_way) for a in (res.pos_err_mm, res.rot_err_deg, res.ok))
     else:
         traj = raw.reshape(k, n_way, dof)
-        pos, rot, ok = solver.errors(traj, spec.targets, tol_pos_mm, tol_rot_deg, bounds)
+        pos, rot, ok = solver.errors(traj, spec.targets, cfg.tol_pos_mm, cfg.tol_rot_deg, bounds)
         if check is not None:
-            from .kernels.collision import min_distance
-
             ok = ok & (min_distance(check[0], raw).reshape(k, n_way) > check[1])
     exact, smooth = ok.all(axis=1), is_continuous(traj, max_step, spec.closed)
     if start is not None:
@@ -324,8 +300,7 @@ def _candidates(solver, spec, z, integrator, max_step, refine, tol_pos_mm, tol_r
             "raw_smooth": is_continuous(raw.reshape(k, n_way, dof), max_step, spec.closed), "start_miss": miss}
 
 
-def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_iters, timings, limits,
-            bounds, check=None) -> dict:
+def _follow(solver, spec, anchor, start, max_step, cfg, timings, limits, bounds, check=None) -> dict:
     """One candidate by continuation from ``anchor``: waypoint by waypoint, in the format of :func:`_candidates`.
 
     The first waypoint is refined from ``anchor``, each later one from the previous
@@ -355,7 +330,7 @@ def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_
     q = np.clip(anchor, lower, upper)
     for w in range(n_way):
         target, prev = spec.targets[w:w + 1], q
-        res = solver.refine(q[None], target, tol_pos_mm, tol_rot_deg, max_iters, (lower, upper), bounds, check=check)
+        res = solver.refine(q[None], target, cfg, (lower, upper), bounds, check=check)
         if not res.ok[0]:
             traj[w:], pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
             break
@@ -366,8 +341,8 @@ def _follow(solver, spec, anchor, start, max_step, tol_pos_mm, tol_rot_deg, max_
         largest = np.abs(null).max()
         if largest > 1e-9:
             null *= min(1.0, 0.5 * max_step / largest)
-            res = solver.refine(np.clip(q + null, lower, upper)[None], target, tol_pos_mm, tol_rot_deg, max_iters,
-                                (lower, upper), bounds, check=check)
+            res = solver.refine(np.clip(q + null, lower, upper)[None], target, cfg, (lower, upper), bounds,
+                                check=check)
             if (res.ok[0] and np.linalg.norm(res.q[0] - anchor) < np.linalg.norm(q - anchor)
                     and (w == 0 or np.abs(res.q[0] - prev).max() <= max_step)):
                 q, pos[w], rot[w] = res.q[0], res.pos_err_mm[0], res.rot_err_deg[0]
