@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import json
+
 import click
 
+from ..atomic import write_text_atomic
 from ..choices import METHODS
-from .options import backend_option, device_option, matmul_option, model_option, use_device
+from ..errors import TinodeError
+from ..evaluate import evaluate, markdown
+from ..modelfile import load_model, read_model_file, save_model
+from ..plots import plot_error_histograms
+from .options import backend_option, collision_settings, device_option, matmul_option, model_option, use_device
 
 
 def _eval_collision_options(f):
@@ -57,15 +64,6 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
     uniform random starts, the diversity of the solutions, the parameter count
     and the time per 1000 raw and per 1000 exact solutions.
     """
-    import json
-
-    from ..errors import TinodeError
-    from ..evaluate import evaluate, markdown
-    from ..atomic import write_text_atomic
-    from ..modelfile import load_model, read_model_file, save_model
-
-    from .options import collision_settings
-
     dev = use_device(device)
     ik = load_model(model)
     solver_checks, solve_checks = collision_settings(collision, scene, 0.0, geometry, None)
@@ -82,7 +80,6 @@ def command(model, targets, samples, latent_std, steps, method, backend, matmul,
     if json_path:
         write_text_atomic(json_path, json.dumps(report, indent=2) + "\n")
     if plot:
-        from ..plots import plot_error_histograms
         plot_error_histograms(plot, pos, rot, title=f"{ik.robot.name}: {targets} x {samples} raw solutions, "
                                                     f"latent std {latent_std}")
     if save:

@@ -3,8 +3,18 @@
 from __future__ import annotations
 
 import click
+import numpy as np
 
 from ..config import SolveConfig
+from ..csvfiles import read_joints, read_poses
+from ..errors import TinodeError
+from ..metrics import format_errors
+from ..modelfile import load_model
+from ..pathspec import PathSpec, load_spec, shape_kinds
+from ..plots import plot_path
+from ..resultfiles import check_output_path, write_output
+from ..solver import IKSolver
+from ..trajectory import plan_path
 from .options import (bounds_option, check_view, collision_options, collision_settings, device_option, locked_joints,
                       model_option, open_view, parse_bounds, sampling_options, use_device, view_option)
 from .solveconfig import tolerance_options
@@ -60,7 +70,6 @@ def command():
     --choose error the one with the least mean error.
     """
 
-
 @command.command("circle")
 @click.argument("spec", type=click.Path(dir_okay=False))
 @_path_options
@@ -82,22 +91,14 @@ def line(spec, **options):
 @_path_options
 def waypoints(poses_csv, **options):
     """Follow the target poses of POSES_CSV, one row per waypoint (the solve format; open)."""
-    from ..modelfile import load_model
-    from ..pathspec import PathSpec
-    from ..csvfiles import read_poses
-
     model = load_model(options["model"])
     targets, _ = read_poses(poses_csv, model.ee_links)
     if len(targets) < 2:
-        from ..errors import TinodeError
         raise TinodeError(f"{poses_csv}: a path needs at least 2 waypoints, got {len(targets)}")
     _run(model, PathSpec(targets=targets, closed=False), options)
 
 
 def _run_spec(spec_path, kind, options):
-    from ..errors import TinodeError
-    from ..modelfile import load_model
-    from ..pathspec import load_spec, shape_kinds
 
     model = load_model(options["model"])
     if kind not in shape_kinds(spec_path):
@@ -107,13 +108,6 @@ def _run_spec(spec_path, kind, options):
 
 
 def _run(model, spec, o):
-    import numpy as np
-
-    from ..errors import TinodeError
-    from ..metrics import format_errors
-    from ..resultfiles import check_output_path, write_output
-    from ..trajectory import plan_path
-    from ..solver import IKSolver
 
     check_output_path(o["output"])
     check_view(o["view"], o["output"])
@@ -126,7 +120,6 @@ def _run(model, spec, o):
     bounds = parse_bounds(o["bounds_text"], model.robot.n_ee)
     start = None
     if o["start_csv"] is not None:
-        from ..csvfiles import read_joints
 
         rows, lines = read_joints(o["start_csv"], model.joint_names)
         if len(rows) != 1:
@@ -184,7 +177,6 @@ def _run(model, spec, o):
     click.echo(format_errors("rotation", "deg", res.rot_err_deg), err=True)
     click.echo(f"time {t['total']:.3f} s (sample {t['sample']:.3f} s, refine {t['refine']:.3f} s), on {dev}", err=True)
     if o["plot"]:
-        from ..plots import plot_path
         reached = model.robot.fk(res.joints)
         plot_path(o["plot"], spec.targets, reached, res.joints, names, model.ee_links,
                   title=f"{model.robot.name}: {n_way} waypoints, largest step {res.largest_step:.3f}")

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import click
+import numpy as np
 
+from ..cluster import make_pool
+from ..errors import TinodeError
+from ..jobs import job_device, job_seed, run_job
+from ..modelfile import load_model
+from ..optional import require
+from ..plots import plot_reach
+from ..reach import Grid, ReachWorker, VoxelSource, check_map_path, orientations, workspace_box, write_map
 from .options import chunk_options, collision_options, collision_settings, device_option, use_device, use_threads
 from .solveconfig import tolerance_options
 
 
 def _extent(text):
-    from ..errors import TinodeError
 
     if text is None:
         return None
@@ -56,14 +63,6 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_
     gets its own grid, the others left free. --chunk counts poses (whole
     voxels at a time); a killed run continues with --resume.
     """
-    import numpy as np
-
-    from ..cluster import make_pool
-    from ..errors import TinodeError
-    from ..jobs import job_device, job_seed, run_job
-    from ..modelfile import load_model
-    from ..reach import Grid, ReachWorker, VoxelSource, check_map_path, orientations, workspace_box, write_map
-
     check_map_path(output)
     use_threads(threads)
     dev = use_device(device)
@@ -111,10 +110,7 @@ def command(model, output, voxel, n_orient, extent, ee_link, n, max_starts, tol_
                f"{st['total_s']:.1f} s solving on {dev}"
                + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)
     if plot:
-        import h5py
-
-        from ..plots import plot_reach
-        with h5py.File(output) as f:
+        with require("h5py").File(output) as f:
             for link, grid in zip(chosen, grids):
                 name = plot if len(chosen) == 1 else plot.replace(".png", f"-{link}.png")
                 plot_reach(name, f[link]["index"][()], grid, link,

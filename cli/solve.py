@@ -5,11 +5,21 @@ from __future__ import annotations
 import os
 
 import click
+import numpy as np
 
+from ..cluster import make_pool
 from ..config import SolveConfig
-from .options import (bounds_option, chunk_options, collision_options, collision_settings, device_option,
-                      locked_joints, model_option, parse_bounds, sampling_options, use_device, use_threads,
-                      view_option, check_view, open_view)
+from ..csvfiles import read_joints
+from ..errors import TinodeError
+from ..jobs import job_device, job_seed, run_job
+from ..metrics import format_errors
+from ..modelfile import load_model
+from ..resultfiles import check_output_path, write_chunks
+from ..sources import Source
+from ..workers import SolveWorker, solve_columns
+from .options import (bounds_option, check_view, chunk_options, collision_options, collision_settings, device_option,
+                      locked_joints, model_option, open_view, parse_bounds, sampling_options, use_device, use_threads,
+                      view_option)
 from .solveconfig import tolerance_options
 
 
@@ -59,18 +69,6 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     continues with the same command and --resume. The result depends on --seed,
     --chunk and whether --device is the CPU or a GPU (not on interruptions or --ray).
     """
-    import numpy as np
-
-    from ..errors import TinodeError
-    from ..jobs import job_device, job_seed, run_job
-    from ..metrics import format_errors
-    from ..modelfile import load_model
-    from ..resultfiles import check_output_path, write_chunks
-    from ..sources import Source
-    from ..csvfiles import read_joints
-    from ..workers import SolveWorker, solve_columns
-    from ..cluster import make_pool
-
     check_output_path(output)
     check_view(view, output)
     use_threads(threads)

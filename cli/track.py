@@ -26,12 +26,22 @@ while the command runs, and the answers go to a copy of the original.
 from __future__ import annotations
 
 import contextlib
+import csv
+import json
+import math
 import os
 import sys
+import time
 
 import click
+import numpy as np
 
 from ..config import SolveConfig
+from ..csvfiles import BOOKKEEPING, POSE_FIELDS, pose_columns
+from ..errors import TinodeError
+from ..modelfile import load_model
+from ..scene import load_scene
+from ..solver import IKSolver
 from .options import (collision_options, collision_settings, device_option, locked_joints, model_option,
                       use_device, use_threads)
 from .solveconfig import tolerance_options
@@ -42,7 +52,6 @@ _SEP = ","
 
 class BadLine(Exception):
     """A line that cannot be read as a pose: answered with an error line, the stream goes on."""
-
 
 @click.command("track")
 @model_option
@@ -120,15 +129,8 @@ def _answers_only_on_stdout():
 
 def _run(out, model_name, max_step, tol_pos_mm, tol_rot_deg, max_iters, locks, collision, scene, margin_mm,
          geometry, srdf, seed, threads, device):
-    import time
 
     started = time.perf_counter()
-    import numpy as np
-
-    from ..errors import TinodeError
-    from ..modelfile import load_model
-    from ..scene import load_scene
-    from ..solver import IKSolver
 
     use_threads(threads)
     dev = use_device(device)
@@ -227,8 +229,6 @@ def _warm_up(solver, common: dict, track_options: dict) -> None:
     """Run each kind of call a stream makes once (a solve from the flow, a tracked step and a
     tracked jump, which the flow replaces) on a reachable pose, so that Taichi compiles (or
     loads) their kernels now and not on the first poses."""
-    import numpy as np
-
     robot = solver.robot
     q = (robot.lower + robot.upper) / 2
     for name, value in common["config"].locked:
@@ -248,15 +248,8 @@ def _clean(message: str) -> str:
 
 class CsvStream:
     """CSV rows under a header: pose columns by name (``tinode solve``'s), every joint column or none."""
-
     def __init__(self, robot, checked: bool, header_text: str, line_no: int):
-        import csv
-        import math
 
-        import numpy as np
-
-        from ..csvfiles import BOOKKEEPING, POSE_FIELDS, pose_columns
-        from ..errors import TinodeError
 
         header = [cell.strip() for cell in next(csv.reader([header_text]))]
         where = f"<stdin>:{line_no}"
@@ -328,7 +321,6 @@ class CsvStream:
         return pose, (arr[self.pose_width:] if len(cols) > self.pose_width else None), None
 
     def _quoted(self, text: str) -> list[str]:
-        import csv
 
         return next(csv.reader([text]))
 
@@ -348,11 +340,9 @@ class CsvStream:
 
 class JsonStream:
     """JSON lines: {"pose": [...], "current": [...], "id": ...}, "current" and "id" optional."""
-
     KEYS = ("pose", "current", "id")
 
     def __init__(self, robot, checked: bool):
-        import json
 
         self.n_ee, self.dof = robot.n_ee, robot.dof
         self.checked = checked
@@ -406,8 +396,6 @@ def _keyed(exc: BadLine, key) -> BadLine:
 
 def _numbers(value, what: str, count: int, nested: int | None = None):
     """(count,) float64 of ``count`` finite JSON numbers (a flat list, or lists of ``nested`` each)."""
-    import numpy as np
-
     if not isinstance(value, list):
         raise BadLine(f"{what}: expected a list of {count} numbers, got {type(value).__name__}")
     if nested and value and all(isinstance(v, list) for v in value):
@@ -429,7 +417,6 @@ def _numbers(value, what: str, count: int, nested: int | None = None):
 
 
 def json_repr(v) -> str:
-    import json
 
     try:
         return json.dumps(v)

@@ -14,7 +14,7 @@ import importlib
 
 from .errors import TinodeError
 
-__all__ = ["IKModel", "IKSolver", "Robot", "Solutions", "TinodeError", "arch", "load_model", "load_robot"]
+__all__ = ["IKModel", "IKSolver", "Robot", "SolveConfig", "Solutions", "TinodeError", "arch", "load_model", "load_robot"]
 __version__ = "0.1.0"
 
 # The modules users import, each with what it offers users:
@@ -25,6 +25,7 @@ PUBLIC_MODULES = (
     "tinode.pose",          # pose errors, quaternions and matrices
     "tinode.modelfile",     # IKModel, load_model, save_model
     "tinode.solver",        # IKSolver, Solutions
+    "tinode.config",        # SolveConfig: a solve's tolerances, iterations, starts and controls
     "tinode.trajectory",    # plan_path: Cartesian paths to joint trajectories
     "tinode.pathspec",      # load_spec: the TOML/JSON path specs
     "tinode.scene",         # Scene, load_scene: obstacles
@@ -37,7 +38,8 @@ PUBLIC_MODULES = (
 # in Taichi and the solver torch, and `tinode --help` or a command that needs
 # neither should not wait for them.
 _LAZY = {"arch": "kernels.runtime", "IKModel": "modelfile", "load_model": "modelfile", "Robot": "robot",
-         "load_robot": "robot", "IKSolver": "solver", "Solutions": "solver"}
+         "load_robot": "robot", "IKSolver": "solver", "Solutions": "solver",
+         "SolveConfig": "config"}
 
 
 def __getattr__(name):

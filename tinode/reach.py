@@ -25,8 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .atomic import atomic_path
 from .errors import TinodeError
 from .jobs import Done, Work, chunk_seed
+from .optional import require
 from .sources import Chunk
 from .workers import SolverWorker
 
@@ -52,7 +54,6 @@ def orientations(n: int) -> np.ndarray:
 @dataclass
 class Grid:
     """Voxel centres over a box: ``origin`` is the first centre, ``shape`` (nx, ny, nz), ``voxel`` the edge [m]."""
-
     origin: np.ndarray
     shape: tuple
     voxel: float
@@ -92,7 +93,6 @@ def workspace_box(robot, samples: int = EXTENT_SAMPLES, seed: int = 0) -> tuple[
 
 class VoxelSource:
     """The voxels of every end effector's grid as job rows: values (rows, 4) = end-effector index, centre x, y, z."""
-
     def __init__(self, grids: list[Grid], description: dict):
         self.grids = grids
         self.description = description
@@ -130,7 +130,6 @@ class ReachWorker(SolverWorker):
     Work inputs: ``voxels`` (rows, 4). Done arrays: reachable, solutions (rows, N), index,
     manipulability (rows,); stats: poses, reachable, positions_reachable, starts, total_s.
     """
-
     def __init__(self, model: str, solver: dict, quats, neutral, n: int, options: dict, seed: int):
         super().__init__(model, solver)
         self.quats, self.neutral = np.asarray(quats, float), np.asarray(neutral, float)
@@ -203,10 +202,7 @@ def write_map(path, chunks, grids: list[Grid], ee_links, quats, attrs: dict) -> 
     voxel and datasets centres (V, 3), reachable (V, N) bool, solutions (V, N),
     index (V,), manipulability (V,).
     """
-    import h5py
-
-    from .atomic import atomic_path
-
+    h5py = require("h5py")
     check_map_path(path)
     nq = len(quats)
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
