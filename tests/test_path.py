@@ -291,6 +291,20 @@ def test_later_rounds_integrate_more_finely_unless_an_integrator_is_given(panda_
     assert [t["source"] for t in res.tries] == ["euler-3", "euler-3"]
 
 
+def test_a_spec_file_is_read_for_the_solvers_end_effectors(panda_model, tmp_path):
+    from tinode.solver import IKSolver
+    from tinode.trajectory import plan_path
+
+    spec = tmp_path / "line.toml"
+    spec.write_text('waypoints = 8\n[[line]]\nstart = [0.45, -0.05, 0.45]\nend = [0.45, 0.05, 0.45]\n'
+                    'orientation = [0, 1, 0, 0]\n')
+    solver = IKSolver(panda_model)
+    by_path = plan_path(solver, spec, candidates=2, seed=0)
+    by_spec = plan_path(solver, load_spec(spec, panda_model.ee_links), candidates=2, seed=0)
+    assert by_path.joints is not None and by_path.joints.shape == (8, 7)
+    np.testing.assert_array_equal(by_path.joints, by_spec.joints)
+
+
 def test_line_with_free_tool_rotation(panda_model, tmp_path):
     """--bounds applies at every waypoint: a line with the tool free to turn about its own axis."""
     spec = tmp_path / "line.toml"

@@ -143,3 +143,18 @@ def test_floating_joint_is_refused(tmp_path):
       <joint name="free" type="floating"><parent link="a"/><child link="b"/></joint></robot>""")
     with pytest.raises(tinode.TinodeError, match="floating"):
         tinode.load_robot(path, ee="b")
+
+
+def test_fk_takes_any_leading_shape_and_writes_into_out():
+    robot = tinode.load_robot("panda")
+    q = robot.uniform(12, np.random.default_rng(3)).reshape(3, 4, robot.dof)
+    rows = robot.fk(q.reshape(-1, robot.dof))
+    np.testing.assert_array_equal(robot.fk(q), rows.reshape(3, 4, robot.n_ee, 7))
+    np.testing.assert_array_equal(robot.fk(q[0, 0]), rows[0])
+    out = np.empty((3, 4, robot.n_ee, 7))
+    assert robot.fk(q, out=out) is out and np.array_equal(out, rows.reshape(out.shape))
+    poses, jac = robot.fk_jacobian(q)
+    assert jac.shape == (3, 4, robot.n_ee, 6, robot.dof)
+    np.testing.assert_array_equal(jac[2, 3], robot.jacobian(q[2, 3]))
+    with pytest.raises(ValueError, match=r"\(\.\.\., 7\)"):
+        robot.fk(np.zeros((4, 6)))

@@ -120,49 +120,50 @@ class Robot:
         blob = json.dumps([self.urdf_text, self.base, list(self.ee_links)]).encode()
         return hashlib.sha256(blob).hexdigest()
 
-    def _batch(self, q) -> tuple[np.ndarray, bool]:
+    def _batch(self, q) -> tuple[np.ndarray, tuple]:
+        """(N, dof) rows of (..., dof) ``q`` and its leading shape."""
         q = np.asarray(q)
         if not np.issubdtype(q.dtype, np.floating):
             q = q.astype(np.float64)
-        single = q.ndim == 1
-        q = np.atleast_2d(q)
-        if q.ndim != 2 or q.shape[1] != self.dof:
-            raise ValueError(f"{self.name}: q must have shape (N, {self.dof}), got {np.shape(q)}")
-        return q, single
+        if q.ndim == 0 or q.shape[-1] != self.dof:
+            raise ValueError(f"{self.name}: q must have shape (..., {self.dof}), got {np.shape(q)}")
+        return q.reshape(-1, self.dof), q.shape[:-1]
 
     def fk(self, q, out: np.ndarray | None = None) -> np.ndarray:
         """End-effector poses of joint configurations.
 
         Args:
-            q: (N, dof) or (dof,) joint values [rad, m]; float32 or float64.
+            q: (..., dof) joint values [rad, m], e.g. (N, dof), (dof,) or a solve's (k, n, dof);
+                float32 or float64.
             out: optional C-contiguous array of the return value's shape and
                 dtype to write into (loops over large batches avoid fresh
                 memory on every call).
         Returns:
-            (N, n_ee, 7) or (n_ee, 7) poses x, y, z [m], qw, qx, qy, qz (qw >= 0)
-            in the base frame, in the dtype of ``q``.
+            (..., n_ee, 7) poses x, y, z [m], qw, qx, qy, qz (qw >= 0) in the base frame, in the
+            dtype of ``q``.
         """
-        q, single = self._batch(q)
-        poses, _ = _fk.forward(self.chain, q, out=(_batched(out, single), None))
-        return poses[0] if single else poses
+        q, lead = self._batch(q)
+        poses, _ = _fk.forward(self.chain, q, out=(_rows(out, lead), None))
+        return _shaped(poses, out, lead)
 
     def fk_jacobian(self, q, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Poses and geometric Jacobians in one pass: ((N, n_ee, 7), (N, n_ee, 6, dof)).
+        """Poses and geometric Jacobians in one pass: ((..., n_ee, 7), (..., n_ee, 6, dof)) for
+        (..., dof) ``q``.
 
         ``out`` is an optional (poses, jacobians) pair to write into, as for :meth:`fk`.
         """
-        q, single = self._batch(q)
-        given = (None, None) if out is None else tuple(_batched(a, single) for a in out)
-        poses, jac = _fk.forward(self.chain, q, with_jacobian=True, out=given)
-        return (poses[0], jac[0]) if single else (poses, jac)
+        q, lead = self._batch(q)
+        out = (None, None) if out is None else out
+        poses, jac = _fk.forward(self.chain, q, with_jacobian=True, out=tuple(_rows(a, lead) for a in out))
+        return _shaped(poses, out[0], lead), _shaped(jac, out[1], lead)
 
     def joint_frames(self, q) -> np.ndarray:
-        """Poses of every movable joint's frame: (N, n_nodes, 7) for (N, dof) ``q``, in the order of
+        """Poses of every movable joint's frame: (..., n_nodes, 7) for (..., dof) ``q``, in the order of
         :attr:`joint_parents` (the compiled tree's nodes, depth-first), base frame."""
-        q, single = self._batch(q)
+        q, lead = self._batch(q)
         frames = _fk.forward(node_frames_chain(self.chain, range(self.chain.node_int.shape[0])),
                              np.ascontiguousarray(q, dtype=np.float64))[0]
-        return frames[0] if single else frames
+        return frames.reshape(*lead, *frames.shape[1:])
 
     @property
     def joint_parents(self) -> np.ndarray:
@@ -170,7 +171,8 @@ class Robot:
         return node_parents(self.chain)
 
     def jacobian(self, q) -> np.ndarray:
-        """Geometric Jacobians (N, n_ee, 6, dof): linear rows [m/rad] then angular, base frame."""
+        """Geometric Jacobians (..., n_ee, 6, dof) of (..., dof) ``q``: linear rows [m/rad] then angular,
+        base frame."""
         return self.fk_jacobian(q)[1]
 
     def uniform(self, n: int, rng: np.random.Generator, dtype=np.float64) -> np.ndarray:
@@ -198,9 +200,19 @@ class Robot:
                 "node_joints": list(self.node_joints), **({"source": self.source} if self.source else {})}
 
 
-def _batched(out, single: bool):
-    """An ``out`` array for one configuration seen as a batch of one (a view, so writes land in it)."""
-    return out[None] if single and isinstance(out, np.ndarray) else out
+def _rows(out, lead: tuple):
+    """An ``out`` array of leading shape ``lead`` seen as (N, ...) rows, a view so that writes land in
+    it (anything else goes on as it is, for the kernel's own check to refuse)."""
+    if not isinstance(out, np.ndarray) or len(lead) == 1:
+        return out
+    if len(lead) == 0:
+        return out[None]
+    return out.reshape(-1, *out.shape[len(lead):]) if out.flags.c_contiguous else out
+
+
+def _shaped(result: np.ndarray, out, lead: tuple) -> np.ndarray:
+    """The array a caller gets: its own ``out`` where it gave one, else ``result`` in its leading shape."""
+    return out if isinstance(out, np.ndarray) else result.reshape(*lead, *result.shape[1:])
 
 
 def robot_from_description(stored: dict, where: str) -> Robot:

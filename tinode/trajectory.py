@@ -43,7 +43,7 @@ from .errors import TinodeError
 from .folding import unwrap
 from .integration import name as integrator_name
 from .kernels.collision import min_distance
-from .pathspec import PathSpec
+from .pathspec import PathSpec, load_spec
 from .solver import as_bounds
 
 CHOICES = ("motion", "error")
@@ -133,7 +133,8 @@ def plan_path(solver, spec: PathSpec, config: SolveConfig | None = None, *, cand
 
     Args:
         solver: an :class:`tinode.solver.IKSolver`.
-        spec: waypoint targets (N, n_ee, 7) and whether the path is closed.
+        spec: a :class:`tinode.pathspec.PathSpec` (waypoint targets (N, n_ee, 7) and whether the path
+            is closed), or the path of a circle/line spec file, read for the solver's end effectors.
         candidates: K latents per round, one candidate trajectory each.
         max_step: the continuity limit per joint between waypoints [rad, m].
         config, settings: a :class:`tinode.config.SolveConfig` and overrides of its fields, as for
@@ -171,6 +172,8 @@ def plan_path(solver, spec: PathSpec, config: SolveConfig | None = None, *, cand
         raise TinodeError(f"max step must be positive, got {max_step}")
     t0 = time.perf_counter()
     robot = solver.robot
+    if not isinstance(spec, PathSpec):
+        spec = load_spec(spec, robot.ee_links)
     if spec.targets.shape[1] != robot.n_ee:
         raise TinodeError(f"the path has {spec.targets.shape[1]} end effector(s), the model {robot.n_ee}")
     cfg = configured(config, settings)
