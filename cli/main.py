@@ -106,9 +106,7 @@ def main(argv=None):
 
 def _quick_exit(code: int) -> None:
     """End the process without the interpreter's teardown, which took about 0.4 s of every command
-    (unloading torch and Taichi; `tinode solve` of one pose, warm cache, five alternating pairs of
-    fresh processes, 2026-12-18 08:13Z, the 2-core AMD VM, nothing else running: median 3.73 s
-    against 4.15 s; docs/latency.md). What the teardown would have done that matters is done first: Taichi's
+    (unloading torch and Taichi; docs/history.md, "Start-up of one process"). What the teardown would have done that matters is done first: Taichi's
     reset writes the kernels this process compiled into its offline cache, logging and the
     standard streams are flushed. Every output file was already closed and renamed into place
     by the command. A process that started others (Ray, torch.distributed, multiprocessing)

@@ -2,17 +2,11 @@
 
 A raw sample is only as good as the integration of the flow's ODE, and a
 factorized flow's factors need different integrators: a wrist factor's
-velocity field turns sharply where its branches part, so RK4 with 8 steps
-(the one integrator of every factor before 2026-12-17) left most of the
-Panda's raw rotation error in the integration, and more of it the longer the
-model trained (the validation's rotation rose as the cosine annealed). On the
-2026-12-17 Panda model, 2000 targets at latent std 0.5 (docs/models.md,
-"Integrators per factor"): RK4-8 for both factors 50.1 mm / 3.02 deg median,
-the wrist at RK4-64 49.6 mm / 0.44 deg, both at Euler-32 36.2 mm / 0.35 deg,
-the upstream factor at Euler-32 and the wrist at Euler-64 36.1 mm / 0.27 deg.
-Past a point more steps make the upstream factor worse (Euler-128: 40.3 mm):
-the integrator that lands nearest the target is not the converged one, so it
-is chosen by measuring, factor by factor, not by an error estimate.
+velocity field turns sharply where its branches part, so it may need many
+more steps than the factor upstream of it, and past a point more steps make a
+factor worse (the integrator that lands nearest the target is not the
+converged one). So it is chosen by measuring, factor by factor, not by an
+error estimate (docs/history.md, "Integrators per factor").
 
 :func:`tune` measures it for a model: from :data:`START` for every factor,
 for each factor in stage order, every candidate of :data:`CANDIDATES` with
@@ -37,7 +31,7 @@ STAGES = {m: len(tableau(m)) for m in METHODS}
 # Every candidate costs at most 128 network evaluations per sample and factor.
 CANDIDATES = (("euler", 8), ("euler", 16), ("euler", 32), ("euler", 64), ("euler", 128),
               ("midpoint", 8), ("midpoint", 16), ("midpoint", 32), ("rk4", 8), ("rk4", 16), ("rk4", 32))
-# The integrator of a model that was never tuned (and of every model before 2026-12-17).
+# The integrator of a model that was never tuned.
 DEFAULT = ("rk4", 8)
 # Where the search begins: as cheap as DEFAULT and near the best for every factor measured, so
 # each factor is judged with the others already close to theirs (from DEFAULT, TOCABI's left

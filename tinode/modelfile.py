@@ -198,8 +198,7 @@ class IKModel:
             robot has no collision geometry); collision_stored: whether the file has the entry
             (a file without it has one built from its URDF when a solve needs it).
             start_metrics: what `tinode eval --save` measured of it (its per-start exact rate
-            under ``start_exact_rate``, ``refined_exact_rate`` in files saved before 2026-12-18
-            04:10Z; empty until then).
+            under ``start_exact_rate``, ``refined_exact_rate`` in older files; empty until then).
     """
 
     robot: object
@@ -311,10 +310,8 @@ def _model_file(name_or_path: str | os.PathLike) -> Path:
 def measured_start_rate(metrics: dict) -> float | None:
     """The per-start exact rate `tinode eval --save` stored in a flow's metrics (a model's, or its
     start flow's ``start_metrics``), None where it measured none."""
-    # A model's `start_exact_rate` dates from 2026-12-18 00:55Z, a start flow's from 04:10Z.
-    # Before, a model's metrics held only `refined_exact_rate`, its rate at the raw figures'
-    # conditions, and a start flow's (from 00:02Z) its solve-drawn rate under that name: the
-    # closest each file has.
+    # Older files hold only `refined_exact_rate` (a model's rate at the raw figures' conditions,
+    # a start flow's solve-drawn rate under that name): the closest each file has.
     rate = metrics.get("start_exact_rate", metrics.get("refined_exact_rate"))
     return None if rate is None else float(rate)
 

@@ -73,10 +73,7 @@ def resolve_matmul(matmul: str, device=None) -> str:
 CHUNK = 1 << 16
 # "auto" on a CPU integrates a larger batch in pieces of this many samples, each
 # with the backend of its size: a piece's activations stay in cache, where a whole
-# batch's stream through memory on every operation (65,536 start-flow starts of the
-# Panda, midpoint-2, one thread of the 2-core AMD VM, 2026-12-18: 1.28 s in one split
-# call, 0.78 s in torch pieces of 2048-8192; its 256-wide model flow: torch 27.7 s
-# whole, 9.6 s in pieces of 2048, split 11.5 s whole; docs/sampling.md, "Pieces").
+# batch's stream through memory on every operation (bench/sample.py; docs/sampling.md, "Pieces").
 CPU_PIECE = 4096
 
 # "auto" on a CPU, by hidden width (a network uses the first entry at least as
@@ -84,13 +81,11 @@ CPU_PIECE = 4096
 # kernel beyond the last. A batch is at most CPU_PIECE here (larger ones run in
 # pieces), so the 10,000 entries, measured on whole batches, mean "always".
 # From bench/sample.py's grids on 2 threads of a quiet machine: the backend with
-# the best median at each batch (docs/sampling.md), the fused kernel measured with
-# AUTO_TILE. Its tiles of 2-16 are faster per
-# sample from 2 samples on, but each is a kernel of its own whose first call
-# costs every process 0.5-1.9 s even with Taichi's cache warm (2.2-2.8 s more
-# on a first solve of 10 targets), so auto's fused batches all run the one
-# variant a batch of one needs. The 64 entry: the grids of 2026-12-18 (midpoint-2 and
-# Euler-2, bench/results/sample-tile1-w64-*.json; tile 1 ahead to 32 samples, even at 48).
+# the best median at each batch (docs/sampling.md; the 64 entry from
+# bench/results/sample-tile1-w64-*.json), the fused kernel measured with AUTO_TILE.
+# Larger tiles are faster per sample, but each is a kernel of its own whose first
+# call costs every process a compile-cache load, so auto's fused batches all run the
+# one variant a batch of one needs.
 AUTO_TILE = 1
 AUTO_CPU = {
     64: ((32, "taichi-fused"), (10_000, "torch")),

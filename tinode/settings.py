@@ -49,8 +49,8 @@ class TrainSettings:
         wherever they fit), '0' (none) or a joint count for every wrist.
     fold: fold joints wider than a turn to one turn for the flow (tinode.folding).
     wrist_condition: what a wrist factor sees of its target: 'rotation', 'pose', or
-        'auto' (the default since 2026-12-18: the pose for a wrist whose axes miss a common
-        point, the rotation for a spherical one; tinode.factors.split).
+        'auto' (the default: the pose for a wrist whose axes miss a common point, the
+        rotation for a spherical one; tinode.factors.split).
     frame_noise: std of the noise on the joints that place framed factors in
         training, in normalized joint units (tinode.chainflow.FlowInputs).
     wrist_shift: std [m] of the random translation of a pose-conditioned wrist's

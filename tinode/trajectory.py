@@ -311,8 +311,7 @@ def _follow(solver, spec, anchor, start, max_step, cfg, timings, limits, bounds,
     ``anchor``, by at most half of ``max_step`` per joint, and refined again; the
     move is kept when it stays exact, comes nearer and stays within ``max_step`` of
     the waypoint before. Without that pull a redundant robot drifts along its
-    self-motion and a closed path does not close (Panda circle: closing steps of
-    0.05-0.11 rad; TOCABI's: 0.27-1.24 rad, 2026-12-17); with it the solution
+    self-motion and a closed path does not close (docs/history.md); with it the solution
     follows the one nearest the anchor locally, which comes back round. The walk
     stops at the first waypoint that does not refine to the tolerances (the rest
     repeat it, marked not exact).
@@ -365,9 +364,8 @@ def _roomiest_first(part: dict, limits, k: int) -> np.ndarray:
 
     A joint's margin is its distance to the nearer limit over its range (locked joints
     left out); a configuration's is its smallest. Near a limit the continuation cannot
-    follow where the path would take a joint past it (TOCABI's dual circles with the waist
-    locked: continuations from the 2 of 7 exact first waypoints with a margin under 0.01
-    stopped at a limit within 200 waypoints; 3 of the other 5 closed the circle, 2026-12-17).
+    follow where the path would take a joint past it (docs/history.md, "Paths from a start
+    configuration").
     """
     lower, upper, _ = limits
     free = upper > lower
