@@ -12,9 +12,10 @@ from a random start) and the built-in Panda model on its own 1000 targets (the
 built-in speed the trained robot should reach). Exact rates by the
 independent check (yourdfpy FK, 0.1 mm, 0.1 deg, the URDF's limits) of each
 setting's last call; throughput as exact solutions per second against
-TRAC-IK's. The 1-minute load average is recorded at the start (``machine``)
-and at the end (``load_avg_end``): on a shared CPU the training takes fewer
-steps and every time is slower than on a quiet one.
+TRAC-IK's. The 1-minute load average is recorded at the start
+(``load_avg_start``), at the report (``machine``) and at the end
+(``load_avg_end``): on a shared CPU the training takes fewer steps and every
+time is slower than on a quiet one.
 
     python bench/trained.py [--time 4m] [--robot URDF] [--model FILE] [--targets 1000] [--json PATH]
     python bench/trained.py --quick         # arm6_offset for seconds, 20 targets: what the tests run
@@ -126,6 +127,7 @@ def main(argv=None) -> int:
     from tinode.modelfile import load_model
 
     torch.set_num_threads(1)
+    load_start = round(os.getloadavg()[0], 2)
     k = args.targets or (QUICK_TARGETS if args.quick else TARGETS)
     calls = QUICK_CALLS if args.quick else CALLS
     robot_file = args.robot or (QUICK_ROBOT if args.quick else ROBOT)
@@ -163,7 +165,7 @@ def main(argv=None) -> int:
               file=sys.stderr)
     common.report("trained", args, rows, columns,
                   title=f"{robot.name}: 1 exact solution per target, start flow against the full flow",
-                  training=training, load_avg_end=round(os.getloadavg()[0], 2),
+                  training=training, load_avg_start=load_start, load_avg_end=round(os.getloadavg()[0], 2),
                   model=None if args.model is None else str(args.model))
     return 0
 

@@ -294,8 +294,12 @@ def test_torchrun_two_processes_write_one_model(tmp_path):
     t = data["training"]
     assert t["world_size"] == 2 and t["step"] == 12 and t["samples"] == 12 * 64 * 2
     assert [h["step"] for h in t["history"]] == [6, 12]
-    # Only rank 0 reports: one validation line per validation.
-    assert proc.stderr.count("val step 6 ") == 1
+    # Only rank 0 reports: one validation line per validation, the start flow's its own.
+    lines = proc.stderr.splitlines()
+    assert sum(line.startswith("val step 6 ") for line in lines) == 1
+    assert sum(line.startswith("start flow: val step 6 ") for line in lines) == 1
+    # Every rank distilled its share of the start flow's pairs; rank 0 wrote it with the model.
+    assert data["start_flow"]["training"]["teacher_step"] == 12 and data["start_flow"]["training"]["step"] == 12
 
 
 def test_parse_duration_and_interval():

@@ -24,9 +24,10 @@ import time
 
 from .errors import SettingError
 
-# Share of a --time budget kept for the start flow (drawing its pairs and training it): its
-# steps cost about a tenth of the main flow's, so a fifth of the time trains it twice as many
-# steps as the main flow took, while the main flow keeps four fifths (the measurements behind it:
+# Share of a --time budget kept for the start flow (drawing its pairs and training it): a step of
+# its 64 x 3 network costs about a tenth of a 256 x 4 one's, so a fifth of the time, its pairs
+# drawn first, trains it for as many steps as the main flow took or more (arm7_wide at 4 minutes on
+# the loaded 2-core VM: 50 against 32), and the main flow keeps four fifths (bench/trained.py;
 # docs/training.md, "The start flow at the end of training").
 START_FLOW_SHARE = 0.2
 # The shipped start flows' shape (width 64 x depth 3, no reach factor: docs/models.md, "Start flows").
@@ -164,6 +165,14 @@ def distill_start_flow(main) -> dict:
     Raises:
         KeyboardInterrupt: after saving the distillation's checkpoint, on Ctrl-C or SIGTERM.
     """
+    if main.world.size > 1:
+        # Rank 0 alone validated and tuned the main flow: every rank draws its pairs with its integrator.
+        import torch.distributed as dist
+
+        tuned = [main.metrics.get("raw_integrator")]
+        dist.broadcast_object_list(tuned, src=0)
+        if tuned[0] is not None:
+            main.metrics["raw_integrator"] = tuned[0]
     main._teacher = teacher_model(main)
     stored = main._start_resume
     t0 = time.monotonic()
