@@ -120,7 +120,6 @@ def main(argv=None) -> int:
     ap.add_argument("--no-panda", action="store_true", help="leave out the built-in Panda's row")
     args = ap.parse_args(argv)
 
-    import numpy as np
     import torch
 
     from bench import alternatives as alt

@@ -89,9 +89,9 @@ def _opt(name: str, type_, text: str, metavar: str | None = None):
 @click.option("--start-flow/--no-start-flow", "start_flow", default=None,
               help="End with a start flow: a small flow distilled from the trained one, stored in the same "
                    "file, that draws a solve's refinement starts (several times cheaper than the full flow). "
-                   f"With --time it takes the last {100 * START_FLOW_SHARE:.0f} % of the budget (docs/training.md, \"The start flow "
-                   "at the end of training\"). [default: start-flow, except for --distill runs; a resumed "
-                   "run keeps its own]")
+                   f"With --time it takes the last {100 * START_FLOW_SHARE:.0f} % of the budget (docs/training.md, "
+                   "\"The start flow at the end of training\"). [default: start-flow, except for --distill runs; "
+                   "a resumed run keeps its own]")
 @click.option("--reuse", type=click.Path(dir_okay=False), default=None,
               help="New run: copy from this model the factors that are the same here (joints, condition, network) "
                    "and keep them fixed; only the others train (e.g. one factor with another recipe).")

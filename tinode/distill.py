@@ -24,17 +24,12 @@ import time
 
 from .errors import SettingError
 
-# Share of a --time budget kept for the start flow (drawing its pairs and training it): a step of
-# its 64 x 3 network costs about a tenth of a 256 x 4 one's, so a fifth of the time, its pairs
-# drawn first, trains it for as many steps as the main flow took or more (arm7_wide at 4 minutes on
-# the loaded 2-core VM: 50 against 32), and the main flow keeps four fifths (bench/trained.py;
-# docs/training.md, "The start flow at the end of training").
+# Share of a --time budget for the start flow (its pairs and its training): its steps cost a tenth
+# of the main flow's, so it trains as many steps or more (docs/training.md, "The start flow at the end of training").
 START_FLOW_SHARE = 0.2
-# The shipped start flows' shape (width 64 x depth 3, no reach factor: docs/models.md, "Start flows").
+# The shipped start flows' shape (docs/models.md, "Start flows").
 START_WIDTH, START_DEPTH, START_REACH = 64, 3, "0"
-# Pairs drawn from the main flow: at most what a budget's share allows (PAIR_SHARE of it), within
-# these bounds. 131,072 is --distill's default; a few thousand still cover the targets' space for
-# a network of 64 x 3 trained for a minute or two.
+# Pairs drawn from the main flow: --distill's default at most, a few thousand at least for a short run.
 MAX_PAIRS, MIN_PAIRS = 131072, 4096
 # Share of the start flow's time its pairs may take (the rest trains it).
 PAIR_SHARE = 0.3
@@ -42,8 +37,7 @@ PAIR_SHARE = 0.3
 PROBE_PAIRS = 256
 # The main flow's steps a step budget gives the start flow (--steps without --time): as many.
 STEP_RATIO = 1.0
-# Warm-up steps at most: a short budget's start flow trains for a few hundred steps (114 in the 34 s
-# of a 4-minute run on the loaded 2-core VM), and the main run's 200 would keep it below its peak rate.
+# Warm-up steps at most: a short run's start flow takes a few hundred steps, too few for the main run's 200.
 START_WARMUP = 50
 
 
