@@ -29,6 +29,7 @@ def quick_run(tmp_path_factory):
     return json.loads(out.read_text()), proc.stdout
 
 
+@pytest.mark.bench
 def test_quick_run_has_every_row(quick_run):
     payload, _ = quick_run
     rows = payload["rows"]
@@ -50,6 +51,7 @@ def test_quick_run_has_every_row(quick_run):
         assert r["vs_yourdfpy"] == pytest.approx(ydf[r["n"]]["best_ms"] / r["best_ms"])
 
 
+@pytest.mark.bench
 def test_quick_run_numpy_agreed_with_tinode(quick_run):
     payload, _ = quick_run
     assert payload["numpy_agrees"] is True
@@ -64,6 +66,7 @@ def test_quick_run_numpy_agreed_with_tinode(quick_run):
         assert 1e-7 < f32["max_pos_mm"] < 1e-2
 
 
+@pytest.mark.bench
 def test_quick_run_reports_first_calls_and_run_info(quick_run):
     payload, stdout = quick_run
     first = {r["variant"]: r for r in payload["first_calls"]}

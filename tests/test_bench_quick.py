@@ -90,6 +90,7 @@ def independent_exact(robot, targets: np.ndarray, joints: np.ndarray) -> np.ndar
     return ok
 
 
+@pytest.mark.bench
 def test_solve_quick_rates_are_the_independent_rates(solve_run):
     payload, saved, stdout, _ = solve_run
     panda = load_robot("panda")
@@ -131,6 +132,7 @@ def test_solve_quick_rates_are_the_independent_rates(solve_run):
     assert payload["model"]["path"] and payload["machine"]["cpu"] and "bench/solve.py --quick" in payload["command"]
 
 
+@pytest.mark.bench
 def test_path_quick_checks_are_the_independent_checks(path_run):
     payload, saved, stdout, _ = path_run
     checked = [r for r in payload["rows"] if r["checked_exact_rate"] is not None]
@@ -159,6 +161,7 @@ def test_path_quick_checks_are_the_independent_checks(path_run):
     assert "| robot | method |" in stdout and "goal: " in stdout
 
 
+@pytest.mark.bench
 def test_report_names_every_tables_machine_date_and_command(solve_run, path_run, tmp_path):
     results = tmp_path / "results"
     results.mkdir()

@@ -243,6 +243,7 @@ def test_json_lines_are_checked_one_by_one():
                       "id": "a"}
 
 
+@pytest.mark.bench
 def test_bench_stream_quick_runs(tmp_path):
     """bench/stream.py keeps working (its --quick mode, cut to one format and 20 poses)."""
     out = tmp_path / "stream.json"

@@ -192,6 +192,7 @@ def test_a_distillation_run_makes_no_start_flow_of_its_own(arm6, straight, tmp_p
     assert result.exit_code != 0 and "a distillation is itself a start flow" in result.output
 
 
+@pytest.mark.bench
 def test_bench_trained_quick_reports_both_starts_beside_trac_ik(tmp_path):
     import json
     import subprocess
