@@ -71,12 +71,20 @@ def probe(model_name: str, later: int, started: float) -> dict:
     solver.solve(targets[:1], n=1, seed=0)
     lap("first solve")
     for k in (1, 10):
-        times = []
+        times, parts = [], []
         for _ in range(later):
             t0 = time.perf_counter()
-            solver.solve(targets[:k], n=1, seed=0)
+            res = solver.solve(targets[:k], n=1, seed=0)
             times.append(time.perf_counter() - t0)
+            parts.append(res.timings)
         laps[f"later solve, {k} target(s), median"] = statistics.median(times)
+        # Where a later solve's time goes, by the solver's own clocks: drawing starts from the
+        # flow, the refinement (kernel launches included), and the rest (inputs, round sizing,
+        # keeping, the answer).
+        for part in ("sample", "refine"):
+            laps[f"later solve, {k} target(s): {part}"] = statistics.median(t[part] for t in parts)
+        laps[f"later solve, {k} target(s): the rest"] = statistics.median(
+            t["total"] - t["sample"] - t["refine"] for t in parts)
     return laps
 
 

@@ -178,9 +178,17 @@ def test_latency_quick_times_every_phase_cold_and_warm(tmp_path):
     assert set(cli) == {"cold", "warm"} and all(v > 0 for v in cli.values())
     phases = {(r["cache"], r["phase"]): r["s"] for r in rows if r["section"] == "phases"}
     names = ["interpreter", "import torch", "import tinode", "device (Taichi init)", "load model", "solver",
-             "first solve", "later solve, 1 target(s), median", "later solve, 10 target(s), median"]
+             "first solve"]
+    parts = {k: [f"later solve, {k} target(s), median"] + [f"later solve, {k} target(s): {p}"
+                                                          for p in ("sample", "refine", "the rest")] for k in (1, 10)}
+    names += parts[1] + parts[10]
     assert sorted(phases) == sorted((c, n) for c in ("cold", "cached") for n in names)
     assert all(v > 0 for v in phases.values())
+    # The split adds up to no more than the whole (each part's median of the same calls).
+    for c in ("cold", "cached"):
+        for k in (1, 10):
+            whole, *split = (phases[c, name] for name in parts[k])
+            assert sum(split) <= 1.5 * whole, (c, k, whole, split)
     # A solve after the first is not paying for compilation again.
     assert all(phases[c, "later solve, 1 target(s), median"] < phases[c, "first solve"] for c in ("cold", "cached"))
     assert {(r["section"], r["cache"], r["phase"]) for r in data["rows"]} == {

@@ -167,23 +167,24 @@ def _start_on(robot, solver, target, seed):
             return res.q[np.flatnonzero(res.ok)[0]]
 
 
-def _paths_from_starts(model, spec_name, n_starts, waypoints=None):
-    """plan_path(start=q) from n fixed starts along a paper circle (rolled to begin at each), checked by yourdfpy."""
+def _paths_from_starts(model, spec_name, n_starts, waypoints=None, only=None):
+    """plan_path(start=q) from n fixed starts along a paper circle (rolled to begin at each), checked by yourdfpy;
+    with ``only``, from those of the n alone ({index: result})."""
     from tinode.pathspec import PathSpec
     from tinode.solver import IKSolver
     from tinode.trajectory import plan_path
 
     robot, solver = model.robot, IKSolver(model)
     spec = load_spec(EXAMPLES / spec_name, model.ee_links, waypoints)
-    results = []
-    for i in range(n_starts):
+    results = {}
+    for i in range(n_starts) if only is None else only:
         rolled = PathSpec(targets=np.roll(spec.targets, -(i * spec.waypoints // n_starts), axis=0), closed=True)
         start = _start_on(robot, solver, rolled.targets[0], i)
         res = plan_path(solver, rolled, start=start, seed=0)
         if res.joints is not None:
             assert np.abs(res.joints[0] - start).max() <= 0.1
             _verify_joints(robot, rolled.targets, res.joints, closed=True)
-        results.append(res)
+        results[i] = res
     return results
 
 
@@ -197,7 +198,7 @@ def test_panda_paths_from_starts_along_the_circle(panda_model):
     since 2026-12-17 17:20Z passes 7 (start 5: none of its 8 candidates, then the continuation;
     docs/history.md, "Paths from a start configuration": 21 of 24 starts in the first round, 24 of 24 in all).
     """
-    results = _paths_from_starts(panda_model, "panda_circle.toml", 8)
+    results = list(_paths_from_starts(panda_model, "panda_circle.toml", 8).values())
     assert all(r.joints is not None for r in results), [r.tries for r in results]
     first_round = sum(r.tries[0]["accepted"] > 0 for r in results)
     assert first_round >= 6, [r.tries for r in results]
@@ -212,10 +213,11 @@ def test_tocabi_paths_from_starts_along_the_circles(tocabi_model):
     one by the continuation and start 3 from the flow (the 1h35m model) or by the
     continuation too (the 2h20m model shipped since 2026-12-17); starts 1 and 2 (joints at their
     limits, from LM on uniform seeds) get none: the continuation runs into joint limits
-    on the way and no round of candidates passes either.
+    on the way and no round of candidates passes either (they are not tried here: their
+    failing rounds took most of this test's time).
     """
-    results = _paths_from_starts(tocabi_model, "tocabi_circles.toml", 4, waypoints=250)
-    assert results[0].joints is not None and results[3].joints is not None, [r.tries for r in results]
+    results = _paths_from_starts(tocabi_model, "tocabi_circles.toml", 4, waypoints=250, only=(0, 3))
+    assert results[0].joints is not None and results[3].joints is not None, [r.tries for r in results.values()]
     assert results[0].chosen_from == "continuation"
 
 

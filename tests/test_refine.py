@@ -282,6 +282,7 @@ def test_bad_shapes_and_zero_quaternions_are_refused(panda):
     assert empty.q.shape == (0, panda.dof) and empty.converged.shape == (0,)
 
 
+@pytest.mark.bench
 def test_bench_quick_run_keeps_working(tmp_path):
     """bench/refine.py --quick: every row present, the two implementations iterate alike."""
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))

@@ -411,6 +411,7 @@ def test_no_budget_is_an_error(tmp_path):
     assert result.exit_code == 1 and "no training budget" in result.stderr
 
 
+@pytest.mark.bench
 def test_bench_quick_reports_every_configuration(tmp_path):
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = tmp_path / "train.json"
