@@ -9,7 +9,8 @@ import pytest
 
 from conftest import assert_one_line_error, run_cli, upstream
 
-coal = pytest.importorskip("coal")
+coal = pytest.importorskip(
+    "coal", reason="coal, the independent distance reference, is not installed: pip install -e .[test]")
 
 from bench.collision_reference import Checker  # noqa: E402
 from tinode.collision import (build_collision_model, collision_from_description, collision_set,  # noqa: E402
@@ -23,8 +24,7 @@ def _names(model, pairs):
 
 
 def test_geometry_read_from_the_urdf(panda_geometry):
-    urdf, model = panda_geometry
-    text = urdf.read_text()
+    _, model = panda_geometry
     # The *_sc links carry the primitives; the mesh elements name absent files and are left unchecked.
     assert all(link.endswith("_sc") for link in model.links)
     assert len(model.links) == 8 and model.n_geoms == 30

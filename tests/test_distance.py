@@ -447,7 +447,8 @@ def coal_distances(coal, case):
 
 @pytest.fixture(scope="module")
 def coal_results(cases):
-    coal = pytest.importorskip("coal")
+    coal = pytest.importorskip(
+        "coal", reason="coal, the independent distance reference, is not installed: pip install -e .[test]")
     return {key: coal_distances(coal, case) for key, (case, _) in cases.items()}
 
 

@@ -113,7 +113,8 @@ def test_04_track(outputs):
 
 def test_05_collisions(outputs):
     if not (UPSTREAM / "panda_arm.urdf").is_file():
-        pytest.skip(f"upstream URDF {UPSTREAM / 'panda_arm.urdf'} not present")
+        pytest.skip(f"upstream URDF {UPSTREAM / 'panda_arm.urdf'} not present "
+                    "(../shared is only on development machines)")
     v = _ran(outputs, "05_collisions.py")
     assert v["collision"] == "scene"
     assert number(v["exact rate"]) >= 0.97

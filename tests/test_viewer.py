@@ -218,7 +218,8 @@ def test_collision_columns_read_from_every_format(tmp_path, panda_model, suffix)
 
 def test_colliding_links_are_drawn_red_and_a_free_pose_marks_none(panda_model, panda_geometry):
     pytest.importorskip("viser", reason="the [view] extra is not installed")
-    pytest.importorskip("coal")
+    pytest.importorskip(
+        "coal", reason="coal, the independent distance reference, is not installed: pip install -e .[test]")
     from bench.collision_reference import Checker
     from bench.viewer import free_port
     from tinode.viewer import CONTACT, Result, Viewer
@@ -261,7 +262,8 @@ def test_colliding_links_are_drawn_red_and_a_free_pose_marks_none(panda_model, p
 
 def test_geometry_box_adds_and_removes_the_primitives_on_their_links(panda_model, panda_geometry):
     pytest.importorskip("viser", reason="the [view] extra is not installed")
-    pytest.importorskip("coal")
+    pytest.importorskip(
+        "coal", reason="coal, the independent distance reference, is not installed: pip install -e .[test]")
     from bench.collision_reference import Checker
     from bench.viewer import free_port
     from reference import yourdfpy_fk
