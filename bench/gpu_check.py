@@ -135,7 +135,8 @@ def _jobs(spec: str, sizes: dict):
     from tinode import device
     from tinode.kernels import fk as kfk
     from tinode.modelfile import load_model
-    from tinode.solver import IKSolver, as_targets
+    from tinode.pose import as_targets
+    from tinode.solver import IKSolver
 
     dev = device.select(spec)
     model = load_model("panda")

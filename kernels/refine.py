@@ -353,6 +353,96 @@ def _trial_step(w, cur, trial, mu, rot_weight, jac: ti.template(), res: ti.templ
     return ok
 
 
+# The kernels' scalar settings, in one float64 array: each launch argument costs Taichi's
+# launcher about a microsecond, a scalar as much as an array's element.
+P_MAX_ITERS, P_GIVE_UP_AFTER, P_GIVE_UP_POS, P_TOL_POS, P_TOL_ROT, P_ROT_WEIGHT, P_LAM0, P_LAM_DOWN, P_LAM_UP, \
+    P_LAM_COST, P_LAM_MIN, P_LAM_MAX, P_MARGIN, P_REACH, P_MAX_STEP = range(15)
+
+
+@ti_func
+def _refine_worker(w, workers, q0: ti.template(), targets: ti.template(), lower: ti.template(),
+                   upper: ti.template(), node_int: ti.template(), node_float: ti.template(),
+                   ee_node: ti.template(), ee_tip: ti.template(), qbuf: ti.template(), pose: ti.template(),
+                   jac: ti.template(), fk_scratch: ti.template(), res: ti.template(), A: ti.template(),
+                   b: ti.template(), rvec: ti.template(), fix: ti.template(), G: ti.template(), dq: ti.template(),
+                   q_out: ti.template(), pos_out: ti.template(), rot_out: ti.template(), iters_out: ti.template(),
+                   conv_out: ti.template(), params: ti.template(), bounds: ti.template(), f_int: ti.template(),
+                   f_float: ti.template(), f_ee: ti.template(), f_tip: ti.template(), frames: ti.template(),
+                   f_jac: ti.template(), node_parent: ti.template(), geom_int: ti.template(),
+                   geom_float: ti.template(), pairs: ti.template(), placed: ti.template(), grad: ti.template(),
+                   c_hess: ti.template(), c_rhs: ti.template(), clear_out: ti.template(), dual: ti.template(),
+                   bounded: ti.template(), collide: ti.template()):
+    """Worker ``w``'s share of the samples, refined one after the other (the collision arrays are
+    read only with ``collide``)."""
+    n_samples = q0.shape[0]
+    n = q0.shape[1]
+    chunk = (n_samples + workers - 1) // workers
+    max_iters = ti.cast(params[P_MAX_ITERS], ti.i32)
+    give_up_after = ti.cast(params[P_GIVE_UP_AFTER], ti.i32)
+    give_up_pos, tol_pos, tol_rot = params[P_GIVE_UP_POS], params[P_TOL_POS], params[P_TOL_ROT]
+    rot_weight, lam0, lam_down, lam_up = params[P_ROT_WEIGHT], params[P_LAM0], params[P_LAM_DOWN], params[P_LAM_UP]
+    lam_cost, lam_min, lam_max = params[P_LAM_COST], params[P_LAM_MIN], params[P_LAM_MAX]
+    margin, reach, max_step = params[P_MARGIN], params[P_REACH], params[P_MAX_STEP]
+    for i in range(w * chunk, ti.min(n_samples, (w + 1) * chunk)):
+        # The start is evaluated as the first trial, so FK and the residual
+        # have one call site each (see _trial_step on why that matters).
+        cur = w
+        trial = workers + w
+        for j in range(n):
+            qbuf[trial, j] = ti.min(ti.max(q0[i, j], lower[j]), upper[j])
+        cost = lam0 * 0
+        pos_err = cost
+        rot_err = cost
+        clear = cost + FAR
+        lam = lam0
+        it = 0
+        step_ok = 1
+        while True:
+            accepted = 0
+            if step_ok:
+                _fk.sample_fk(trial, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch,
+                              pose, jac, True)
+                c_t, p_t, r_t = _residual(trial, i, pose, targets, res, rot_weight)
+                if ti.static(bounded):
+                    c_t, p_t, r_t = _bound(trial, i, targets, res, jac, bounds, rot_weight)
+                d_t = clear
+                if ti.static(collide):
+                    # The hinge reaches ``reach`` past the margin, so a step that clears the
+                    # margin clears it by a little, not by a rounding error.
+                    _fk.sample_fk(trial, qbuf, f_int, f_float, f_ee, f_tip, fk_scratch, frames, f_jac, False)
+                    d_t, h_t = _kc.clearance(trial, w, frames, f_int, f_float, node_parent, geom_int,
+                                             geom_float, pairs, placed, margin + reach, grad, c_hess, c_rhs,
+                                             0, True)
+                    c_t += h_t
+                if it == 0 or c_t < cost:
+                    accepted = 1
+                    cost, pos_err, rot_err, clear = c_t, p_t, r_t, d_t
+                    cur, trial = trial, cur
+            if it > 0:
+                if accepted:
+                    lam = ti.max(lam / lam_down, lam_min)
+                else:
+                    lam = ti.min(lam * lam_up, lam_max)
+            if it >= max_iters or (pos_err <= tol_pos and rot_err <= tol_rot and clear > margin):
+                break
+            if give_up_after > 0 and it == give_up_after:
+                if pos_err > give_up_pos:
+                    break
+            it += 1
+            step_ok = _trial_step(w, cur, trial, lam + lam_cost * cost, rot_weight, jac, res, qbuf,
+                                  rvec, fix, G, A, b, dq, lower, upper, c_hess, c_rhs, dual, collide)
+        moved = cost * 0
+        for j in range(n):
+            q_out[i, j] = qbuf[cur, j]
+            moved = ti.max(moved, ti.abs(qbuf[cur, j] - q0[i, j]))
+        pos_out[i] = pos_err
+        rot_out[i] = rot_err
+        iters_out[i] = it
+        if ti.static(collide):
+            clear_out[i] = clear
+        conv_out[i] = 1 if (pos_err <= tol_pos and rot_err <= tol_rot and clear > margin and moved <= max_step) else 0
+
+
 @ti_kernel
 def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=3),
                    lower: ti.types.ndarray(ndim=1), upper: ti.types.ndarray(ndim=1),
@@ -366,80 +456,51 @@ def _refine_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=
                    dq: ti.types.ndarray(ndim=2),
                    q_out: ti.types.ndarray(ndim=2), pos_out: ti.types.ndarray(ndim=1),
                    rot_out: ti.types.ndarray(ndim=1), iters_out: ti.types.ndarray(ndim=1),
-                   conv_out: ti.types.ndarray(ndim=1),
-                   max_iters: ti.i32, give_up_after: ti.i32, give_up_pos: ti.f64,
-                   tol_pos: ti.f64, tol_rot: ti.f64, rot_weight: ti.f64,
-                   lam0: ti.f64, lam_down: ti.f64, lam_up: ti.f64, lam_cost: ti.f64,
-                   lam_min: ti.f64, lam_max: ti.f64, bounds: ti.types.ndarray(ndim=2),
-                   f_int: ti.types.ndarray(ndim=2), f_float: ti.types.ndarray(ndim=2),
-                   f_ee: ti.types.ndarray(ndim=1), f_tip: ti.types.ndarray(ndim=2),
-                   frames: ti.types.ndarray(ndim=3), f_jac: ti.types.ndarray(ndim=4),
-                   node_parent: ti.types.ndarray(ndim=1), geom_int: ti.types.ndarray(ndim=2),
-                   geom_float: ti.types.ndarray(ndim=2), pairs: ti.types.ndarray(ndim=2),
-                   placed: ti.types.ndarray(ndim=3), grad: ti.types.ndarray(ndim=2),
-                   c_hess: ti.types.ndarray(ndim=3), c_rhs: ti.types.ndarray(ndim=2),
-                   clear_out: ti.types.ndarray(ndim=1), margin: ti.f64, reach: ti.f64,
-                   dual: ti.template(), bounded: ti.template(), collide: ti.template()):
-    n_samples = q0.shape[0]
-    n = q0.shape[1]
+                   conv_out: ti.types.ndarray(ndim=1), params: ti.types.ndarray(ndim=1),
+                   bounds: ti.types.ndarray(ndim=2), dual: ti.template(), bounded: ti.template(),
+                   serial: ti.template()):
+    # Without collisions: the collision set's arrays are not arguments at all (see P_MAX_ITERS).
+    # One worker runs serially: a parallel loop's hand-off to the thread pool costs more than it.
     workers = A.shape[0]
-    chunk = (n_samples + workers - 1) // workers
+    ti.loop_config(serialize=serial)
     for w in range(workers):
-        for i in range(w * chunk, ti.min(n_samples, (w + 1) * chunk)):
-            # The start is evaluated as the first trial, so FK and the residual
-            # have one call site each (see _trial_step on why that matters).
-            cur = w
-            trial = workers + w
-            for j in range(n):
-                qbuf[trial, j] = ti.min(ti.max(q0[i, j], lower[j]), upper[j])
-            cost = lam0 * 0
-            pos_err = cost
-            rot_err = cost
-            clear = cost + 1e30
-            lam = lam0
-            it = 0
-            step_ok = 1
-            while True:
-                accepted = 0
-                if step_ok:
-                    _fk.sample_fk(trial, qbuf, node_int, node_float, ee_node, ee_tip, fk_scratch,
-                                  pose, jac, True)
-                    c_t, p_t, r_t = _residual(trial, i, pose, targets, res, rot_weight)
-                    if ti.static(bounded):
-                        c_t, p_t, r_t = _bound(trial, i, targets, res, jac, bounds, rot_weight)
-                    d_t = clear
-                    if ti.static(collide):
-                        # The hinge reaches ``reach`` past the margin, so a step that clears the
-                        # margin clears it by a little, not by a rounding error.
-                        _fk.sample_fk(trial, qbuf, f_int, f_float, f_ee, f_tip, fk_scratch, frames, f_jac, False)
-                        d_t, h_t = _kc.clearance(trial, w, frames, f_int, f_float, node_parent, geom_int,
-                                                 geom_float, pairs, placed, margin + reach, grad, c_hess, c_rhs,
-                                                 0, True)
-                        c_t += h_t
-                    if it == 0 or c_t < cost:
-                        accepted = 1
-                        cost, pos_err, rot_err, clear = c_t, p_t, r_t, d_t
-                        cur, trial = trial, cur
-                if it > 0:
-                    if accepted:
-                        lam = ti.max(lam / lam_down, lam_min)
-                    else:
-                        lam = ti.min(lam * lam_up, lam_max)
-                if it >= max_iters or (pos_err <= tol_pos and rot_err <= tol_rot and clear > margin):
-                    break
-                if give_up_after > 0 and it == give_up_after:
-                    if pos_err > give_up_pos:
-                        break
-                it += 1
-                step_ok = _trial_step(w, cur, trial, lam + lam_cost * cost, rot_weight, jac, res, qbuf,
-                                      rvec, fix, G, A, b, dq, lower, upper, c_hess, c_rhs, dual, collide)
-            for j in range(n):
-                q_out[i, j] = qbuf[cur, j]
-            pos_out[i] = pos_err
-            rot_out[i] = rot_err
-            iters_out[i] = it
-            clear_out[i] = clear
-            conv_out[i] = 1 if (pos_err <= tol_pos and rot_err <= tol_rot and clear > margin) else 0
+        _refine_worker(w, workers, q0, targets, lower, upper, node_int, node_float, ee_node, ee_tip, qbuf, pose,
+                       jac, fk_scratch, res, A, b, rvec, fix, G, dq, q_out, pos_out, rot_out, iters_out,
+                       conv_out, params, bounds, node_int, node_float, ee_node, ee_tip, pose, jac, ee_node,
+                       node_int, node_float, node_int, pose, dq, A, b, pos_out, dual, bounded, False)
+
+
+@ti_kernel
+def _refine_collide_kernel(q0: ti.types.ndarray(ndim=2), targets: ti.types.ndarray(ndim=3),
+                           lower: ti.types.ndarray(ndim=1), upper: ti.types.ndarray(ndim=1),
+                           node_int: ti.types.ndarray(ndim=2), node_float: ti.types.ndarray(ndim=2),
+                           ee_node: ti.types.ndarray(ndim=1), ee_tip: ti.types.ndarray(ndim=2),
+                           qbuf: ti.types.ndarray(ndim=2), pose: ti.types.ndarray(ndim=3),
+                           jac: ti.types.ndarray(ndim=4), fk_scratch: ti.types.ndarray(ndim=3),
+                           res: ti.types.ndarray(ndim=2), A: ti.types.ndarray(ndim=3),
+                           b: ti.types.ndarray(ndim=2), rvec: ti.types.ndarray(ndim=2),
+                           fix: ti.types.ndarray(ndim=2), G: ti.types.ndarray(ndim=3),
+                           dq: ti.types.ndarray(ndim=2),
+                           q_out: ti.types.ndarray(ndim=2), pos_out: ti.types.ndarray(ndim=1),
+                           rot_out: ti.types.ndarray(ndim=1), iters_out: ti.types.ndarray(ndim=1),
+                           conv_out: ti.types.ndarray(ndim=1), params: ti.types.ndarray(ndim=1),
+                           bounds: ti.types.ndarray(ndim=2),
+                           f_int: ti.types.ndarray(ndim=2), f_float: ti.types.ndarray(ndim=2),
+                           f_ee: ti.types.ndarray(ndim=1), f_tip: ti.types.ndarray(ndim=2),
+                           frames: ti.types.ndarray(ndim=3), f_jac: ti.types.ndarray(ndim=4),
+                           node_parent: ti.types.ndarray(ndim=1), geom_int: ti.types.ndarray(ndim=2),
+                           geom_float: ti.types.ndarray(ndim=2), pairs: ti.types.ndarray(ndim=2),
+                           placed: ti.types.ndarray(ndim=3), grad: ti.types.ndarray(ndim=2),
+                           c_hess: ti.types.ndarray(ndim=3), c_rhs: ti.types.ndarray(ndim=2),
+                           clear_out: ti.types.ndarray(ndim=1), dual: ti.template(), bounded: ti.template(),
+                           serial: ti.template()):
+    workers = A.shape[0]
+    ti.loop_config(serialize=serial)
+    for w in range(workers):
+        _refine_worker(w, workers, q0, targets, lower, upper, node_int, node_float, ee_node, ee_tip, qbuf, pose,
+                       jac, fk_scratch, res, A, b, rvec, fix, G, dq, q_out, pos_out, rot_out, iters_out,
+                       conv_out, params, bounds, f_int, f_float, f_ee, f_tip, frames, f_jac, node_parent,
+                       geom_int, geom_float, pairs, placed, grad, c_hess, c_rhs, clear_out, dual, bounded, True)
 
 
 def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
@@ -471,7 +532,8 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
             behind the defaults.
         workers: parallel work units, each refining its share of the samples
             one after the other (default ``GPU_WORKERS`` on a GPU, ``CPU_WORKERS``
-            on the CPU, never more than N); results do not depend on it.
+            on the CPU, never more than N); results do not depend on it (one worker runs
+            the kernel's serial variant: the same up to rounding).
         bounds: None, or (6,) or (n_ee, 6) non-negative dead zones of the deviation
             seen from the target's frame, x, y, z [m] and rotation vector x, y, z
             [rad]; ``inf`` frees an axis (position only: 0, 0, 0, inf, inf, inf).
@@ -552,28 +614,29 @@ def _refine_tensor(chain, q0, targets, lower, upper, workers, bounds, budget, pa
     return _launch(chain, q0, targets, lower, upper, workers, _bounds(bounds, n_ee), budget, params, collide)
 
 
-_NO_COLLISION: dict = {}
+_PARAMS: dict = {}
+
+
+def _params(budget, params, margin: float, reach: float, max_step: float) -> np.ndarray:
+    """The kernels' settings array (P_MAX_ITERS ...), one per set of values, so that its device
+    copy is made once (runtime.beside)."""
+    values = (*(float(v) for v in budget), *(float(p) for p in params), float(margin), float(reach), float(max_step))
+    hit = _PARAMS.get(values)
+    if hit is None:
+        if len(_PARAMS) > 256:
+            _PARAMS.clear()
+        hit = _PARAMS[values] = np.array(values)
+    return hit
 
 
 def _collision_arrays(chain: _fk.Chain, collide, workers: int, rows: int, new, like) -> tuple:
-    """The collision arguments of the kernel: the set's arrays and its scratch, or 1-element stand-ins."""
-    if collide is None:
-        # One set of stand-ins per chain shape, so their device copies are made once.
-        key = (chain.dof, chain.node_int.shape[0])
-        if key not in _NO_COLLISION:
-            none = _kc.CollisionSet(frames=chain, node_parent=np.full(chain.node_int.shape[0], -1, np.int32),
-                                    geom_int=np.zeros((1, 2), np.int32), geom_float=np.zeros((1, _kc.GEOM_FLOAT_COLS)),
-                                    pairs=np.zeros((1, 2), np.int32))
-            _NO_COLLISION[key] = (none, np.zeros((1, 1, 7)), np.zeros((1, 1, 6, 1)), np.zeros((1, 1, 12)),
-                                  np.zeros((1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1)))
-        cset, *stand_ins = _NO_COLLISION[key]
-        return (*_fk.chain_arrays(cset.frames, np.float64, like), stand_ins[0], stand_ins[1],
-                cset.node_parent, cset.geom_int, cset.geom_float, cset.pairs, *stand_ins[2:], 0.0, 0.0)
-    cset, margin, reach = collide
+    """The collision kernel's extra arguments: the set's arrays and its scratch."""
+    cset = collide[0]
     nodes, dof, G = cset.frames.ee_node.shape[0], chain.dof, len(cset.geom_int)
-    return (*_fk.chain_arrays(cset.frames, np.float64, like), new((rows, nodes, 7)), new((1, 1, 6, 1)),
-            cset.node_parent, cset.geom_int, cset.geom_float, cset.pairs, new((workers, G, 12)),
-            new((workers, dof)), new((rows, dof, dof)), new((rows, dof)), margin, reach)
+    arrays = (*_fk.chain_arrays(cset.frames, np.float64, like), new((rows, nodes, 7)), new((1, 1, 6, 1)),
+              *(beside(a, like) for a in (cset.node_parent, cset.geom_int, cset.geom_float, cset.pairs)),
+              new((workers, G, 12)), new((workers, dof)), new((rows, dof, dof)), new((rows, dof)))
+    return tuple(launchable(a) for a in arrays)
 
 
 def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide=None) -> RefineResult:
@@ -582,16 +645,20 @@ def _launch(chain, q0, targets, lower, upper, workers, bounds, budget, params, c
     ``budget``: (max_iters, give_up_after, give_up_pos) as :func:`refine` takes them;
     ``collide``: None or (CollisionSet, margin, reach).
     """
-    args, result = _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide)
+    kernel, args, result = _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide)
     if args is not None:
-        _refine_kernel(*args)
+        kernel(*args)
     if collide is None:
-        result.clearance[:] = 1e30
+        result.clearance[:] = FAR
     return result._replace(converged=result.converged != 0)
 
 
-def _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide):
-    """(the kernel's arguments or None for no samples, the RefineResult its outputs will hold)."""
+def _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params, collide, max_step=math.inf):
+    """(the kernel to launch, its arguments or None for no samples, the RefineResult its outputs will hold).
+
+    ``max_step`` [rad, m]: a sample that ends farther than this from its start in some joint is
+    not converged (Refiner's; refine() has no such bound).
+    """
     n_ee, dof, n = chain.n_ee, chain.dof, int(q0.shape[0])
     max_iters, give_up_after, give_up_pos = budget
     if max_iters < 0 or give_up_after < 0:
@@ -610,27 +677,29 @@ def _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params
     q_out, pos_out, rot_out, clear_out = new((n, dof)), new(n), new(n), new(n)
     iters_out, conv_out = new(n, np.int32), new(n, np.int32)
     result = RefineResult(q_out, pos_out, rot_out, iters_out, conv_out, clear_out)
+    kernel = _refine_kernel if collide is None else _refine_collide_kernel
     if n == 0:
-        return None, result
+        return kernel, None, result
     m = 6 * n_ee
     # The collision hinge adds to the joint-space normal equations: the primal form.
     dual = m <= dof and collide is None
     k = m if dual else dof
     rows = 2 * workers
+    margin, reach = (0.0, 0.0) if collide is None else collide[1:]
     arrays = (q0, targets, lower, upper, *_fk.chain_arrays(chain, np.float64, q0),
               new((rows, dof)), new((rows, n_ee, 7)), new((rows, n_ee, 6, dof)),
               _fk.scratch_for(chain, rows, np.float64, q0), new((rows, m)),
               new((workers, k, k)), new((workers, max(m, dof))), new((workers, max(m, dof))),
               new((workers, dof), np.int32), new((workers, k, m + dof - k)), new((workers, dof)),
-              q_out, pos_out, rot_out, iters_out, conv_out)
-    *c_arrays, margin, reach = _collision_arrays(chain, collide, workers, rows, new, q0)
-    args = (*(launchable(a) for a in arrays), int(max_iters), int(give_up_after), float(give_up_pos),
-            *(float(p) for p in params),
-            launchable(beside(bounds, q0)), *(launchable(beside(a, q0) if isinstance(a, np.ndarray) else a)
-                                              for a in c_arrays),
-            launchable(clear_out), float(margin), float(reach), dual, bool(bounds.any()), collide is not None)
+              q_out, pos_out, rot_out, iters_out, conv_out, beside(_params(budget, params, margin, reach, max_step), q0),
+              beside(bounds, q0))
+    args = tuple(launchable(a) for a in arrays)
+    if collide is not None:
+        args += (*_collision_arrays(chain, collide, workers, rows, new, q0), launchable(clear_out))
+    # On a CPU one worker runs serially (see _refine_kernel); a GPU's one worker is a thread anyway.
+    args += (dual, bool(bounds.any()), workers == 1 and not gpu_layout())
     # converged is read as bool from the int32 output after each launch (RefineResult.converged).
-    return args, result
+    return kernel, args, result
 
 
 class Refiner:
@@ -644,13 +713,19 @@ class Refiner:
         chain, lower, upper: as for :func:`refine` (the limits are copied once).
         k: samples per call.
         collision, margin, reach, bounds, tolerances and damping: as for :func:`refine`.
+        max_step: a sample that ends farther than this from its start in some joint [rad, m]
+            is not converged (a tracked answer that jumps).
+
+    Attributes:
+        q0, targets: the held inputs, (k, dof) and (k, n_ee, 7): :meth:`launch` refines what they hold.
+        out: the held outputs, a RefineResult whose ``converged`` is int32 (0 or 1).
     """
 
     def __init__(self, chain: _fk.Chain, k: int, lower, upper, tol_pos: float = 1e-4,
                  tol_rot: float = math.radians(0.1), max_iters: int = 30, rot_weight: float = 0.3,
                  lam0: float = 1e-4, lam_down: float = 3.0, lam_up: float = 4.0, lam_cost: float = 0.1,
                  lam_min: float = 1e-9, lam_max: float = 1e9, bounds=None, collision=None,
-                 margin: float = 0.0, reach: float = COLLISION_REACH):
+                 margin: float = 0.0, reach: float = COLLISION_REACH, max_step: float = math.inf):
         ensure_init()
         dof, n_ee = chain.dof, chain.n_ee
         self.k = int(k)
@@ -662,16 +737,22 @@ class Refiner:
         collide = None if collision is None or collision.n_pairs == 0 else (collision, float(margin), float(reach))
         self.collide = collide is not None
         params = (tol_pos, tol_rot, rot_weight, lam0, lam_down, lam_up, lam_cost, lam_min, lam_max)
-        args, self._out = _arguments(chain, self.q0, self.targets, self.lower, self.upper, None,
-                                     _bounds(bounds, n_ee), (max_iters, 0, math.inf), params, collide)
-        self._launch = _refine_kernel.bind(*args) if args is not None else None
+        kernel, args, self.out = _arguments(chain, self.q0, self.targets, self.lower, self.upper, None,
+                                            _bounds(bounds, n_ee), (max_iters, 0, math.inf), params, collide,
+                                            max_step)
+        self._launch = kernel.bind(*args) if args is not None else None
         if not self.collide:
-            self._out.clearance[:] = 1e30
+            self.out.clearance[:] = FAR
 
-    def __call__(self, q0, targets) -> RefineResult:
-        """Refine (k, dof) starts towards (k, n_ee, 7) unit-quaternion targets; views of the held outputs."""
-        self.q0[...] = q0
-        self.targets[...] = targets
+    def launch(self) -> None:
+        """Refine what :attr:`q0` and :attr:`targets` hold into :attr:`out`. The targets' quaternions
+        may be scaled where there are no bounds: the plain residual reads only their direction."""
         if self._launch is not None:
             self._launch()
-        return self._out._replace(converged=self._out.converged != 0)
+
+    def __call__(self, q0, targets) -> RefineResult:
+        """Refine (k, dof) starts towards (k, n_ee, 7) targets; views of the held outputs."""
+        self.q0[...] = q0
+        self.targets[...] = targets
+        self.launch()
+        return self.out._replace(converged=self.out.converged != 0)

@@ -262,8 +262,29 @@ def test_quaternion_sign_and_scale_and_workers_do_not_matter(tocabi, rng):
     scaled = targets.copy()
     scaled[:, :, 3:] *= 2.5
     assert_same(run(tocabi, q0, scaled), base)
-    for workers in (1, 7, 50):
+    for workers in (7, 50):
         assert_same(run(tocabi, q0, targets, workers=workers), base, atol=0)
+    # One worker runs the kernel's serial variant, compiled apart: the same up to rounding.
+    assert_same(run(tocabi, q0, targets, workers=1), base, atol=1e-12)
+
+
+def test_the_held_refiner_matches_refine_and_bounds_the_step(panda, rng):
+    """Refiner launches on held buffers what refine() launches on fresh ones; with max_step a sample
+    that ends farther from its start than that in some joint is not converged, and nothing else changes."""
+    from tinode.kernels.refine import Refiner
+
+    _, targets, q0 = problems(panda, 40, rng, 10.0)
+    plain = run(panda, q0, targets)
+    held = Refiner(panda.chain, 40, panda.lower, panda.upper)(q0, targets)
+    # refine() normalizes the quaternions first, the held buffers take them as given: rounding apart.
+    assert_same(held, plain, atol=1e-12)
+    held = held._replace(q=held.q.copy(), converged=held.converged.copy())
+    step = 0.15
+    bounded = Refiner(panda.chain, 40, panda.lower, panda.upper, max_step=step)(q0, targets)
+    np.testing.assert_array_equal(bounded.q, held.q)
+    moved = np.abs(held.q - q0).max(axis=1)
+    np.testing.assert_array_equal(bounded.converged, held.converged & (moved <= step))
+    assert held.converged[moved > step].any()      # the bound had something to refuse
 
 
 def test_bad_shapes_and_zero_quaternions_are_refused(panda):

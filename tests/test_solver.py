@@ -9,8 +9,8 @@ import torch
 import tinode
 from tinode import TinodeError
 from tinode.metrics import diversity
-from tinode.pose import pose_errors
-from tinode.solver import IKSolver, as_targets
+from tinode.pose import as_targets, pose_errors
+from tinode.solver import IKSolver
 from conftest import REPO
 from reference import independent_errors, yourdfpy_fk
 

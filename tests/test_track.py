@@ -66,3 +66,39 @@ def test_track_checks_its_input(panda_model):
         solver.track(pose, np.zeros(6))
     with pytest.raises(TinodeError, match="current must be"):
         solver.track(pose, np.full(7, np.nan))
+    with pytest.raises(TinodeError, match="target 0 has a non-finite value"):
+        solver.track(np.where(np.arange(7) == 2, np.inf, pose), np.zeros(7))
+    zero = pose.copy()
+    zero[3:] = 0
+    with pytest.raises(TinodeError, match="target 0 has a zero quaternion"):
+        solver.track(zero, np.zeros(7))
+
+
+def test_quaternion_scale_and_sign_do_not_change_the_answer(panda_model, rng):
+    """The held refinement reads a target's quaternion by its direction alone, as solve's unit ones."""
+    from tinode.solver import IKSolver
+
+    solver, robot = IKSolver(panda_model), panda_model.robot
+    q = robot.uniform(5, rng)
+    targets = robot.fk(q).reshape(5, 7)
+    start = np.clip(q + 0.02, robot.lower, robot.upper)
+    unit = solver.track(targets, start)
+    assert unit.success.all() and (unit.starts == 0).all()
+    scaled = targets.copy()
+    scaled[:, 3:] *= np.array([3.0, -1.0, 0.5, -2.0, 1.0])[:, None]
+    other = solver.track(scaled, start)
+    np.testing.assert_allclose(other.joints, unit.joints, atol=1e-12)
+    np.testing.assert_allclose(other.rot_err_deg, unit.rot_err_deg, atol=1e-9)
+
+
+def test_answers_are_not_overwritten_by_the_next_call(panda_model, rng):
+    from tinode.solver import IKSolver
+
+    solver, robot = IKSolver(panda_model), panda_model.robot
+    q = robot.uniform(2, rng)
+    targets = robot.fk(q).reshape(2, 7)
+    first = solver.track(targets[:1], q[:1] + 0.01)
+    kept = [a.copy() for a in (first.joints, first.pos_err_mm, first.rot_err_deg, first.iterations, first.success)]
+    solver.track(targets[1:], q[1:] + 0.01)
+    for was, now in zip(kept, (first.joints, first.pos_err_mm, first.rot_err_deg, first.iterations, first.success)):
+        np.testing.assert_array_equal(was, now)

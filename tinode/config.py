@@ -108,7 +108,8 @@ def configured(config: SolveConfig | None, settings: dict) -> SolveConfig:
     """``config`` (default :data:`DEFAULTS`) with the keyword ``settings`` of a call applied."""
     if config is not None and not isinstance(config, SolveConfig):
         raise SettingError("config", f"must be a SolveConfig, got {type(config).__name__}")
-    return (config or DEFAULTS).replace(**settings)
+    config = DEFAULTS if config is None else config
+    return config.replace(**settings) if settings else config
 
 
 def _plain(value):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .arrays import beside, cast, float64, namespace
+from .errors import TinodeError
 
 FEATURES_PER_EE = 9
 
@@ -166,3 +167,30 @@ def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     half = 0.5 * np.asarray(angle, dtype=np.float64)[..., None]
     return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def as_targets(targets, n_ee: int) -> np.ndarray:
+    """(k, 7 * n_ee) or (7 * n_ee,) or (k, n_ee, 7) poses -> (k, n_ee, 7) float64, unit quaternions.
+
+    Raises:
+        TinodeError: a shape that does not fit ``n_ee`` end effectors, a non-finite value,
+            or a zero quaternion.
+    """
+    arr = np.asarray(targets, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim == 2 and arr.shape[1] == 7 * n_ee:
+        arr = arr.reshape(len(arr), n_ee, 7)
+    if arr.ndim != 3 or arr.shape[1:] != (n_ee, 7):
+        raise TinodeError(f"targets must have shape (k, {7 * n_ee}) for {n_ee} end effector(s), "
+                          f"got {np.shape(targets)}")
+    if not np.isfinite(arr).all():
+        row = int(np.argwhere(~np.isfinite(arr))[0, 0])
+        raise TinodeError(f"target {row} has a non-finite value")
+    norms = np.linalg.norm(arr[..., 3:], axis=-1, keepdims=True)
+    if (norms < 1e-9).any():
+        row = int(np.argwhere(norms[..., 0] < 1e-9)[0, 0])
+        raise TinodeError(f"target {row} has a zero quaternion")
+    arr = arr.copy()
+    arr[..., 3:] /= norms
+    return arr

@@ -42,8 +42,9 @@ from .kernels import fk as _fk
 from .kernels import refine as _refine
 from .kernels.runtime import is_tensor
 from .modelfile import measured_start_rate
-from .pose import bounded_errors, pose_errors
+from .pose import as_targets, bounded_errors, pose_errors
 from .scene import Scene, as_scene
+from .tracking import Tracker, track_inputs
 
 # The integrator of refinement starts: a start only has to land in the right basin, and
 # midpoint-2 keeps most of RK4's diversity at an eighth of RK4-8's network evaluations
@@ -240,33 +241,6 @@ class Refined:
     clearance_mm: np.ndarray
 
 
-def as_targets(targets, n_ee: int) -> np.ndarray:
-    """(k, 7 * n_ee) or (7 * n_ee,) or (k, n_ee, 7) poses -> (k, n_ee, 7) float64, unit quaternions.
-
-    Raises:
-        TinodeError: a shape that does not fit ``n_ee`` end effectors, a non-finite value,
-            or a zero quaternion.
-    """
-    arr = np.asarray(targets, dtype=np.float64)
-    if arr.ndim == 1:
-        arr = arr[None]
-    if arr.ndim == 2 and arr.shape[1] == 7 * n_ee:
-        arr = arr.reshape(len(arr), n_ee, 7)
-    if arr.ndim != 3 or arr.shape[1:] != (n_ee, 7):
-        raise TinodeError(f"targets must have shape (k, {7 * n_ee}) for {n_ee} end effector(s), "
-                          f"got {np.shape(targets)}")
-    if not np.isfinite(arr).all():
-        row = int(np.argwhere(~np.isfinite(arr))[0, 0])
-        raise TinodeError(f"target {row} has a non-finite value")
-    norms = np.linalg.norm(arr[..., 3:], axis=-1, keepdims=True)
-    if (norms < 1e-9).any():
-        row = int(np.argwhere(norms[..., 0] < 1e-9)[0, 0])
-        raise TinodeError(f"target {row} has a zero quaternion")
-    arr = arr.copy()
-    arr[..., 3:] /= norms
-    return arr
-
-
 def as_bounds(bounds, n_ee: int) -> np.ndarray | None:
     """(n_ee, 6) per-axis bounds [m, rad] from (6,), (n_ee, 6) or (6 * n_ee,); None stays None.
 
@@ -320,8 +294,9 @@ class IKSolver:
         self._collision_sets: dict = {}
         self._scene_files: dict = {}     # scene file path -> its Scene, read on first use
         self.notes: tuple[str, ...] = ()
-        # Refiners of track() per (k, settings): their buffers and prepared launch are reused.
+        # track()'s held refinements per (k, config, collision set), and the last one used.
         self._trackers: dict = {}
+        self._last_tracker: tuple | None = None
         self.device = select_device(device)
         dev = self.device.torch
         self.sampler = ChainSampler(model.robot, model.space, model.flow.to(dev), backend=backend,
@@ -743,44 +718,32 @@ class IKSolver:
         """
         t0 = time.perf_counter()
         cfg = configured(config, settings)
-        n_ee, dof = self.robot.n_ee, self.robot.dof
-        flat = np.asarray(targets, dtype=np.float64)
-        # The common call's checks in a few array operations; anything odd gets as_targets' messages.
-        if flat.ndim in (1, 2) and flat.shape[-1] == 7 * n_ee and np.isfinite(flat).all():
-            targets = flat.reshape(-1, n_ee, 7)
-            norms = np.sqrt((targets[..., 3:] ** 2).sum(-1))
-            if not (norms > 1e-9).all():
-                targets = as_targets(flat, n_ee)
-            elif np.abs(norms - 1).max() > 1e-12:
-                targets = targets.copy()
-                targets[..., 3:] /= norms[..., None]
-        else:
-            targets = as_targets(targets, n_ee)
+        inputs = track_inputs(self.robot, targets, current)
+        targets, current = inputs or track_inputs(self.robot, targets, current, checked=True)
         k = len(targets)
-        current = np.asarray(current, dtype=np.float64)
-        current = current.reshape(1, dof) if current.shape == (dof,) else current
-        if current.shape != (k, dof) or not np.isfinite(current).all():
-            raise TinodeError(f"current must be {k} finite configurations of {dof} joints, got shape {np.shape(current)}")
-        mode, compiled = self.collision_check(cfg.collision, scene)
-        key = (k, cfg, mode, None if compiled is None else id(compiled.cset))
-        refiner = self._trackers.get(key)
-        if refiner is None:
-            lower, upper, _ = self.locked_limits(dict(cfg.locked))
-            refiner = self._trackers[key] = _refine.Refiner(
-                self.robot.chain, k, lower, upper, tol_pos=cfg.tol_pos_mm / 1000.0,
-                tol_rot=math.radians(cfg.tol_rot_deg), max_iters=cfg.max_iters,
-                collision=None if compiled is None else compiled.cset, margin=cfg.margin_mm / 1000.0)
-        res = refiner(current, targets)
-        q = res.q.copy()
-        pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
-        # The kernel measures pairs within the hinge's reach; beyond it every pair is farther.
-        clear = np.where(res.clearance >= _refine.FAR, np.inf, 1000.0 * res.clearance)
-        ok = res.converged & (np.abs(q - current).max(axis=1) <= max_step)
-        iters, starts = res.iters.copy(), np.zeros(k, dtype=np.int64)
+        last = self._last_tracker
+        # A control loop passes the same config and scene every tick: the held refinement is found
+        # by identity, without hashing the config.
+        if last is not None and last[0] == k and last[1] is cfg and last[2] is scene and last[3] == max_step:
+            tracker = last[4]
+        else:
+            mode, compiled = self.collision_check(cfg.collision, scene)
+            key = (k, cfg, mode, None if compiled is None else id(compiled.cset), max_step)
+            tracker = self._trackers.get(key)
+            if tracker is None:
+                lower, upper, _ = self.locked_limits(dict(cfg.locked))
+                tracker = self._trackers[key] = Tracker(self.robot.chain, k, cfg, (lower, upper), mode,
+                                                        None if compiled is None else compiled.cset, max_step)
+            self._last_tracker = (k, cfg, scene, max_step, tracker)
+        q, pos, rot, iters, clear, ok = tracker(targets, current)
+        starts = np.zeros(k, dtype=np.int64)
         if not ok.all():
+            if inputs is not None:
+                # The fallback's solve wants unit quaternions and says what is wrong with a target.
+                targets, current = track_inputs(self.robot, targets, current, checked=True)
             rows = np.flatnonzero(~ok)
-            far = self.solve(targets[rows], n=1, config=cfg.replace(collision=mode), seed=seed, near=current[rows],
-                             scene=scene)
+            far = self.solve(targets[rows], n=1, config=cfg.replace(collision=tracker.mode), seed=seed,
+                             near=current[rows], scene=scene)
             took = far.success[:, 0]
             at = rows[took]
             q[at], pos[at], rot[at], iters[at] = far.joints[took, 0], far.pos_err_mm[took, 0], \
@@ -789,11 +752,10 @@ class IKSolver:
                 clear[at] = far.clearance_mm[took, 0]
             ok[at] = True
             starts[rows] = far.starts
-        checked = compiled is not None
-        free = clear > cfg.margin_mm if checked else None
-        return Solutions(q[:, None], pos[:, None], rot[:, None], ok[:, None], starts, iters[:, None].astype(np.int32),
-                         {"total": time.perf_counter() - t0}, mode, clear[:, None] if checked else None,
-                         free[:, None] if checked else None)
+        checked = clear is not None
+        return Solutions(q[:, None], pos[:, None], rot[:, None], ok[:, None], starts, iters[:, None],
+                         {"total": time.perf_counter() - t0}, tracker.mode, clear[:, None] if checked else None,
+                         (clear > tracker.margin_mm)[:, None] if checked else None)
 
     def refine(self, q0, targets, config: SolveConfig = DEFAULTS, limits: tuple | None = None,
                bounds: np.ndarray | None = None, give_up: bool = False, check: tuple | None = None) -> Refined:
