@@ -6,8 +6,12 @@ Rows (Panda, the built-in model, in-process, nothing else should run):
   1 kHz loop for a one-second turn), one target a call, each from the previous
   answer: median and p99 microseconds a call, failures, the largest joint step.
   TRAC-IK gets the same waypoints, each call seeded with its previous answer.
-- ``batch K``: K robots at once (an RL batch), each target a small random
-  motion (1 cm, 1 deg) from its robot's current pose: milliseconds a step.
+- ``batch K``: K robots at once (an RL batch), each from a uniform random
+  configuration towards the pose a small random joint motion (normal,
+  BATCH_MOTION rad a joint: about 8 mm at the Panda's hand) reaches, so every
+  target is reachable: milliseconds a step. (A Cartesian offset of the same
+  size sends the targets of poses near the workspace's edge out of reach,
+  which no solver can track.)
 
 Every answer is judged by FK of the returned joints (tinode's reported success
 and TRAC-IK's own status are not trusted): 0.1 mm, 0.1 deg full angle.
@@ -29,6 +33,8 @@ if __package__ in (None, ""):  # run as a script: make `bench` importable
 from bench import common  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
+# The batch's joint motion a step [rad, normal per joint]: a policy's step, not a jump.
+BATCH_MOTION = 0.01
 
 
 def _exact(robot, joints, targets) -> np.ndarray:
@@ -75,23 +81,32 @@ def _circle_tracik(robot, targets, start, calls) -> dict | None:
             "failures": int((~ok).sum()), "largest_step_rad": float(np.abs(np.diff(joints, axis=0)).max())}
 
 
-def _batch(solver, k: int, repeats: int, rng) -> dict:
-    from tinode.pose import quat_mul
-
+def _batch(solver, k: int, repeats: int, rng) -> list[dict]:
+    """tinode's rows for a batch of k robots, and TRAC-IK's: the same targets one call a robot."""
     robot = solver.robot
     current = robot.uniform(k, rng)
-    poses = robot.fk(current)[:, 0]
-    axis = rng.normal(size=(k, 3))
-    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-    half = np.radians(1.0) / 2
-    turn = np.concatenate([np.full((k, 1), np.cos(half)), np.sin(half) * axis], axis=1)
-    targets = np.concatenate([poses[:, :3] + 0.01 * axis, quat_mul(turn, poses[:, 3:])], axis=1)
+    moved = np.clip(current + rng.normal(scale=BATCH_MOTION, size=current.shape), robot.lower, robot.upper)
+    targets = robot.fk(moved).reshape(k, -1)
     timing = common.time_call(lambda: solver.track(targets, current), repeats=repeats)
     res = timing.result
     ok = _exact(robot, res.joints[:, 0], targets)
-    return {"solver": "tinode track", "batch": k, "median_ms": 1000 * timing.median,
-            "failures": int((~ok).sum()), "from_the_flow": int((res.starts > 0).sum()),
-            "largest_step_rad": float(np.abs(res.joints[:, 0] - current).max())}
+    rows = [{"solver": "tinode track", "batch": k, "median_ms": 1000 * timing.median,
+             "failures": int((~ok).sum()), "from_the_flow": int((res.starts > 0).sum()),
+             "largest_step_rad": float(np.abs(res.joints[:, 0] - current).max())}]
+    try:
+        from bench.alternatives import TracIK
+        ik = TracIK(robot)
+    except ImportError:
+        return rows
+    t0 = time.perf_counter()
+    answers = [ik.solve_from(target, q) for target, q in zip(targets, current)]
+    took = time.perf_counter() - t0
+    joints = np.array([out if found else q for (found, out), q in zip(answers, current)])
+    ok = _exact(robot, joints, targets)
+    rows.append({"solver": "trac-ik (seeded with the current configuration, a call a robot)", "batch": k,
+                 "median_ms": 1000 * took, "failures": int((~ok).sum()), "from_the_flow": None,
+                 "largest_step_rad": float(np.abs(joints - current).max())})
+    return rows
 
 
 def main() -> None:
@@ -115,7 +130,7 @@ def main() -> None:
     if tracik is not None:
         rows.append(tracik)
     rng = np.random.default_rng(0)
-    batches = [_batch(solver, k, 2 if args.quick else args.repeats, rng) for k in args.batch]
+    batches = [row for k in args.batch for row in _batch(solver, k, 2 if args.quick else args.repeats, rng)]
     goals = [{"goal": "track, 1 target, median microseconds a call (<= 100)", "measured": tinode_row["median_us"],
               "met": tinode_row["median_us"] <= 100},
              {"goal": "1 kHz circle: failures (0)", "measured": tinode_row["failures"],
@@ -123,13 +138,13 @@ def main() -> None:
              {"goal": "1 kHz circle: largest joint step rad (<= 0.05)", "measured": tinode_row["largest_step_rad"],
               "met": tinode_row["largest_step_rad"] <= 0.05}]
     goals += [{"goal": f"track, {b['batch']} targets, ms a step (<= 5)", "measured": b["median_ms"],
-               "met": b["median_ms"] <= 5} for b in batches if b["batch"] == 4096]
+               "met": b["median_ms"] <= 5} for b in batches if b["batch"] == 4096 and b["solver"] == "tinode track"]
     common.report("track", args, rows, ["solver", "calls", ("median_us", "median us"), ("p99_us", "p99 us"),
                                         "failures", ("largest_step_rad", "largest step rad")],
                   title="One target a call along the paper's circle, from the previous answer", batches=batches,
                   goals=goals)
     print()
-    print(common.markdown_table(batches, ["batch", ("median_ms", "median ms"), "failures",
+    print(common.markdown_table(batches, ["solver", "batch", ("median_ms", "median ms"), "failures",
                                           ("from_the_flow", "from the flow"), ("largest_step_rad", "largest step")]))
     common.print_goals(goals)
 

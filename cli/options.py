@@ -12,6 +12,7 @@ import click
 
 from ..choices import BACKENDS, MATMULS, METHODS
 from ..cluster import thread_env
+from ..config import DEFAULTS
 from ..device import select
 from ..errors import SettingError, TinodeError
 from ..jobs import DEFAULT_CHUNK
@@ -94,7 +95,7 @@ def model_option(f):
 def sampling_options(f):
     """Latent spread, integration and seed: shared by solve, path and eval."""
     for option in reversed([
-        click.option("--latent-std", type=click.FloatRange(min=0, min_open=True), default=1.0,
+        click.option("--latent-std", type=click.FloatRange(min=0, min_open=True), default=DEFAULTS.latent_std,
                      show_default=True, help="Spread s of the latents z ~ N(0, s²I): smaller is more "
                                              "accurate raw, larger more diverse."),
         click.option("--steps", type=click.IntRange(min=1), default=None,

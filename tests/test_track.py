@@ -102,3 +102,21 @@ def test_answers_are_not_overwritten_by_the_next_call(panda_model, rng):
     solver.track(targets[1:], q[1:] + 0.01)
     for was, now in zip(kept, (first.joints, first.pos_err_mm, first.rot_err_deg, first.iterations, first.success)):
         np.testing.assert_array_equal(was, now)
+
+
+def test_bounds_free_the_axes_they_name_when_tracking(panda_model, rng):
+    """A position-only target (rotation free) is tracked from where the robot is, with a target
+    quaternion far from the reached one; its position is met by FK."""
+    from tinode.pose import axis_angle_quat, quat_mul
+    from tinode.solver import IKSolver
+
+    solver, robot = IKSolver(panda_model), panda_model.robot
+    q = robot.uniform(4, rng)
+    poses = robot.fk(q)[:, 0]
+    turned = poses.copy()
+    turned[:, 3:] = 2.0 * quat_mul(axis_angle_quat(np.array([0.0, 0.0, 1.0]), np.radians(40.0)), poses[:, 3:])
+    res = solver.track(turned, q + 0.003, bounds=[0, 0, 0, np.inf, np.inf, np.inf])
+    assert res.success.all() and (res.starts == 0).all()
+    reached = robot.fk(res.joints[:, 0])[:, 0]
+    assert np.linalg.norm(reached[:, :3] - poses[:, :3], axis=1).max() <= 1e-4
+    assert np.abs(res.joints[:, 0] - q).max() < 0.05

@@ -706,8 +706,10 @@ class IKSolver:
 
         Args:
             targets: (k, 7 * n_ee) or (7 * n_ee,) poses; current: (k, dof) or (dof,) [rad, m].
-            config, settings, scene: as for :meth:`solve` (its tolerances, iterations, locked
-                joints and collision check; starts and distinctness are the fallback's).
+            config, settings, scene: as for :meth:`solve` (its tolerances, iterations, bounds,
+                locked joints and collision check; starts and distinctness are the fallback's). Pass
+                the same config object and scene every call: the held refinement is then found
+                without looking at them.
             max_step: the largest joint change a tracked answer may make [rad, m]; beyond it the
                 answer is a jump, and the flow looks for a nearer one.
             seed: the fallback solve's.
@@ -733,7 +735,8 @@ class IKSolver:
             if tracker is None:
                 lower, upper, _ = self.locked_limits(dict(cfg.locked))
                 tracker = self._trackers[key] = Tracker(self.robot.chain, k, cfg, (lower, upper), mode,
-                                                        None if compiled is None else compiled.cset, max_step)
+                                                        None if compiled is None else compiled.cset, max_step,
+                                                        as_bounds(cfg.bounds, self.robot.n_ee))
             self._last_tracker = (k, cfg, scene, max_step, tracker)
         q, pos, rot, iters, clear, ok = tracker(targets, current)
         starts = np.zeros(k, dtype=np.int64)

@@ -66,14 +66,18 @@ class Tracker:
         mode, cset: the collision check ('self', 'scene' or 'none') and its compiled
             kernels.collision.CollisionSet (None for 'none').
         max_step: the largest joint change an answer may make [rad, m].
+        bounds: None, or (n_ee, 6) per-axis bounds (:func:`tinode.solver.as_bounds`).
     """
 
-    def __init__(self, chain, k: int, config, limits, mode: str, cset, max_step: float):
+    def __init__(self, chain, k: int, config, limits, mode: str, cset, max_step: float, bounds=None):
         self.mode, self.checked = mode, cset is not None
         self.margin_mm = config.margin_mm
+        # The bounded residual reads the target's rotation matrix, so its quaternion must be unit.
+        self.unit = bounds is not None
         self.refiner = _refine.Refiner(chain, k, *limits, tol_pos=config.tol_pos_mm / 1000.0,
                                        tol_rot=math.radians(config.tol_rot_deg), max_iters=config.max_iters,
-                                       collision=cset, margin=config.margin_mm / 1000.0, max_step=max_step)
+                                       bounds=bounds, collision=cset, margin=config.margin_mm / 1000.0,
+                                       max_step=max_step)
 
     def __call__(self, targets: np.ndarray, current: np.ndarray) -> tuple:
         """Refine from ``current`` (k, dof) towards ``targets`` (k, n_ee, 7).
@@ -86,6 +90,9 @@ class Tracker:
         refiner = self.refiner
         refiner.q0[...] = current
         refiner.targets[...] = targets
+        if self.unit:
+            quat = refiner.targets[..., 3:]
+            quat /= np.sqrt(np.einsum("...i,...i->...", quat, quat))[..., None]
         refiner.launch()
         out = refiner.out
         clear = None
