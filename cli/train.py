@@ -9,8 +9,11 @@ import click
 
 from ..choices import METHODS
 from ..distill import START_FLOW_SHARE
+from ..errors import TinodeError
+from ..packages import parse_package_dirs, set_package_dirs
 from ..settings import TrainSettings
-from .options import base_option, device_errors, device_option, ee_option, load_robot_file, robot_file_options
+from ..xacrofile import parse_xacro_args
+from .options import base_option, device_errors, device_option, ee_option, robot_file_options
 
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainSettings)}
 
@@ -117,61 +120,23 @@ def command(robot, ee, base, xacro_arg, package_dir, output, time_text, data, ca
     --device cuda or auto each rank trains on its own GPU (rank i on GPU i of
     its node), and a node with fewer GPUs than ranks is an error.
     """
-    import torch
+    from ..train import train_model  # torch: not for --help
 
-    from ..errors import TinodeError
-    from ..modelfile import read_model_file
-    from ..distributed import World
-    from ..settings import parse_duration, settings_for_run
-    from ..train import Trainer
-
-    given = {k: v for k, v in options.items() if v is not None}
-    if time_text is not None:
-        given["time_s"] = parse_duration(time_text)
+    # What the library refuses too, said here in the options' words.
     out = Path(output)
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         raise TinodeError(f"-o {output}: directory {out.parent} does not exist")
     if data is not None and cache is not None:
         raise TinodeError("--cache saves freshly drawn samples; it cannot be combined with --data")
-    if given.get("distill") is not None and (data is not None or cache is not None):
+    if options.get("distill") is not None and (data is not None or cache is not None):
         raise TinodeError(f"--distill trains on the model's samples; it cannot be combined with "
                           f"{'--data' if data is not None else '--cache'}")
-    if threads is not None:
-        if threads < 1:
-            raise TinodeError(f"--threads: must be at least 1, got {threads}")
-        torch.set_num_threads(threads)
-    if resume is None and given.get("steps") is None and "time_s" not in given:
+    if resume is None and options.get("steps") is None and time_text is None:
         raise TinodeError("no training budget: give --steps N and/or --time DURATION (e.g. 20m)")
     if reuse is not None and resume is not None:
         raise TinodeError("--reuse: a resumed run keeps the factors it reused; give --reuse to a new run only")
-    stored = read_model_file(resume) if resume is not None else None
-    reused = read_model_file(reuse) if reuse is not None else None
-    settings = settings_for_run(given, stored)
-    if start_flow is None and stored is None:
-        # A new run ends with a start flow unless it is a distillation (itself one).
-        start_flow = settings.distill is None
-    bot = load_robot_file(robot, ee, base, xacro_arg, package_dir)
-    collision = _collision_model(bot, robot, stored)
+    set_package_dirs(parse_package_dirs(package_dir))
     with device_errors(device):
-        world = World(device)
-    try:
-        Trainer(bot, settings, out, world, data=data, cache=cache, resume=stored,
-                reuse=None if reused is None else (reuse, reused), collision=collision, start_flow=start_flow).run()
-    finally:
-        world.close()
-
-
-def _collision_model(bot, source: str, stored: dict | None):
-    """The robot's collision model for the model file: a resumed run's own, else built from the URDF's
-    <collision> elements (None where it has none), said in one line."""
-    from ..collision import build_collision_model, collision_from_description
-
-    if stored is not None and "collision" in stored:
-        return collision_from_description(stored["collision"], "resume") if stored["collision"] else None
-    if "<collision" not in bot.urdf_text:
-        return None
-    where = Path(source)
-    model = build_collision_model(bot, where=source, base_dir=where.parent if where.is_file() else None)
-    if model is not None:
-        click.echo(f"collision model: {model.summary()}", err=True)
-    return model
+        train_model(robot, output, time_s=time_text, resume=resume, reuse=reuse, data=data, cache=cache,
+                    start_flow=start_flow, device=device, threads=threads, ee=list(ee) or None, base=base,
+                    xacro_args=parse_xacro_args(xacro_arg), **options)

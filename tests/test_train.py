@@ -97,7 +97,9 @@ def test_learning_rate_schedule(planar, tmp_path):
 def test_time_budget_anneals_to_the_floor(planar, tmp_path):
     trainer = _train(planar, tmp_path / "t.tinode", width=16, depth=2, batch=64, time_s=2.0, warmup=1,
                      lr_floor=0.05, val_every="0", val_targets=50)
-    assert 2.0 <= trainer.elapsed < 60
+    # The main flow trains to the budget less what its end (validation, tuning) was priced at.
+    assert trainer.end_s > 0 and trainer.main_time_s == pytest.approx(2.0 - trainer.end_s)
+    assert trainer.main_time_s <= trainer.elapsed < 60
     assert trainer.history[-1]["lr"] == pytest.approx(TrainSettings.lr * 0.05)
     assert read_model_file(tmp_path / "t.tinode")["training"]["finished"] is True
 

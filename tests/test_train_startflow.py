@@ -10,7 +10,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from tinode import distill, load_robot
+from tinode import budget, distill, load_robot
 from tinode.cli.main import cli
 from tinode.distributed import World
 from tinode.modelfile import load_model, read_model_file
@@ -118,10 +118,14 @@ def test_a_time_budget_keeps_its_share_for_the_start_flow(arm6, tmp_path):
     main_s = data["training"]["elapsed_s"]
     st = data["start_flow"]["training"]
     share = distill.START_FLOW_SHARE * 3.0
-    # The main flow stops at its share of the budget (a step past it at most), the start flow's pairs
-    # and training share the rest.
-    assert (1 - distill.START_FLOW_SHARE) * 3.0 <= main_s < (1 - distill.START_FLOW_SHARE) * 3.0 + 1.0
-    assert 0.25 * share <= st["settings"]["time_s"] <= share and st["elapsed_s"] >= st["settings"]["time_s"]
+    # The main flow stops at its share of the budget less its end's reserve (a step past it at most),
+    # the start flow's pairs and training share the rest.
+    end = data["training"]["end"]
+    assert end["budget_s"] == pytest.approx((1 - distill.START_FLOW_SHARE) * 3.0) and end["reserve_s"] > 0
+    assert end["budget_s"] - end["reserve_s"] <= main_s < end["budget_s"] - end["reserve_s"] + 1.0
+    # The start flow keeps time for its own validation too (at most half of its time).
+    assert 0.25 * share <= st["settings"]["time_s"] <= share
+    assert st["elapsed_s"] >= budget.MIN_MAIN_SHARE * st["settings"]["time_s"]
     assert trainer.history[-1]["lr"] == pytest.approx(TrainSettings.lr * TrainSettings.lr_floor)
 
 

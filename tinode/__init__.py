@@ -14,7 +14,8 @@ import importlib
 
 from .errors import TinodeError
 
-__all__ = ["IKModel", "IKSolver", "Robot", "SolveConfig", "Solutions", "TinodeError", "arch", "load_model", "load_robot"]
+__all__ = ["IKModel", "IKSolver", "Robot", "SolveConfig", "Solutions", "TinodeError", "arch", "load_model", "load_robot",
+           "train_model"]
 __version__ = "0.1.0"
 
 # The modules users import, each with what it offers users:
@@ -39,7 +40,7 @@ PUBLIC_MODULES = (
 # neither should not wait for them.
 _LAZY = {"arch": "kernels.runtime", "IKModel": "modelfile", "load_model": "modelfile", "Robot": "robot",
          "load_robot": "robot", "IKSolver": "solver", "Solutions": "solver",
-         "SolveConfig": "config"}
+         "SolveConfig": "config", "train_model": "train"}
 
 
 def __getattr__(name):

@@ -90,12 +90,11 @@ def _student_class():
             super().__init__(main.robot, settings, main.output, main.world, resume=resume,
                              progress=_Prefixed(main.progress), collision=main.collision, start_flow=False)
 
+        # Starts are drawn with the solver's start integrators (Euler-2, midpoint-2), not a raw one.
+        tunes = False
+
         def _distilled(self, name: str):
             return self._teacher
-
-        def tune_integrator(self) -> None:
-            # Starts are drawn with the solver's start integrators (Euler-2, midpoint-2), not a raw one.
-            pass
 
         def save(self, finished: bool = False) -> None:
             self.main.save(start=self, start_finished=finished)
@@ -124,9 +123,10 @@ def student_settings(main, pairs: int):
 
 
 def pair_count(main, teacher, steps: int | None) -> int:
-    """Pairs to draw, within [MIN_PAIRS, MAX_PAIRS]: what PAIR_SHARE of the start flow's time draws
-    at the main flow's measured sampling speed; without a time budget, as many as its ``steps``
-    batches hold (each pair seen about once)."""
+    """Pairs to draw, within [MIN_PAIRS, MAX_PAIRS]: what PAIR_SHARE of the start flow's time (its
+    share of the budget, or less where the main flow's end left less of the run) draws at the main
+    flow's measured sampling speed; without a time budget, as many as its ``steps`` batches hold
+    (each pair seen about once)."""
     import numpy as np
 
     from .chainflow import ChainSampler
@@ -145,8 +145,14 @@ def pair_count(main, teacher, steps: int | None) -> int:
     t0 = time.perf_counter()
     sampler.sample(pose, z, steps, method)
     per_pair = (time.perf_counter() - t0) / PROBE_PAIRS
-    fits = int(PAIR_SHARE * START_FLOW_SHARE * s.time_s / max(per_pair, 1e-9))
+    fits = int(PAIR_SHARE * _start_flow_s(main) / max(per_pair, 1e-9))
     return int(min(MAX_PAIRS, max(MIN_PAIRS, fits)))
+
+
+def _start_flow_s(main) -> float:
+    """Seconds the start flow of ``main`` (a Trainer with a time budget, its main flow ended) has: its
+    share, or what is left of the run where that is less."""
+    return min(START_FLOW_SHARE * main.settings.time_s, main.time_left())
 
 
 def distill_start_flow(main) -> dict:
@@ -195,10 +201,9 @@ def distill_start_flow(main) -> dict:
                            f"{main.output}; continue with --resume {main.output}")
         raise
     if stored is None and settings.time_s is not None:
-        # The pairs came out of the start flow's share of the budget; the rest trains it.
-        drawn = time.monotonic() - t0
-        student.settings = dataclasses.replace(student.settings, time_s=max(settings.time_s - drawn,
-                                                                            0.25 * settings.time_s))
+        # The pairs came out of the start flow's time; the rest trains it.
+        left = min(settings.time_s - (time.monotonic() - t0), main.time_left())
+        student.settings = dataclasses.replace(student.settings, time_s=max(left, 0.25 * settings.time_s))
     student.run()
     return start_flow_entry(student, main.step)
 

@@ -20,10 +20,16 @@ fully by its deadline; with both budgets the further-along one rules.
 
 A run ends with a start flow (:mod:`tinode.distill`): a small flow distilled
 from the one it trained, stored in the same model file, that draws a solve's
-refinement starts. With a time budget the main flow trains for all but
-:data:`tinode.distill.START_FLOW_SHARE` of it and the start flow takes the
-rest; ``start_flow=False`` (`--no-start-flow`) gives the main flow the whole
-budget and makes none.
+refinement starts. With a time budget the main flow has all but
+:data:`tinode.distill.START_FLOW_SHARE` of it and the start flow the rest;
+``start_flow=False`` (`--no-start-flow`) gives the main flow the whole budget
+and makes none. The main flow's share holds its final validation and
+integrator tuning too: they are priced before it trains and their time kept
+from its training (:mod:`tinode.budget`), so that the whole run ends within
+the budget.
+
+:func:`train_model` is the public entry point (`tinode train` calls it):
+arguments in, a trained model file and its loaded model out.
 """
 
 from __future__ import annotations
@@ -34,9 +40,11 @@ import math
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .budget import end_reserve, time_steps, tune_targets, tuning_steps, validation_steps
 from .trainingdata import DistilledPairs, FreshSamples, StoredSamples
 from .distributed import World
 from .errors import SettingError, TinodeError
@@ -44,6 +52,9 @@ from .progress import Progress, format_duration
 from .runcontrol import Every, RunningMean, deferred_interrupt
 from .settings import TrainSettings
 from .validation import Validation, format_raw
+
+if TYPE_CHECKING:
+    from .modelfile import IKModel
 
 # Draws of twice the wanted configurations a collision-free shard may take before the robot is
 # deemed to have (almost) no free configurations.
@@ -89,6 +100,9 @@ class Trainer:
             unless told not to; None: a resumed run's own choice (none for a new run, or one
             stored before start flows were made at the end of training).
     """
+
+    # Whether the run ends by tuning its raw integrator (a start flow's starts use the solver's own).
+    tunes = True
 
     def __init__(self, robot, settings: TrainSettings, output: str | os.PathLike, world: World,
                  data: str | os.PathLike | None = None, cache: str | os.PathLike | None = None,
@@ -158,6 +172,13 @@ class Trainer:
         # The start flow distilled from this main flow (its model-file entry), and the checkpoint of
         # an unfinished distillation of it, from a resumed file; None where the main flow has moved on.
         self.start_entry, self._start_resume = self._stored_start(resume)
+        # Seconds of a time budget kept for the main flow's end (tinode.budget), priced when the run
+        # starts; a resumed run keeps the price of the same budget, so its main flow ends where it did.
+        self.end_s = self._stored_reserve(resume)
+        # The StepCost of the inference network on the validation targets, timed on first use.
+        self._step_cost = None
+        # Wall-clock time (monotonic) by which a time budget's run ends, set when the main flow has trained.
+        self._ends_at = None
         world.broadcast(self.net)
         if self.ema is not None:
             world.broadcast(self.ema)
@@ -214,6 +235,13 @@ class Trainer:
         def ours(d):
             return d if isinstance(d, dict) and (d.get("training") or {}).get("teacher_step") == self.step else None
         return ours(entry), ours(partial)
+
+    def _stored_reserve(self, data: dict | None) -> float | None:
+        """The end's reserve a resumed model dict priced for this run's main budget, else None."""
+        end = ((data or {}).get("training") or {}).get("end")
+        if not isinstance(end, dict) or self.main_budget_s is None or end.get("budget_s") != self.main_budget_s:
+            return None
+        return float(end["reserve_s"])
 
     def _check_robot(self, data: dict, setting: str, where: str = "") -> None:
         """SettingError naming ``setting`` unless the model dict was trained for this robot and end effectors."""
@@ -306,14 +334,47 @@ class Trainer:
             self.elapsed_prior, self._main_done = self.elapsed, True
 
     @property
-    def main_time_s(self) -> float | None:
-        """The main flow's share of a time budget: all of it, or all but the start flow's share."""
+    def main_budget_s(self) -> float | None:
+        """The main flow's share of a time budget [s], its end included: all of it, or all but the start
+        flow's share; None without a time budget."""
         from .distill import START_FLOW_SHARE
 
         s = self.settings
         if s.time_s is None:
             return None
         return s.time_s * (1 - START_FLOW_SHARE) if self.start_flow else s.time_s
+
+    @property
+    def main_time_s(self) -> float | None:
+        """The main flow's training time of a time budget [s]: its share less the end's reserve."""
+        budget = self.main_budget_s
+        return None if budget is None else budget - (self.end_s or 0.0)
+
+    def time_left(self) -> float | None:
+        """Seconds left of a time budget's run (the start flow's, once the main flow has ended); None
+        without a time budget or before the main flow's end."""
+        return None if self._ends_at is None else self._ends_at - time.monotonic()
+
+    def _deadline(self, budget_s: float | None) -> float | None:
+        """The monotonic time at which ``budget_s`` of main-flow clock will have passed (None: no budget)."""
+        return None if budget_s is None else time.monotonic() + budget_s - self.elapsed
+
+    def _step_costs(self):
+        """The inference network's tinode.budget.StepCost on the validation targets (rank 0)."""
+        from .chainflow import ChainSampler
+
+        if self._step_cost is None:
+            sampler = ChainSampler(self.robot, self.space, self.inference_net, backend="torch")
+            self._step_cost = time_steps(sampler, self.validation.poses, self.validation.z)
+        return self._step_cost
+
+    def _price_end(self) -> None:
+        """Keep the end's reserve from a time budget's main flow (rank 0, which validates and tunes)."""
+        if self.main_budget_s is None or self.end_s is not None or not self.world.main:
+            return
+        tune = tuning_steps(len(self.net.factors)) if self.tunes else 0.0
+        self.end_s = end_reserve(self.main_budget_s, self._step_costs(), len(self.validation.poses),
+                                 validation_steps(self.settings), tune)
 
     @property
     def inference_net(self):
@@ -356,7 +417,9 @@ class Trainer:
                             "finished": finished, "world_size": self.world.size,
                             "device": self.world.device.type, "data": None if self.data is None else str(self.data),
                             "n_parameters": self.net.n_parameters(), "torch": str(torch.__version__),
-                            "reused": dict(self.reused), "start_flow": self._start_choice()},
+                            "reused": dict(self.reused), "start_flow": self._start_choice(),
+                            "end": None if self.end_s is None else {"budget_s": self.main_budget_s,
+                                                                    "reserve_s": self.end_s}},
                "metrics": dict(self.metrics),
                "collision": {} if self.collision is None else self.collision.describe()}
         if self.start_entry is not None:
@@ -442,18 +505,40 @@ class Trainer:
                            f"{format_raw(raw)}")
         return entry
 
-    def tune_integrator(self) -> None:
-        """Measure the raw integrator per factor on the validation targets (tinode.integration) into the metrics."""
+    def tune_integrator(self, targets: int | None = None) -> None:
+        """Measure the raw integrator per factor on the first ``targets`` validation targets (None: all;
+        tinode.integration) into the metrics."""
         from .chainflow import ChainSampler
         from .integration import LATENT_STD, name, tune
 
+        v = self.validation
+        n = len(v.poses) if targets is None else targets
         sampler = ChainSampler(self.robot, self.space, self.inference_net, backend="torch")
-        integrator, record = tune(sampler, self.validation.poses, np.float32(LATENT_STD) * self.validation.z)
+        integrator, record = tune(sampler, v.poses[:n], np.float32(LATENT_STD) * v.z[:n])
         self.metrics["raw_integrator"] = {**record, "seed": self.settings.val_seed, "latent_std": LATENT_STD}
         start, chosen = record["untuned"], record["chosen"]
+        fewer = f"; on {n} of {len(v.poses)} targets, what the time budget held" if n < len(v.poses) else ""
         self.progress.line(f"raw integrator {name(integrator)}: std {LATENT_STD:g}: {chosen['position_mm']:.1f} mm "
                            f"{chosen['rotation_deg']:.2f} deg (with {start['integrator']}: "
-                           f"{start['position_mm']:.1f} mm {start['rotation_deg']:.2f} deg)")
+                           f"{start['position_mm']:.1f} mm {start['rotation_deg']:.2f} deg){fewer}")
+
+    def _tune_targets(self, end_by: float | None, slowdown: float) -> int | None:
+        """Validation targets the tuning takes to end by ``end_by`` (monotonic; None: all), its cost
+        ``slowdown`` times the priced one."""
+        if end_by is None:
+            return None
+        return tune_targets(end_by - time.monotonic(), self._step_costs().scaled(slowdown),
+                            len(self.validation.poses), tuning_steps(len(self.net.factors)))
+
+    def _final_validation(self, loss_mean: float | None) -> float:
+        """The validation at the end of the main flow; returns how many times slower it ran than priced
+        (1 without a time budget)."""
+        t0 = time.perf_counter()
+        self.validate(loss_mean)
+        if self.main_budget_s is None:
+            return 1.0
+        priced = self._step_costs().seconds(validation_steps(self.settings), len(self.validation.poses))
+        return (time.perf_counter() - t0) / max(priced, 1e-9)
 
     def _status(self, loss: float, rate: float, lr: float, fraction: float) -> str:
         s = self.settings
@@ -506,6 +591,7 @@ class Trainer:
             share = f"the last {100 * START_FLOW_SHARE:.0f} % of the time" if s.time_s else "as many steps"
             p.line(f"then a start flow for the solver's refinement starts, distilled from this flow: width "
                    f"{START_WIDTH} x {START_DEPTH}, {share} (--no-start-flow: none)")
+        self._price_end()
         with deferred_interrupt() as interrupted:
             while True:
                 fraction, stop = self.world.agree(self.fraction(), interrupted())
@@ -537,10 +623,13 @@ class Trainer:
                 raise KeyboardInterrupt
         p.close()
         self._stop_clock()
+        end_by, self._ends_at = self._deadline(self.main_budget_s), self._deadline(s.time_s)
+        slowdown = 1.0
         if self.world.main and not (self.history and self.history[-1]["step"] == self.step):
-            self.validate(since_val.mean())
-        if self.world.main and not ("raw_integrator" in self.metrics and self.metrics.get("step") == self.step):
-            self.tune_integrator()
+            slowdown = self._final_validation(since_val.mean())
+        if self.world.main and self.tunes and not ("raw_integrator" in self.metrics
+                                                   and self.metrics.get("step") == self.step):
+            self.tune_integrator(self._tune_targets(end_by, slowdown))
         if self.start_flow and self.start_entry is None:
             self._distill_start_flow()
         self.save(finished=True)
@@ -563,3 +652,112 @@ class Trainer:
         self.progress.line(f"main flow done: {self.step} steps in {format_duration(self.elapsed)}; saved "
                            f"{self.output}")
         self.start_entry = distill_start_flow(self)
+
+
+def train_model(robot, output: str | os.PathLike, *, steps: int | None = None, time_s: float | str | None = None,
+                resume: str | os.PathLike | None = None, reuse: str | os.PathLike | None = None,
+                data: str | os.PathLike | None = None, cache: str | os.PathLike | None = None,
+                start_flow: bool | None = None, device: str | None = None, threads: int | None = None,
+                ee=None, base: str | None = None, xacro_args: dict | None = None, **settings) -> IKModel:
+    """Train a model for ``robot``, write it to ``output``, and return it as :func:`tinode.load_model` reads it.
+
+    `tinode train` is this call (docs/training.md): progress goes to stderr, checkpoints are written
+    atomically at intervals, at the end and on Ctrl-C or SIGTERM.
+
+    Args:
+        robot: a :class:`tinode.Robot`, or what :func:`tinode.load_robot` takes: a built-in name or a URDF,
+            MJCF or xacro file (the relative mesh names of its collision geometry start beside the file;
+            a Robot's, in the working directory).
+        output: the .tinode file to write, in a folder that exists.
+        steps: budget in optimizer steps. time_s: budget in wall-clock seconds, or a duration such as
+            '20m' or '1h30m': the main flow's training, its final validation and integrator tuning, and
+            the start flow, all within it (docs/training.md, "The budget"). A new run needs one or both
+            and stops at whichever comes first; a resumed run keeps its own unless given a larger one.
+        resume: a model file written by an earlier run (an unfinished one, or one to extend) to
+            continue; its settings stay, only steps, time_s, val_every and checkpoint_every may change.
+        reuse: for a new run, a model file whose factors that are the same here (joints, condition,
+            network, folding) are copied and held fixed: only the other factors train.
+        data: a folder of training shards (tinode.datasets) to train on instead of fresh samples.
+        cache: with fresh samples, a folder to also write them into as shards.
+        start_flow: end with a start flow distilled from the trained one, in the same file (None: yes
+            for a new run unless it distills, a resumed run's own choice).
+        device: 'auto', 'cpu', 'cuda' or 'cuda:N' (None: ``TINODE_ARCH``, else auto); under torchrun each
+            rank takes its own GPU.
+        threads: torch's CPU threads for this process (None: as they are).
+        ee, base, xacro_args: :func:`tinode.load_robot`'s, for a robot given by name or file.
+        **settings: :class:`tinode.settings.TrainSettings` fields, e.g. ``width=64, batch=512, seed=1,
+            val_every='2m'``; one given as None is left as it is (the default, or the resumed run's).
+    Returns:
+        The trained :class:`tinode.IKModel` read back from ``output``.
+    Raises:
+        SettingError: the setting or argument named, e.g. one that is not a field of TrainSettings,
+            a bad value, a setting that differs from the resumed run's.
+        TinodeError: no budget, an unreadable robot, resume or reuse file, data folder.
+        KeyboardInterrupt: on Ctrl-C or SIGTERM, after writing a checkpoint that ``resume`` continues.
+    """
+    from .modelfile import load_model, read_model_file
+    from .robot import Robot, load_robot
+    from .settings import parse_duration, settings_for_run
+
+    fields = [f.name for f in dataclasses.fields(TrainSettings)]
+    unknown = sorted(set(settings) - set(fields))
+    if unknown:
+        raise SettingError(unknown[0], f"is not a training setting; the settings are {', '.join(fields)}")
+    given = {k: v for k, v in {**settings, "steps": steps, "time_s": time_s}.items() if v is not None}
+    if "time_s" in given:
+        given["time_s"] = parse_duration(given["time_s"])
+    out = Path(output)
+    if not out.parent.is_dir():
+        raise SettingError("output", f"{output}: directory {out.parent} does not exist")
+    if data is not None and cache is not None:
+        raise SettingError("cache", "writes freshly drawn samples; it cannot be combined with data")
+    if given.get("distill") is not None and (data is not None or cache is not None):
+        raise SettingError("distill", f"trains on the model's samples; it cannot be combined with "
+                                      f"{'data' if data is not None else 'cache'}")
+    if threads is not None:
+        import torch
+
+        if threads < 1:
+            raise SettingError("threads", f"must be at least 1, got {threads}")
+        torch.set_num_threads(threads)
+    if reuse is not None and resume is not None:
+        raise SettingError("reuse", "a resumed run keeps the factors it reused; give reuse to a new run only")
+    stored = read_model_file(resume) if resume is not None else None
+    reused = read_model_file(reuse) if reuse is not None else None
+    run = settings_for_run(given, stored)
+    if start_flow is None and stored is None:
+        # A new run ends with a start flow unless it is a distillation (itself one).
+        start_flow = run.distill is None
+    if isinstance(robot, Robot):
+        if ee is not None or base is not None or xacro_args:
+            raise SettingError("ee" if ee is not None else "base" if base is not None else "xacro_args",
+                               "is for a robot given by name or file; a Robot has its own")
+        bot, source = robot, None
+    else:
+        bot, source = load_robot(robot, ee=ee, base=base, xacro_args=xacro_args), str(robot)
+    collision = _collision_model(bot, source, stored)
+    world = World(device)
+    try:
+        Trainer(bot, run, out, world, data=data, cache=cache, resume=stored,
+                reuse=None if reused is None else (reuse, reused), collision=collision, start_flow=start_flow).run()
+    finally:
+        world.close()
+    return load_model(out)
+
+
+def _collision_model(bot, source: str | None, stored: dict | None):
+    """The robot's collision model for the model file: a resumed run's own, else built from the URDF's
+    <collision> elements (None where it has none), said in one line; ``source``: the name or file the
+    robot was loaded from (None: a Robot given as it is)."""
+    from .collision import build_collision_model, collision_from_description
+
+    if stored is not None and "collision" in stored:
+        return collision_from_description(stored["collision"], "resume") if stored["collision"] else None
+    if "<collision" not in bot.urdf_text:
+        return None
+    where = Path(source) if source is not None else None
+    model = build_collision_model(bot, where=source or bot.name,
+                                  base_dir=where.parent if where is not None and where.is_file() else None)
+    if model is not None:
+        Progress().line(f"collision model: {model.summary()}")
+    return model
