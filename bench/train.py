@@ -62,6 +62,8 @@ def accuracy(robot, objective: str, width: int, batch: int, seconds: float, out:
     trainer = _trainer(robot, objective, width, batch, out, time_s=seconds, val_every="0",
                        warmup=min(500, max(1, int(seconds))), **kw)
     trainer.progress = Progress(enabled=False)
+    # Every configuration trains for the same time: its end (validation, tuning) comes after, unpriced.
+    trainer.end_s = 0.0
     trainer.run()
     row = {"objective": objective, "width": width, "batch": batch, "train_s": trainer.elapsed,
            "steps": trainer.step, "samples": trainer.samples}

@@ -71,6 +71,16 @@ def test_resuming_the_written_file_continues_its_step_count(tmp_path, capsys):
         tinode.train_model(planar, out, resume=out, width=32)
 
 
+def test_a_time_budget_run_resumed_with_its_budget_ends_where_it_did(tmp_path):
+    planar = load_robot("planar3")
+    out = tmp_path / "t.tinode"
+    first = tinode.train_model(planar, out, time_s=2, start_flow=False, **TINY)
+    again = tinode.train_model(planar, out, resume=out, threads=1)
+    # The reserve priced for the budget is kept, not priced again: no step more, the same end.
+    assert again.training["end"] == first.training["end"] and first.training["end"]["reserve_s"] > 0
+    assert again.training["step"] == first.training["step"] and again.training["history"] == first.training["history"]
+
+
 def test_a_robot_object_takes_no_loading_arguments(tmp_path):
     with pytest.raises(SettingError, match="^ee: is for a robot given by name or file"):
         tinode.train_model(load_robot("planar3"), tmp_path / "m.tinode", steps=1, ee="tool")
