@@ -1,7 +1,8 @@
 """CNF sampling (latents -> joints): torch against the two Taichi integrators, side by side.
 
 Grid: batch 1, 100, 1k, 10k x hidden width 256, 512, 1024 (depth 4, dof 7,
-condition 9, silu, RK4 with 4 steps), plus Euler and midpoint rows and a
+condition 9, silu, RK4 with 4 steps), plus a row of each other method of
+tinode.integrators (Euler and midpoint) and a
 shared-target row (100 targets x 100 latents through ``repeats``), for the
 backends ``torch`` (tinode.flow.sample), ``taichi-fused`` (its tile chosen
 per batch, and again with the tile "auto" runs it with, ``AUTO_TILE``) and
@@ -21,7 +22,7 @@ empty offline cache (cold) and then against the cache the first filled.
 (tinode.kernels.concatsquash.TILE_COST comes from it).
 
     python bench/sample.py [--quick] [--tiles] [--threads N] [--json PATH] [--widths 256,512] [--batches 1,100]
-                           [--method rk4|midpoint|euler] [--steps K]
+                           [--method euler|midpoint|rk4] [--steps K]
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ if __package__ in (None, ""):  # run as a script: make `bench` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench import common  # noqa: E402
+from tinode.integrators import METHODS  # noqa: E402
 
 WIDTHS = (256, 512, 1024)
 BATCHES = (1, 100, 1_000, 10_000)
@@ -195,8 +197,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tiles", action="store_true", help="also measure the fused kernel's cost per tile size")
     ap.add_argument("--widths", type=_ints, default=None, help="comma-separated hidden widths")
     ap.add_argument("--batches", type=_ints, default=None, help="comma-separated batch sizes")
-    ap.add_argument("--method", choices=("rk4", "midpoint", "euler"), default="rk4",
-                    help="the grid's integrator (default rk4; the Euler and midpoint rows stay)")
+    ap.add_argument("--method", choices=tuple(METHODS), default="rk4",
+                    help="the grid's integrator (default rk4; a row of each other method stays)")
     ap.add_argument("--steps", type=int, default=4, help="the grid's integration steps (default 4)")
     ap.add_argument("--threads", type=int, default=None,
                     help="CPU threads for torch and Taichi (default: Taichi's and torch's own, all cores)")
@@ -225,8 +227,9 @@ def main(argv=None) -> int:
             rows += measure_cell(width, batch, args.steps, args.method)
     other_width = 256 if args.quick else 512
     other_batch = 100 if args.quick else 1000
-    for method in ("midpoint", "euler"):
-        rows += measure_cell(other_width, other_batch, 4, method)
+    for method in METHODS:
+        if method != args.method:
+            rows += measure_cell(other_width, other_batch, 4, method)
     if not args.quick:
         rows += measure_cell(512, 10_000, 4, "rk4", repeats=100)
     tiles = measure_tiles() if args.tiles else []

@@ -7,9 +7,9 @@ import json
 import click
 
 from ..atomic import write_text_atomic
-from ..choices import METHODS
 from ..errors import TinodeError
 from ..evaluate import evaluate, markdown
+from ..integrators import METHODS
 from ..modelfile import load_model, read_model_file, save_model
 from ..plots import plot_error_histograms
 from .options import backend_option, collision_settings, device_option, matmul_option, model_option, use_device
@@ -40,7 +40,7 @@ def _eval_collision_options(f):
               help="Latent spread of the raw solutions.")
 @click.option("--steps", type=click.IntRange(min=1), default=None,
               help="Integration steps of every factor [default: the model's own per factor, `tinode tune`; 8 if it has none].")
-@click.option("--method", type=click.Choice(METHODS), default=None,
+@click.option("--method", type=click.Choice(tuple(METHODS)), default=None,
               help="Integration method of every factor [default: the model's own per factor; rk4 if it has none].")
 @backend_option
 @matmul_option

@@ -10,10 +10,11 @@ import os
 
 import click
 
-from ..choices import BACKENDS, MATMULS, METHODS
+from ..choices import BACKENDS, MATMULS
 from ..cluster import thread_env
 from ..device import select
 from ..errors import SettingError, TinodeError
+from ..integrators import METHODS
 from ..jobs import DEFAULT_CHUNK
 from ..optional import install_hint, installed, require
 from ..packages import parse_package_dirs, set_package_dirs
@@ -99,7 +100,7 @@ def sampling_options(f):
                                              "accurate raw, larger more diverse."),
         click.option("--steps", type=click.IntRange(min=1), default=None,
                      help="Integration steps of the flow [default: per job, see --method]."),
-        click.option("--method", type=click.Choice(METHODS), default=None,
+        click.option("--method", type=click.Choice(tuple(METHODS)), default=None,
                      help="Integration method of the flow [default: per job: for raw output the model's own per factor (`tinode tune`; rk4 with 8 steps if it has none), midpoint with 2 for refinement starts]."),
         backend_option,
         matmul_option,

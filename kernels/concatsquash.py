@@ -10,7 +10,10 @@ sc_l are per-condition constants, gt_l and st_l the t-columns of the gate and
 shift weights. Integration runs from t = 0 to 1 in ``steps`` steps of an
 explicit Runge-Kutta method whose stage j evaluates the field at
 ``z + c_j dt k_{j-1}`` and time ``t + c_j dt``, and whose step is
-``z + dt sum_j b_j k_j`` (Euler, midpoint and RK4 all have this shape).
+``z + dt sum_j b_j k_j``. The kernels take the method as data, its
+``tableau``: the (c_j, b_j) pair of each stage (tinode/integrators.py holds
+the methods, each of this form, and hands them down; nothing here knows one
+by name).
 
 Array layouts (float32 unless said). Every layer's outputs are padded to a
 multiple of 16 units (zero weights, zero constants: padded units stay 0);
@@ -22,7 +25,7 @@ P is the sum of the padded output widths.
   ``first + blk * d_in + i`` holding W_l[16 blk : 16 blk + 16, i], so the 16
   weights that one input feeds are one contiguous vector.
 - ``consts`` (4 + 2k, P) for k conditions: rows 0-2 b, gt, st of every layer
-  side by side; row 3 the method's (c_j, b_j) pairs; rows 4 .. 4+k the gate
+  side by side; row 3 the tableau's (c_j, b_j) pairs; rows 4 .. 4+k the gate
   constants gc of each condition; rows 4+k .. 4+2k the shift constants sc.
   :func:`static_rows` gives rows 0-3; the caller computes the rest.
 - ``rows`` (N,) int32: each sample's condition, so the samples of one target
@@ -64,13 +67,6 @@ import taichi as ti
 from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, ti_func, ti_kernel
 
 ACTIVATIONS = {"silu": 0, "tanh": 1}
-
-# Explicit Runge-Kutta methods whose stage j only uses k_{j-1}: rows (c_j, b_j).
-TABLEAUS = {
-    "euler": ((0.0, 1.0),),
-    "midpoint": ((0.0, 0.0), (0.5, 1.0)),
-    "rk4": ((0.0, 1 / 6), (0.5, 1 / 3), (0.5, 1 / 3), (1.0, 1 / 6)),
-}
 
 M_DIN, M_DOUT, M_DPAD, M_WROW, M_COL = range(5)
 # Rows of ``consts``: the per-unit vectors, the tableau, then gc and sc.
@@ -145,16 +141,9 @@ def flatten(layers: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
                    activation)
 
 
-def tableau(method: str) -> tuple:
-    """The (c_j, b_j) rows of an integration method."""
-    if method not in TABLEAUS:
-        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(TABLEAUS)}")
-    return TABLEAUS[method]
-
-
-def static_rows(net: FlatNet, method: str) -> np.ndarray:
-    """Rows 0-3 of ``consts``: b, gt, st and the method's tableau, (4, P) float32."""
-    tab = np.asarray(tableau(method), dtype=np.float32).ravel()
+def static_rows(net: FlatNet, tableau) -> np.ndarray:
+    """Rows 0-3 of ``consts``, (4, P) float32: b, gt, st and ``tableau``, the (c_j, b_j) pair of each stage."""
+    tab = np.asarray(tableau, dtype=np.float32).ravel()
     out = np.zeros((STATIC_ROWS, net.n_cols), dtype=np.float32)
     out[:3] = net.vecs
     out[C_TAB, :tab.size] = tab
@@ -393,17 +382,17 @@ def fused_ints(net: FlatNet, rows: np.ndarray) -> np.ndarray:
     return np.concatenate([net.meta.ravel(), iota, np.asarray(rows, dtype=np.int32)])
 
 
-def integrate_fused(net: FlatNet, consts, ints, state, steps: int, method: str, tile: int | None = None,
+def integrate_fused(net: FlatNet, consts, ints, state, steps: int, tableau, tile: int | None = None,
                     scratch=None) -> None:
     """Integrate ``state`` in place from t = 0 to 1 in one kernel launch.
 
     Args:
         net: :func:`flatten`'s arrays.
         consts: (4 + 2k, P) float32 constants (module docstring), rows 0-3 from
-            :func:`static_rows` with the same ``method``.
+            :func:`static_rows` with the same ``tableau``.
         ints: :func:`fused_ints` of the samples' condition rows.
         state: (N, dof) float32: latents on entry, the result on return.
-        steps: fixed steps (>= 1); method: 'euler', 'midpoint' or 'rk4'.
+        steps: fixed steps (>= 1); tableau: the method's (c_j, b_j) pair of each stage.
         tile: samples per tile, one of :data:`TILE_COST` or a multiple of 16
             (default :func:`choose_tile`).
         scratch: float32 array of :func:`scratch_shape` (or more rows), or None to allocate one.
@@ -413,7 +402,7 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, method: str, 
     ensure_init()
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
-    stages = len(tableau(method))
+    stages = len(tableau)
     n = int(state.shape[0])
     tile = choose_tile(max(n, 1)) if tile is None else int(tile)
     if tile < 1 or (tile > LANES and tile % LANES) or (tile < LANES and LANES % tile):
@@ -477,12 +466,12 @@ def _split_last(k: ti.types.ndarray(ndim=2), rows: ti.types.ndarray(ndim=1), con
                 state[2, i, d] = state[0, i, d] + c_next_dt * kd
 
 
-def integrate_split(net: FlatNet, consts, rows, state, steps: int, method: str, matmul: Callable) -> None:
+def integrate_split(net: FlatNet, consts, rows, state, steps: int, tableau, matmul: Callable) -> None:
     """Integrate in place from t = 0 to 1, the W h products done by ``matmul``.
 
     Args:
         net: :func:`flatten`'s arrays.
-        consts, steps, method: as for :func:`integrate_fused`; rows: (N,) int32 condition rows.
+        consts, steps, tableau: as for :func:`integrate_fused`; rows: (N,) int32 condition rows.
         state: (3, N, dof) float32: z, the running sum of b_j k_j and the stage
             input; on entry the latents, zeros and the latents again; on return
             state[0] is the result.
@@ -493,7 +482,6 @@ def integrate_split(net: FlatNet, consts, rows, state, steps: int, method: str, 
     ensure_init()
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
-    tab = tableau(method)
     if int(state.shape[1]) == 0:
         return
     act = ACTIVATIONS[net.activation]
@@ -503,12 +491,12 @@ def integrate_split(net: FlatNet, consts, rows, state, steps: int, method: str, 
     last_layer = net.n_layers - 1
     dt = 1.0 / steps
     for step in range(steps):
-        for j, (c_j, b_j) in enumerate(tab):
+        for j, (c_j, b_j) in enumerate(tableau):
             t = (step + c_j) * dt
             h = state[2]
             for l in range(last_layer):
                 h = matmul(l, h)
                 _split_layer(launchable(h.reshape(h.shape[0], -1, LANES)), rows, consts16, cols[l] // LANES, t, act)
-            c_next = tab[(j + 1) % len(tab)][0]
+            c_next = tableau[(j + 1) % len(tableau)][0]
             _split_last(launchable(matmul(last_layer, h)), rows, consts, launchable(state), cols[last_layer], t, b_j,
-                        c_next * dt, dt, int(j == len(tab) - 1))
+                        c_next * dt, dt, int(j == len(tableau) - 1))

@@ -10,7 +10,7 @@ from torch import nn
 
 from tinode.flow import draw_probe, fm_loss, log_prob, ml_loss, sample, sample_times
 from tinode.network import Dynamics, NetworkConfig
-from tinode.odeint import odeint
+from tinode.integrators import odeint
 
 
 class LinearField(nn.Module):

@@ -1,4 +1,6 @@
-"""The raw integrator per factor: the search, sampling with one integrator per factor, storing and using it."""
+"""The integrators: every registered method against analytic solutions at its order, and the raw
+integrator per factor: the search, sampling with one integrator per factor, storing and using it.
+(The Taichi kernels against the torch reference, every method: tests/test_sampler.py.)"""
 
 from __future__ import annotations
 
@@ -14,13 +16,65 @@ from tinode import TinodeError, load_robot
 from tinode.chainflow import ChainSampler
 from tinode.cli.main import cli
 from tinode.folding import FlowSpace
-from tinode.integration import CANDIDATES, SLACK, STAGES, cost, draw, name, per_factor, search, tune
+from tinode.integration import CANDIDATES, SLACK, cost, draw, name, per_factor, search, tune
+from tinode.integrators import METHODS, Method, lookup, odeint
 from tinode.modelfile import load_model, read_model_file, save_model
 from tinode.solver import IKSolver
 
 from test_factors import tiny_flow
 
 torch.set_num_threads(1)
+
+# The rotation field's angular speed [rad per unit time]: a third of a turn over t in [0, 1].
+SPIN = 2.0
+
+
+def _turned(z: torch.Tensor, angle: float) -> torch.Tensor:
+    """(N, 2) points turned by ``angle`` [rad] about the origin."""
+    c, s = math.cos(angle), math.sin(angle)
+    return torch.stack([c * z[:, 0] - s * z[:, 1], s * z[:, 0] + c * z[:, 1]], 1)
+
+
+# dz/dt = f(t, z) and its solution z(t1) from z(t0): decay, a rotation (a 2-d system), and a
+# rate that varies in time, which only a method whose stages sit at the right times c_j follows.
+ANALYTIC = {
+    "decay": (lambda t, z: -0.8 * z, lambda t0, t1, z: z * math.exp(-0.8 * (t1 - t0))),
+    "rotation": (lambda t, z: SPIN * torch.stack([-z[:, 1], z[:, 0]], 1),
+                 lambda t0, t1, z: _turned(z, SPIN * (t1 - t0))),
+    "time-varying": (lambda t, z: 2 * t * z, lambda t0, t1, z: z * math.exp(t1 ** 2 - t0 ** 2)),
+}
+
+
+@pytest.mark.parametrize("field", ANALYTIC)
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("t0,t1", [(0.0, 1.0), (1.0, -0.5)])
+def test_every_method_converges_at_its_order_to_analytic_solutions(method, field, t0, t1):
+    f, exact = ANALYTIC[field]
+    z0 = torch.randn(5, 2, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    want = exact(t0, t1, z0)
+    err = {n: float((odeint(f, z0, t0, t1, n, method) - want).abs().max()) for n in (16, 32, 64)}
+    # Halving the step divides the error by 2^order (to within the next term's share at these steps).
+    ratios = [err[16] / err[32], err[32] / err[64]]
+    assert all(0.75 < r / 2 ** lookup(method).order < 1.35 for r in ratios), (ratios, err)
+
+
+def test_the_registry_refuses_unknown_names_and_tableaus_the_kernels_cannot_run():
+    with pytest.raises(ValueError) as info:
+        lookup("heun")
+    assert str(info.value) == "unknown method 'heun'; choose one of euler, midpoint, rk4"
+    with pytest.raises(ValueError, match="unknown method"):
+        odeint(lambda t, z: z, torch.ones(1), method="rk45")
+    with pytest.raises(ValueError, match="steps"):
+        odeint(lambda t, z: z, torch.ones(1), steps=0)
+    # Kutta's third-order method: its last stage uses k_0 as well as k_1.
+    with pytest.raises(ValueError, match=r"k_\(j-1\) alone"):
+        Method("kutta3", 3, c=(0.0, 0.5, 1.0), a=((), (0.5,), (-1.0, 2.0)), b=(1 / 6, 2 / 3, 1 / 6))
+    with pytest.raises(ValueError, match="kernels run"):
+        Method("shifted", 2, c=(0.0, 0.5), a=((), (0.4,)), b=(0.0, 1.0))
+    for rk in METHODS.values():
+        assert rk.rows == tuple(zip(rk.c, rk.b)) and rk.stages == len(rk.b)
+        assert sum(rk.b) == pytest.approx(1.0)
+
 
 
 def test_per_factor_values_names_and_costs():
@@ -40,7 +94,7 @@ def _separable(calls):
     def measure(integrator):
         calls.append(integrator)
         (m0, m1), (s0, s1) = integrator
-        e0, e1 = STAGES[m0] * s0, STAGES[m1] * s1
+        e0, e1 = cost((m0, s0), 1), cost((m1, s1), 1)
         return 10.0 + 40.0 / e0, 0.2 + abs(math.log2(e1 / 64.0))
     return measure
 
@@ -62,9 +116,9 @@ def test_search_keeps_the_cheapest_integrator_near_the_best_of_every_combination
     chosen = measure(integrator)
     assert score(chosen) <= best * (1 + 2 * SLACK)
     # The rotation factor stops at its optimum, 64 evaluations, not at the most the ladder has.
-    assert STAGES[integrator[0][1]] * integrator[1][1] == 64
+    assert cost((integrator[0][1], integrator[1][1]), 1) == 64
     # The position factor: the cheapest candidate within the slack of its best, not the most expensive.
-    e0 = STAGES[integrator[0][0]] * integrator[1][0]
+    e0 = cost((integrator[0][0], integrator[1][0]), 1)
     assert e0 < 128 and 10 + 40 / e0 <= (10 + 40 / 128) * 1.1
     assert record["chosen"]["integrator"] == name(integrator)
     assert record["chosen"]["position_mm"] == pytest.approx(chosen[0])

@@ -16,6 +16,7 @@ import taichi as ti
 import torch
 
 from tinode.flow import sample as torch_sample
+from tinode.integrators import METHODS
 from tinode.kernels import concatsquash as kode
 from tinode.kernels.runtime import ensure_init
 from tinode.network import Dynamics, NetworkConfig
@@ -66,8 +67,9 @@ def assert_matches(net, backend, n, steps, method, seed=1, tile=None):
 
 
 @pytest.mark.parametrize("backend", TAICHI)
-@pytest.mark.parametrize("method", ["rk4", "midpoint", "euler"])
+@pytest.mark.parametrize("method", METHODS)
 def test_every_method_matches_torch(backend, method):
+    # Every registered method: the kernels run the tableau the torch reference runs.
     # Width 40 and batch 37 fit no 16-wide block or tile evenly.
     assert_matches(make_net(40), backend, 37, 3, method)
 
@@ -299,16 +301,23 @@ def test_auto_with_bfloat16_products_follows_its_own_rule():
 
 
 def test_one_registry_per_choice():
-    """tinode.choices is the list the implementations and the CLI share."""
+    """One list per choice, which the implementations and the CLI share: tinode.choices, and for the
+    integrators their registry, whose tableaus the kernels are handed (they hold none of their own)."""
     import click
 
-    from tinode import choices, odeint
+    from tinode import choices
     from tinode.cli.main import cli
-    from tinode.kernels import concatsquash as kode
 
-    assert tuple(odeint.METHODS) == choices.METHODS and set(kode.TABLEAUS) == set(choices.METHODS)
-    solve = cli.get_command(click.Context(cli), "solve")
-    params = {p.name: p for p in solve.params}
-    assert tuple(params["method"].type.choices) == choices.METHODS
-    assert tuple(params["backend"].type.choices) == choices.BACKENDS
-    assert tuple(params["matmul"].type.choices) == choices.MATMULS
+    assert choices.METHODS == tuple(METHODS)
+    for verb in ("solve", "eval"):
+        params = {p.name: p for p in cli.get_command(click.Context(cli), verb).params}
+        assert tuple(params["method"].type.choices) == tuple(METHODS)
+        assert tuple(params["backend"].type.choices) == choices.BACKENDS
+        assert tuple(params["matmul"].type.choices) == choices.MATMULS
+    net = make_net(16, depth=1)
+    cond, _ = inputs(net, 2)
+    sampler = Sampler(net, "taichi-fused")
+    for name, rk in METHODS.items():
+        row = sampler.constants(cond, name)[kode.C_TAB].numpy()
+        np.testing.assert_array_equal(row[:2 * rk.stages], np.float32(rk.rows).ravel())
+        assert not row[2 * rk.stages:].any()

@@ -23,8 +23,8 @@ from . import flow as _flow
 from .kernels import fk as _fk
 from .kernels.runtime import is_tensor
 from .integration import per_factor
+from .integrators import odeint
 from .network import Dynamics, NetworkConfig
-from .odeint import odeint
 from .sampler import Sampler
 
 

@@ -1,11 +1,15 @@
 """The named choices of the library, one list each: integrators, sampler backends, product dtypes.
 
 Kept apart from the modules that implement them (torch, Taichi) so that the
-CLI can offer them, and `--help` print them, without importing either.
+CLI can offer them, and `--help` print them, without importing either. The
+integrators are the one list that is not written here: their names are the
+keys of their registry, tinode.integrators, which imports neither.
 """
 
-# Fixed-step integrators of the flow, cheapest first (tinode.odeint, kernels.concatsquash).
-METHODS = ("euler", "midpoint", "rk4")
+from .integrators import METHODS as _REGISTRY
+
+# The integrators' names, cheapest first, for the training settings and `tinode train`'s options.
+METHODS = tuple(_REGISTRY)
 # Sampler backends (tinode.sampler): 'auto' picks one per batch.
 BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
 # Dtypes of the split backend's hidden-layer products: 'auto' picks bfloat16 where the CPU has AMX.

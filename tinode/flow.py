@@ -20,8 +20,8 @@ import math
 import torch
 
 from .choices import PROBES, TIME_SAMPLINGS, TRACES
+from .integrators import odeint
 from .network import Dynamics
-from .odeint import odeint
 
 
 def sample(net: Dynamics, cond: torch.Tensor, z0: torch.Tensor, steps: int = 8,
@@ -32,7 +32,7 @@ def sample(net: Dynamics, cond: torch.Tensor, z0: torch.Tensor, steps: int = 8,
         net: the dynamics network.
         cond: (N, cond_dim) condition features of the targets.
         z0: (N, dof) latents.
-        steps, method: fixed-step integration (see :func:`tinode.odeint.odeint`).
+        steps, method: fixed-step integration (see :func:`tinode.integrators.odeint`).
     Returns:
         (N, dof) normalized joint values (not clamped).
     """
@@ -117,7 +117,7 @@ def log_prob(net: Dynamics, q: torch.Tensor, cond: torch.Tensor, steps: int = 8,
         net: the dynamics network.
         q: (N, dof) normalized joints.
         cond: (N, cond_dim) condition features.
-        steps, method: fixed-step integration (see :func:`tinode.odeint.odeint`).
+        steps, method: fixed-step integration (see :func:`tinode.integrators.odeint`).
         trace: 'hutchinson' (one vjp per evaluation, one probe per sample held
             fixed over the whole solve, unbiased) or 'exact' (dof vjps).
         generator: torch RNG for the probe.

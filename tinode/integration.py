@@ -16,18 +16,19 @@ runs it at its end on its validation targets, `tinode tune` on targets drawn
 from the training's validation seed (:func:`draw`); neither set is
 `tinode eval`'s, so what eval reports is measured on targets the choice never
 saw.
+
+An integrator is a method of :data:`tinode.integrators.METHODS` (the registry
+of methods and their tableaus) and a step count, each one value or one per
+factor (:func:`per_factor`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .choices import METHODS
-from .kernels.concatsquash import tableau
+from .integrators import lookup
 from .pose import pose_errors
 
-# Network evaluations per step of each method: its tableau's stages.
-STAGES = {m: len(tableau(m)) for m in METHODS}
 # Every candidate costs at most 128 network evaluations per sample and factor.
 CANDIDATES = (("euler", 8), ("euler", 16), ("euler", 32), ("euler", 64), ("euler", 128),
               ("midpoint", 8), ("midpoint", 16), ("midpoint", 32), ("rk4", 8), ("rk4", 16), ("rk4", 32))
@@ -64,7 +65,8 @@ def name(integrator: tuple) -> str:
 
 def cost(integrator: tuple, n_factors: int) -> int:
     """Network evaluations per sample, all factors together."""
-    return sum(STAGES[m] * s for m, s in zip(per_factor(integrator[0], n_factors), per_factor(integrator[1], n_factors)))
+    return sum(lookup(m).stages * s
+               for m, s in zip(per_factor(integrator[0], n_factors), per_factor(integrator[1], n_factors)))
 
 
 def search(measure, n_factors: int, candidates=CANDIDATES, slack: float = SLACK, progress=None):
@@ -108,7 +110,7 @@ def search(measure, n_factors: int, candidates=CANDIDATES, slack: float = SLACK,
             tried.append((c, err, score(err)))
         best = min(t[2] for t in tried)
         good = [t for t in tried if t[2] <= best * (1 + slack)]
-        chosen = min(good, key=lambda t: (STAGES[t[0][0]] * t[0][1], t[2]))
+        chosen = min(good, key=lambda t: (cost(t[0], 1), t[2]))
         current[i] = chosen[0]
         say(f"factor {i + 1} of {n_factors}: {chosen[0][0]}-{chosen[0][1]} "
             f"({chosen[1][0]:.2f} mm, {chosen[1][1]:.2f} deg)")

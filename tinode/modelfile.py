@@ -39,7 +39,7 @@ from .collision import collision_from_description
 from .errors import TinodeError
 from .factors import Factor, describe, from_description
 from .folding import FlowSpace
-from .integration import STAGES
+from .integrators import METHODS, lookup
 from .network import NetworkConfig
 from .robot import robot_from_description, robot_from_urdf
 
@@ -352,11 +352,10 @@ def _check_integrator(stored, n_factors: int, where: str) -> None:
     if stored is None:
         return
     try:
-        methods, steps = list(stored["method"]), [int(v) for v in stored["steps"]]
-        ok = (len(methods) == len(steps) == n_factors and all(m in STAGES for m in methods)
-              and all(v >= 1 for v in steps))
+        methods, steps = [lookup(m) for m in stored["method"]], [int(v) for v in stored["steps"]]
+        ok = len(methods) == len(steps) == n_factors and all(v >= 1 for v in steps)
     except (KeyError, TypeError, ValueError):
         ok = False
     if not ok:
-        raise TinodeError(f"{where}: metrics.raw_integrator must give a method ({', '.join(STAGES)}) and a step "
+        raise TinodeError(f"{where}: metrics.raw_integrator must give a method ({', '.join(METHODS)}) and a step "
                           f"count >= 1 for each of the {n_factors} factors; run `tinode tune` on the model again")

@@ -42,6 +42,7 @@ import torch
 
 from . import flow
 from .choices import BACKENDS, MATMULS
+from .integrators import METHODS, lookup
 from .kernels import concatsquash as kode
 from .kernels.runtime import gpu_layout
 from .network import Dynamics
@@ -161,7 +162,8 @@ class Sampler:
             self._weights_bf16 = {k: w.to(dev) for k, w in self._weights_bf16.items()}
             self._gate_w, self._gate_b, self._shift_w = (t.to(dev) for t in (self._gate_w, self._gate_b, self._shift_w))
             self._ints_prefix = torch.from_numpy(kode.fused_ints(self.flat, np.zeros(0, np.int32))).to(dev)
-            self._static = {m: torch.from_numpy(kode.static_rows(self.flat, m)).to(dev) for m in kode.TABLEAUS}
+            self._static = {name: torch.from_numpy(kode.static_rows(self.flat, rk.rows)).to(dev)
+                            for name, rk in METHODS.items()}
 
     def choose(self, n: int) -> str:
         """The backend "auto" uses for a batch of ``n`` samples on this arch."""
@@ -206,7 +208,7 @@ class Sampler:
             cond: (N, cond_dim) float32 condition features, or (k, cond_dim)
                 with ``repeats``.
             z0: (N, dof) float32 latents, target-major when ``repeats`` is given.
-            steps: fixed integration steps (>= 1); method: 'rk4', 'midpoint' or 'euler'.
+            steps: fixed integration steps (>= 1); method: a name in :data:`tinode.integrators.METHODS`.
             repeats: None (one condition row per sample), an int n (each of the
                 k rows serves n consecutive samples, N = k n), or a (k,) integer
                 tensor of counts (N = its sum). The Taichi backends compute the
@@ -216,7 +218,7 @@ class Sampler:
             (N, dof) float32 normalized joints (not clamped).
         """
         cond, z0, rows = self._check(cond, z0, repeats)
-        kode.tableau(method)
+        lookup(method)  # an unknown method is refused before any work
         size = CPU_PIECE if self.backend == "auto" and not gpu_layout() else CHUNK
         with torch.inference_mode():
             if len(z0) <= size:
@@ -238,13 +240,14 @@ class Sampler:
 
     def _taichi(self, backend, cond, z0, rows, steps, method, tile) -> torch.Tensor:
         consts = self.constants(cond, method)
+        tableau = METHODS[method].rows
         if backend == "taichi-fused":
             state = z0.clone()
-            kode.integrate_fused(self.flat, consts, torch.cat([self._ints_prefix, rows]), state, steps, method, tile)
+            kode.integrate_fused(self.flat, consts, torch.cat([self._ints_prefix, rows]), state, steps, tableau, tile)
             return state
-        return self._split(consts, rows, z0, steps, method)
+        return self._split(consts, rows, z0, steps, tableau)
 
-    def _split(self, consts, rows, z0, steps, method) -> torch.Tensor:
+    def _split(self, consts, rows, z0, steps, tableau) -> torch.Tensor:
         state = torch.empty(3, *z0.shape, device=self.device)
         state[0] = z0
         state[1] = 0
@@ -271,7 +274,7 @@ class Sampler:
                 torch.mm(h, w.t(), out=out)
             return out
 
-        kode.integrate_split(self.flat, consts, rows, state, steps, method, matmul)
+        kode.integrate_split(self.flat, consts, rows, state, steps, tableau, matmul)
         return state[0]
 
     def _check(self, cond, z0, repeats):
