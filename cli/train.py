@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ..choices import METHODS
+from ..integrators import METHODS
 from ..distill import START_FLOW_SHARE
 from ..errors import TinodeError
 from ..packages import parse_package_dirs, set_package_dirs

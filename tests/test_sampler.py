@@ -308,9 +308,12 @@ def test_one_registry_per_choice():
     from tinode import choices
     from tinode.cli.main import cli
 
-    assert choices.METHODS == tuple(METHODS)
-    for verb in ("solve", "eval"):
+    assert not hasattr(choices, "METHODS")
+    for verb in ("solve", "eval", "train"):
         params = {p.name: p for p in cli.get_command(click.Context(cli), verb).params}
+        if verb == "train":
+            assert params["ml_method"].metavar == "|".join(METHODS)
+            continue
         assert tuple(params["method"].type.choices) == tuple(METHODS)
         assert tuple(params["backend"].type.choices) == choices.BACKENDS
         assert tuple(params["matmul"].type.choices) == choices.MATMULS

@@ -1,15 +1,11 @@
-"""The named choices of the library, one list each: integrators, sampler backends, product dtypes.
+"""The named choices of the library, one list each: sampler backends, product dtypes, activations.
 
 Kept apart from the modules that implement them (torch, Taichi) so that the
 CLI can offer them, and `--help` print them, without importing either. The
-integrators are the one list that is not written here: their names are the
-keys of their registry, tinode.integrators, which imports neither.
+integrators are not listed here: their names are the keys of their registry,
+tinode.integrators, which imports neither.
 """
 
-from .integrators import METHODS as _REGISTRY
-
-# The integrators' names, cheapest first, for the training settings and `tinode train`'s options.
-METHODS = tuple(_REGISTRY)
 # Sampler backends (tinode.sampler): 'auto' picks one per batch.
 BACKENDS = ("auto", "torch", "taichi-fused", "taichi-split")
 # Dtypes of the split backend's hidden-layer products: 'auto' picks bfloat16 where the CPU has AMX.

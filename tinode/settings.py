@@ -10,7 +10,8 @@ import dataclasses
 import re
 from dataclasses import dataclass, field
 
-from .choices import ACTIVATIONS, METHODS, PROBES, TIME_SAMPLINGS, TRACES, WRIST_CONDITIONS
+from .choices import ACTIVATIONS, PROBES, TIME_SAMPLINGS, TRACES, WRIST_CONDITIONS
+from .integrators import METHODS
 from .errors import SettingError, TinodeError
 from .factors import WRIST_SHIFT_SHARE, robot_reach, wrists
 
@@ -121,8 +122,8 @@ class TrainSettings:
     def validate(self) -> "TrainSettings":
         """Raise TinodeError naming the option of the first bad setting; return self."""
         choices = {"objective": OBJECTIVES, "wrist_condition": WRIST_CONDITIONS, "activation": ACTIVATIONS,
-                   "time_sampling": TIME_SAMPLINGS, "ml_method": METHODS, "trace": TRACES, "probe": PROBES,
-                   "val_method": METHODS}
+                   "time_sampling": TIME_SAMPLINGS, "ml_method": tuple(METHODS), "trace": TRACES, "probe": PROBES,
+                   "val_method": tuple(METHODS)}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise SettingError(name, f"unknown value {getattr(self, name)!r}; choose one of {', '.join(allowed)}")
