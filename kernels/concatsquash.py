@@ -64,7 +64,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, ti_func, ti_kernel
+from .runtime import beside, empty, ensure_init, gpu_layout, is_tensor, launchable, serial, ti_func, ti_kernel
 
 ACTIVATIONS = {"silu": 0, "tanh": 1}
 
@@ -215,9 +215,9 @@ def activated(y, act: ti.template()):
 _fused_kernels = {}
 
 
-def _fused_kernel(tile: int, act: int, block_dim: int):
-    """The fused integrator for one tile size and activation; compiled once each."""
-    key = (tile, act, block_dim)
+def _fused_kernel(tile: int, act: int, block_dim: int, serialize: bool):
+    """The fused integrator for one tile size, activation and loop (serial or not); compiled once each."""
+    key = (tile, act, block_dim, serialize)
     if key in _fused_kernels:
         return _fused_kernels[key]
     lanes = min(tile, LANES)
@@ -243,7 +243,7 @@ def _fused_kernel(tile: int, act: int, block_dim: int):
         r_gc = 3 * dof
         r_sc = r_gc + n_cols
         r_h = r_sc + n_cols
-        ti.loop_config(block_dim=block_dim)
+        ti.loop_config(block_dim=block_dim, serialize=serialize)
         for wk in range(n_workers):
             t_idx = wk
             while t_idx < n_tiles:
@@ -372,7 +372,7 @@ def scratch_shape(net: FlatNet, n: int, tile: int) -> tuple[int, int, int]:
     Rows: state, sum, stage input (dof each), constants (P each), two hidden buffers.
     """
     n_tiles = -(-n // tile)
-    workers = n_tiles if gpu_layout() else max(1, min(n_tiles, _cpu_threads()))
+    workers = n_tiles if gpu_layout() else 1 if serial(n) else max(1, min(n_tiles, _cpu_threads()))
     return workers, 3 * net.dof + 2 * net.n_cols + 2 * net.width, tile
 
 
@@ -399,6 +399,21 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, tableau, tile
     All arrays contiguous: numpy arrays, or torch tensors on the arch's device (on a
     CPU tensors are launched as numpy views, the cheapest to pass).
     """
+    kernel, args = _fused_launch(net, consts, ints, state, steps, tableau, tile, scratch)
+    if kernel is not None:
+        kernel(*args)
+
+
+def bind_fused(net: FlatNet, consts, ints, state, steps: int, tableau, tile: int | None = None):
+    """:func:`integrate_fused` prepared once on these numpy arrays (CPU only): the returned
+    ``launch()`` integrates whatever ``state`` holds then, in place, with what ``consts`` and
+    ``ints`` hold, its launch context filled once (the arrays must stay alive)."""
+    kernel, args = _fused_launch(net, consts, ints, state, steps, tableau, tile, None)
+    return (lambda: None) if kernel is None else kernel.bind(*args)
+
+
+def _fused_launch(net: FlatNet, consts, ints, state, steps: int, tableau, tile, scratch) -> tuple:
+    """(the fused kernel, its arguments) of :func:`integrate_fused`, or (None, None) for no samples."""
     ensure_init()
     if steps < 1:
         raise ValueError(f"steps must be at least 1, got {steps}")
@@ -408,7 +423,7 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, tableau, tile
     if tile < 1 or (tile > LANES and tile % LANES) or (tile < LANES and LANES % tile):
         raise ValueError(f"tile must divide {LANES} or be a multiple of it, got {tile}")
     if n == 0:
-        return
+        return None, None
     on_cpu = not gpu_layout()
     lanes = min(tile, LANES)
     shape = scratch_shape(net, n, tile)
@@ -419,10 +434,10 @@ def integrate_fused(net: FlatNet, consts, ints, state, steps: int, tableau, tile
         if scratch is None:
             scratch = empty(state, shape, np.float32)
         view = scratch.reshape(scratch.shape[0], -1, lanes)
-    kernel = _fused_kernel(tile, ACTIVATIONS[net.activation], 1 if on_cpu else 32)
+    kernel = _fused_kernel(tile, ACTIVATIONS[net.activation], 1 if on_cpu else 32, shape[0] == 1 and serial(n))
     iota_at = net.meta.size
-    kernel(*(launchable(a) for a in (state, ints, consts, beside(net.weights, state), view)),
-           net.n_layers, stages, int(steps), net.width, iota_at, iota_at + int(net.meta[:, M_DIN].max()))
+    return kernel, (*(launchable(a) for a in (state, ints, consts, beside(net.weights, state), view)),
+                    net.n_layers, stages, int(steps), net.width, iota_at, iota_at + int(net.meta[:, M_DIN].max()))
 
 
 _vec_lanes = ti.types.vector(LANES, ti.f32)

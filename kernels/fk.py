@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 import taichi as ti
 
-from .runtime import beside, empty, ensure_init, is_tensor, launchable, ti_func, ti_kernel, torch_module
+from .runtime import beside, empty, ensure_init, is_tensor, launchable, serial, ti_func, ti_kernel, torch_module
 
 REVOLUTE = 1
 PRISMATIC = 2
@@ -389,7 +389,8 @@ def _fk_kernel(q: ti.types.ndarray(ndim=2), node_int: ti.types.ndarray(ndim=2),
                node_float: ti.types.ndarray(ndim=2), ee_node: ti.types.ndarray(ndim=1),
                ee_tip: ti.types.ndarray(ndim=2), scratch: ti.types.ndarray(ndim=3),
                pose: ti.types.ndarray(ndim=3), jac: ti.types.ndarray(ndim=4),
-               with_jac: ti.template()):
+               with_jac: ti.template(), serialize: ti.template()):
+    ti.loop_config(serialize=serialize)
     for i in range(q.shape[0]):
         sample_fk(i, q, node_int, node_float, ee_node, ee_tip, scratch, pose, jac, with_jac)
 
@@ -474,8 +475,28 @@ def forward(chain: Chain, q: np.ndarray, with_jacobian: bool = False, out: tuple
         jac = np.empty((1, 1, 6, 1), dtype=q.dtype)
     if n == 0:
         return pose, (jac if with_jacobian else None)
-    _fk_kernel(q, *chain_arrays(chain, q.dtype), scratch_for(chain, n, q.dtype), pose, jac, with_jacobian)
+    _fk_kernel(q, *chain_arrays(chain, q.dtype), scratch_for(chain, n, q.dtype), pose, jac, with_jacobian, serial(n))
     return pose, (jac if with_jacobian else None)
+
+
+class HeldForward:
+    """:func:`forward`'s poses of ``n`` float64 configurations on arrays held between calls, the
+    launch prepared once: for a loop of small batches, where filling a launch's context costs
+    more than the kernel. Numpy on the CPU only.
+    """
+
+    def __init__(self, chain: Chain, n: int):
+        ensure_init()
+        self.q = np.zeros((int(n), chain.dof))
+        self.pose = np.empty((int(n), chain.n_ee, 7))
+        self._launch = _fk_kernel.bind(self.q, *chain_arrays(chain, np.float64), scratch_for(chain, n, np.float64),
+                                       self.pose, np.empty((1, 1, 6, 1)), False, serial(n))
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        """(n, n_ee, 7) poses of (n, dof) joints [rad, m]: a view of the held output, which the next call overwrites."""
+        self.q[...] = q
+        self._launch()
+        return self.pose
 
 
 def _forward_tensor(chain: Chain, q, with_jacobian: bool):
@@ -492,5 +513,5 @@ def _forward_tensor(chain: Chain, q, with_jacobian: bool):
     jac = empty(q, (n, chain.n_ee, 6, chain.dof) if with_jacobian else (1, 1, 6, 1), dtype)
     if n:
         _fk_kernel(launchable(q), *chain_arrays(chain, dtype, q), scratch_for(chain, n, dtype, q),
-                   launchable(pose), launchable(jac), with_jacobian)
+                   launchable(pose), launchable(jac), with_jacobian, serial(n))
     return pose, (jac if with_jacobian else None)

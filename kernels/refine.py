@@ -43,7 +43,7 @@ import taichi as ti
 
 from . import collision as _kc
 from . import fk as _fk
-from .runtime import (beside, empty, ensure_init, gpu_layout, is_tensor, launchable, ti_func, ti_kernel,
+from .runtime import (beside, empty, ensure_init, gpu_layout, is_tensor, launchable, serial, ti_func, ti_kernel,
                       torch_module)
 
 # Workers per CPU launch: enough to balance two threads over samples that
@@ -532,8 +532,9 @@ def refine(chain: _fk.Chain, q0, targets, lower, upper, tol_pos: float = 1e-4,
             behind the defaults.
         workers: parallel work units, each refining its share of the samples
             one after the other (default ``GPU_WORKERS`` on a GPU, ``CPU_WORKERS``
-            on the CPU, never more than N); results do not depend on it (one worker runs
-            the kernel's serial variant: the same up to rounding).
+            on the CPU, never more than N; one for at most ``runtime.SERIAL_BELOW`` samples
+            on a CPU); results do not depend on it (one worker runs the kernel's serial
+            variant: the same up to rounding).
         bounds: None, or (6,) or (n_ee, 6) non-negative dead zones of the deviation
             seen from the target's frame, x, y, z [m] and rotation vector x, y, z
             [rad]; ``inf`` frees an axis (position only: 0, 0, 0, inf, inf, inf).
@@ -667,6 +668,8 @@ def _arguments(chain, q0, targets, lower, upper, workers, bounds, budget, params
         workers = GPU_WORKERS if gpu_layout() else CPU_WORKERS
     # Kernel indices are 32-bit: the Jacobian buffer must stay below 2**31 entries.
     workers = max(1, min(int(workers), n, (2**31 - 1) // (2 * 6 * n_ee * dof)))
+    if serial(n):
+        workers = 1
     if collide is not None:
         per_worker = 8 * (12 * len(collide[0].geom_int) + 2 * (dof * dof + dof + 7 * collide[0].frames.ee_node.shape[0]))
         workers = max(1, min(workers, COLLISION_BUFFER_BYTES // per_worker))

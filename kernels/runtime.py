@@ -177,6 +177,16 @@ def gpu_layout() -> bool:
     return on_gpu() or GPU_LAYOUT_ON_CPU
 
 
+# A CPU launch of at most this many samples runs its loop serially: the parallel loop's hand-off
+# to the thread pool cost more than the second thread saved (docs/history.md, "Launch costs").
+SERIAL_BELOW = 32
+
+
+def serial(n: int) -> bool:
+    """Whether a launch over ``n`` samples runs its loop serially (:data:`SERIAL_BELOW`; never on a GPU)."""
+    return n <= SERIAL_BELOW and not gpu_layout()
+
+
 # Tensors on the CPU are launched as numpy views: Taichi's launcher handles a
 # numpy array with less Python per argument than a tensor. Tests set this to
 # launch the tensors themselves, the branch a CUDA device takes.
@@ -185,7 +195,8 @@ PASS_TENSORS_ON_CPU = False
 
 def is_tensor(x) -> bool:
     """Whether ``x`` is a torch tensor (without importing torch for numpy callers)."""
-    return type(x).__module__.startswith("torch") and hasattr(x, "data_ptr")
+    cls = x.__class__
+    return cls is not np.ndarray and cls.__module__.startswith("torch") and hasattr(x, "data_ptr")
 
 
 def torch_module():

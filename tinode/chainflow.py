@@ -21,11 +21,18 @@ from torch import nn
 from . import factors as _factors
 from . import flow as _flow
 from .kernels import fk as _fk
+from .arrays import namespace
 from .kernels.runtime import is_tensor
 from .integration import per_factor
 from .integrators import odeint
 from .network import Dynamics, NetworkConfig
 from .sampler import Sampler
+
+
+# numpy batches of at most this many samples get their frames by a held FK launch (one per
+# batch size, at most HELD_SHAPES of them): a small solve's launch context costs more than its FK.
+HELD_BELOW = 256
+HELD_SHAPES = 32
 
 
 class ChainFlow(nn.Module):
@@ -113,6 +120,7 @@ class FlowInputs:
         # Frame rows of the wrists that see the target's position: the ones a shift moves.
         self.shifted = [rows[id(self.factors[k])] for k in _factors.wrists(robot.chain, self.factors)
                         if not self.factors[k].rotation_only and id(self.factors[k]) in rows]
+        self._held: dict = {}    # batch size -> HeldForward of the frames, for small numpy batches
 
     def frames(self, q):
         """(N, n_framed, 7) FK poses of the framed factors' links for (N, dof) joints (None: no such factor).
@@ -121,8 +129,16 @@ class FlowInputs:
         """
         if self.frames_chain is None:
             return None
-        q = q.double() if is_tensor(q) else np.ascontiguousarray(q, dtype=np.float64)
-        return _fk.forward(self.frames_chain, q)[0]
+        if is_tensor(q):
+            return _fk.forward(self.frames_chain, q.double())[0]
+        if len(q) > HELD_BELOW:
+            return _fk.forward(self.frames_chain, np.ascontiguousarray(q, dtype=np.float64))[0]
+        held = self._held.get(len(q))
+        if held is None:
+            if len(self._held) >= HELD_SHAPES:
+                self._held.clear()
+            held = self._held[len(q)] = _fk.HeldForward(self.frames_chain, len(q))
+        return held(q).copy()
 
     def __call__(self, q: np.ndarray, poses: np.ndarray, rng: np.random.Generator | None = None
                  ) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -173,7 +189,13 @@ class ChainSampler:
         return "torch" if self.samplers is None else self.samplers[0].choose(n)
 
     def _integrate(self, i: int, cond, z, steps: int, method: str, repeats=None):
-        """Factor i's (M, d) normalized joints, float64 tensors, for conditions and latents on the device."""
+        """Factor i's (M, d) normalized joints, float64, for conditions and latents on the device (tensors)
+        or, where :meth:`_numpy_ready`, numpy arrays."""
+        if not is_tensor(z):
+            counts = np.broadcast_to(np.asarray(1 if repeats is None else repeats), (len(cond),))
+            rows = np.repeat(np.arange(len(cond), dtype=np.int32), counts)
+            return self.samplers[i].sample_numpy(np.ascontiguousarray(cond, dtype=np.float32), z, steps, method,
+                                                 rows).astype(np.float64)
         cond, z = cond.to(torch.float32).contiguous(), z.contiguous()
         with torch.inference_mode():
             if self.samplers is not None:
@@ -226,26 +248,32 @@ class ChainSampler:
         Returns:
             (M, dof) float64 joints [rad, m] within the flow limits (so within the robot's),
             held joints at their values. Tensors in, tensors out, on the sampler's device,
-            nothing crossing to the host between the factors; numpy in, numpy out.
+            nothing crossing to the host between the factors; numpy in, numpy out, and a small
+            CPU batch that every factor integrates with the fused kernel runs on numpy arrays
+            throughout, without a torch operation.
         """
-        if not is_tensor(z):
+        factors = self.flow.factors
+        steps, method = per_factor(steps, len(factors)), per_factor(method, len(factors))
+        if not is_tensor(z) and not self._numpy_ready(len(z)):
             dev = self.device
             counts = repeats if repeats is None or np.isscalar(repeats) else torch.as_tensor(
                 np.asarray(repeats, dtype=np.int64), device=dev)
             return self.sample(torch.as_tensor(np.asarray(targets, dtype=np.float64), device=dev),
                                torch.as_tensor(np.ascontiguousarray(z, dtype=np.float32), device=dev),
                                steps, method, counts, held).cpu().numpy()
-        targets, z = targets.to(torch.float64), z.to(torch.float32).contiguous()
-        factors = self.flow.factors
-        steps, method = per_factor(steps, len(factors)), per_factor(method, len(factors))
-        x = torch.zeros(z.shape, dtype=torch.float64, device=z.device)
+        if is_tensor(z):
+            targets, z = targets.to(torch.float64), z.to(torch.float32).contiguous()
+        else:
+            targets, z = np.asarray(targets, dtype=np.float64), np.ascontiguousarray(z, dtype=np.float32)
+        xp = namespace(z)
+        x = xp.zeros(z.shape, dtype=xp.float64, device=z.device)
         held = held or {}
         cols_held = list(held)
 
         def hold(x):
             if held:
-                x[:, cols_held] = torch.as_tensor(self.space.normalize(np.array(
-                    [[held.get(j, 0.0) for j in range(x.shape[1])]]))[0, cols_held], device=x.device)
+                x[:, cols_held] = _like(x, self.space.normalize(np.array(
+                    [[held.get(j, 0.0) for j in range(x.shape[1])]]))[0, cols_held])
 
         per_sample = None
         for stage in self.stages:
@@ -257,8 +285,7 @@ class ChainSampler:
                 hold(x)
                 continue
             if per_sample is None:
-                per_sample = targets if repeats is None else torch.repeat_interleave(
-                    targets, torch.as_tensor(repeats, device=targets.device), 0, output_size=len(z))
+                per_sample = targets if repeats is None else _repeat(targets, repeats, len(z))
             conds = _factors.conditions(factors, per_sample, self.inputs.frames(self.space.denormalize(x)), only=stage,
                                         offsets=self.inputs.offsets)
             for i in stage:
@@ -267,8 +294,25 @@ class ChainSampler:
             hold(x)
         q = self.space.denormalize(x)
         if held:
-            q[:, cols_held] = torch.as_tensor([held[j] for j in cols_held], dtype=q.dtype, device=q.device)
+            q[:, cols_held] = _like(q, np.array([held[j] for j in cols_held]))
         return q
+
+    def _numpy_ready(self, n: int) -> bool:
+        """Whether ``n`` numpy latents are integrated on numpy arrays, every factor by the fused kernel
+        on the CPU (:meth:`tinode.sampler.Sampler.sample_numpy`)."""
+        return self.samplers is not None and all(s.numpy_ready(n) for s in self.samplers)
+
+
+def _like(x, values: np.ndarray):
+    """numpy ``values`` where ``x`` lives: themselves beside numpy, a tensor on ``x``'s device (in its dtype)."""
+    return torch.as_tensor(values, dtype=x.dtype, device=x.device) if is_tensor(x) else values
+
+
+def _repeat(x, repeats, total: int):
+    """Rows of ``x`` repeated ``repeats`` times each (an int or a (k,) array of counts), ``total`` in all."""
+    if is_tensor(x):
+        return torch.repeat_interleave(x, torch.as_tensor(repeats, device=x.device), 0, output_size=total)
+    return np.repeat(x, repeats, axis=0)
 
 
 def _columns(factor) -> slice | list:

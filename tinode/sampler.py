@@ -44,6 +44,7 @@ from . import flow
 from .choices import BACKENDS, MATMULS
 from .integrators import METHODS, lookup
 from .kernels import concatsquash as kode
+from .kernels import runtime
 from .kernels.runtime import gpu_layout
 from .network import Dynamics
 
@@ -69,6 +70,8 @@ def resolve_matmul(matmul: str, device=None) -> str:
         return "bfloat16" if on_cpu and cpu_has_amx_bf16() else "float32"
     return matmul
 
+# Batch shapes whose arrays and prepared launch sample_numpy keeps: a loop of small solves meets a few.
+HELD_SHAPES = 32
 # Samples per Taichi call at most: Taichi indexes arrays with 32-bit integers,
 # and the constants alone hold (4 + 2 k) x P floats for k conditions.
 CHUNK = 1 << 16
@@ -164,6 +167,11 @@ class Sampler:
             self._ints_prefix = torch.from_numpy(kode.fused_ints(self.flat, np.zeros(0, np.int32))).to(dev)
             self._static = {name: torch.from_numpy(kode.static_rows(self.flat, rk.rows)).to(dev)
                             for name, rk in METHODS.items()}
+            # The products' weights for numpy batches on the CPU (sample_numpy), transposed once, and
+            # the arrays and prepared launch of each batch shape it has seen.
+            self._numpy = None if dev.type != "cpu" else (
+                self._gate_w.t().contiguous().numpy(), self._gate_b.numpy(), self._shift_w.t().contiguous().numpy())
+            self._held: dict = {}
 
     def choose(self, n: int) -> str:
         """The backend "auto" uses for a batch of ``n`` samples on this arch."""
@@ -199,6 +207,49 @@ class Sampler:
         torch.addmm(self._gate_b, cond, self._gate_w.t(), out=consts[top:top + k])
         torch.mm(cond, self._shift_w.t(), out=consts[top + k:])
         return consts
+
+    def numpy_ready(self, n: int) -> bool:
+        """Whether a batch of ``n`` can run on numpy arrays (:meth:`sample_numpy`): a CPU sampler whose
+        plan for it is the fused kernel."""
+        return (self._numpy is not None and not gpu_layout() and not runtime.PASS_TENSORS_ON_CPU
+                and n <= CPU_PIECE and self.plan(n)[0] == "taichi-fused")
+
+    def sample_numpy(self, cond: np.ndarray, z0: np.ndarray, steps: int, method: str, rows: np.ndarray) -> np.ndarray:
+        """:meth:`sample` of a small CPU batch on numpy arrays, without torch (:meth:`numpy_ready` says
+        when it applies): the constants by numpy's products into arrays held per batch shape, then
+        one launch prepared once per shape, so a loop of small solves fills its launch context once.
+
+        Args:
+            cond: (k, cond_dim) float32 conditions; z0: (N, dof) float32 latents.
+            rows: (N,) int32 condition row of each sample.
+        Returns:
+            (N, dof) float32 normalized joints (not clamped), a fresh array.
+        """
+        key = (len(cond), len(z0), method, int(steps))
+        held = self._held.get(key)
+        if held is None:
+            if len(self._held) >= HELD_SHAPES:
+                self._held.clear()
+            held = self._held[key] = self._hold(*key)
+        consts, ints, state, launch = held
+        gate_w, gate_b, shift_w = self._numpy
+        k, top = len(cond), kode.STATIC_ROWS
+        np.matmul(cond, gate_w, out=consts[top:top + k])
+        consts[top:top + k] += gate_b
+        np.matmul(cond, shift_w, out=consts[top + k:])
+        ints[len(ints) - len(rows):] = rows
+        state[...] = z0
+        launch()
+        return state.copy()
+
+    def _hold(self, k: int, n: int, method: str, steps: int) -> tuple:
+        """(consts, ints, state, launch) of :meth:`sample_numpy` for k conditions and n samples."""
+        consts = np.empty((kode.STATIC_ROWS + 2 * k, self.flat.n_cols), dtype=np.float32)
+        consts[:kode.STATIC_ROWS] = self._static[method].numpy()
+        ints = kode.fused_ints(self.flat, np.zeros(n, np.int32))
+        state = np.zeros((n, self.config.dof), dtype=np.float32)
+        launch = kode.bind_fused(self.flat, consts, ints, state, steps, METHODS[method].rows, self.plan(n)[1])
+        return consts, ints, state, launch
 
     def sample(self, cond: torch.Tensor, z0: torch.Tensor, steps: int = 4, method: str = "rk4",
                repeats=None, tile: int | None = None) -> torch.Tensor:

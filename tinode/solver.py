@@ -40,6 +40,8 @@ from .integration import DEFAULT as DEFAULT_RAW
 from .kernels import collision as _kc
 from .kernels import fk as _fk
 from .kernels import refine as _refine
+from .arrays import namespace
+from .kernels import runtime
 from .kernels.runtime import is_tensor
 from .modelfile import measured_start_rate
 from .pose import as_targets, bounded_errors, pose_errors
@@ -77,6 +79,8 @@ REDRAWS = 4
 # The largest joint change a tracked answer may make [rad]: a controller's step at 1 kHz
 # is far smaller, so a larger one is a jump to another branch, which the flow replaces.
 TRACK_STEP = 0.1
+# Round shapes (starts, config) whose refinement buffers a small solve keeps: a loop meets a few.
+QUICK_SHAPES = 32
 
 
 @dataclass
@@ -294,6 +298,8 @@ class IKSolver:
         self._collision_sets: dict = {}
         self._scene_files: dict = {}     # scene file path -> its Scene, read on first use
         self.notes: tuple[str, ...] = ()
+        # _quick()'s held refinements per (starts, config).
+        self._quick_refiners: dict = {}
         # track()'s held refinements per (k, config, collision set), and the last one used.
         self._trackers: dict = {}
         self._last_tracker: tuple | None = None
@@ -473,6 +479,9 @@ class IKSolver:
             raise TinodeError(f"n must be at least 1, got {n}")
         if not refine and (near is not None or cfg.min_distance > 0):
             raise TinodeError("near and min_distance choose among refined solutions; they need refinement")
+        quick = self._quick(targets, n, cfg, seed, scene, t0) if refine and near is None else None
+        if quick is not None:
+            return quick
         job = self._job(targets, cfg, seed, near, scene)
         if not refine:
             return self._raw_solutions(job, n, t0)
@@ -481,6 +490,60 @@ class IKSolver:
         if job.ref is not None:
             kept = self._nearest_first(job, kept)
         return self._answer(job, kept, starts, t0)
+
+    def _quick(self, targets, n: int, cfg: SolveConfig, seed, scene, t0: float) -> Solutions | None:
+        """A small solve on the CPU in one round, on numpy arrays and buffers held per shape; None
+        where it does not apply or a target is left short, and :meth:`_rounds` takes the call.
+
+        The round is the one :meth:`_rounds` would draw first (sized for a sure finish, each
+        target's first n exact starts kept in draw order), without its torch bookkeeping: the
+        starts are sampled on numpy arrays (:meth:`tinode.chainflow.ChainSampler.sample`) and
+        refined by a held :class:`tinode.kernels.refine.Refiner`. It applies without controls
+        beyond tolerances, iterations and bounds (no locked joints, min_distance or collision
+        check), where the round is at most SMALL_ROUND starts that the fused kernel samples.
+        """
+        if cfg.min_distance > 0 or cfg.locked or self.device.torch.type != "cpu" or runtime.PASS_TENSORS_ON_CPU:
+            return None
+        if self.collision_check(cfg.collision, scene)[1] is not None:
+            return None
+        targets = as_targets(targets, self.robot.n_ee)
+        k, dof = len(targets), self.robot.dof
+        full = np.full(k, n)
+        counts, total = _round_counts(full, self._first_rate(cfg), np.ones(k, bool),
+                                      np.full(k, self._budget(cfg, n, {}, None)), SURE, np.ceil)
+        per = int(counts[0])
+        if total > SMALL_ROUND or per < n or not self.starter._numpy_ready(total):
+            return None
+        ts = time.perf_counter()
+        z = np.random.default_rng(seed).standard_normal((total, dof), dtype=np.float32) * np.float32(cfg.latent_std)
+        method, steps = self.integrator(True, first_round=True)
+        q0 = self.starter.sample(targets, z, steps=steps, method=method, repeats=per)
+        tr = time.perf_counter()
+        key = (total, cfg)
+        refiner = self._quick_refiners.get(key)
+        if refiner is None:
+            if len(self._quick_refiners) >= QUICK_SHAPES:
+                self._quick_refiners.clear()
+            refiner = self._quick_refiners[key] = _refine.Refiner(
+                self.robot.chain, total, self.robot.lower, self.robot.upper, tol_pos=cfg.tol_pos_mm / 1000.0,
+                tol_rot=math.radians(cfg.tol_rot_deg), max_iters=cfg.max_iters,
+                bounds=as_bounds(cfg.bounds, self.robot.n_ee))
+        res = refiner(q0, np.repeat(targets, per, axis=0))
+        pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
+        ok = self.exact(res.q, pos, rot, cfg.tol_pos_mm, cfg.tol_rot_deg).reshape(k, per)
+        if (ok.sum(axis=1) < n).any():
+            return None
+        # Each target's first n exact starts, in draw order (argsort is stable on the failures' True).
+        pick = np.argsort(~ok, axis=1, kind="stable")[:, :n]
+
+        def kept(a):
+            a = a.reshape(k, per, *a.shape[1:])
+            return np.take_along_axis(a, pick.reshape(k, n, *([1] * (a.ndim - 2))), axis=1)
+
+        timings = {"sample": tr - ts, "refine": time.perf_counter() - tr}
+        timings["total"] = time.perf_counter() - t0
+        return Solutions(kept(res.q), kept(pos), kept(rot), np.ones((k, n), dtype=bool), np.full(k, per),
+                         kept(res.iters), timings, "none")
 
     def _job(self, targets, cfg: SolveConfig, seed, near, scene) -> _Job:
         """A solve's inputs checked and moved to the device once: from here to the answer every
@@ -527,8 +590,8 @@ class IKSolver:
         starts = torch.zeros(k, dtype=torch.int64, device=dev)
         exact = torch.zeros(k, dtype=torch.int64, device=dev)     # exact starts per target, kept or not
         failures = []
-        rate = min(max(1.0 / cfg.starts_per_solution if cfg.starts_per_solution else self.start_rate(), MIN_RATE), 1.0)
-        budget = self._budget(job, n)
+        rate = self._first_rate(cfg)
+        budget = self._budget(cfg, n, job.hold, job.check)
         first = True
         while True:
             deficit = n - kept.found
@@ -561,13 +624,18 @@ class IKSolver:
             failures.append((idx[~ok], score[~ok], [v[~ok] for v in values]))
         return kept, starts, failures
 
-    def _budget(self, job: _Job, n: int) -> int:
+    def _first_rate(self, cfg: SolveConfig) -> float:
+        """The exact rate a solve's first round is sized by: 1 / ``starts_per_solution``, else
+        :meth:`start_rate`, within [MIN_RATE, 1]."""
+        return min(max(1.0 / cfg.starts_per_solution if cfg.starts_per_solution else self.start_rate(), MIN_RATE), 1.0)
+
+    @staticmethod
+    def _budget(cfg: SolveConfig, n: int, hold: dict, check) -> int:
         """Starts per target over all rounds: ``max_starts``, else max(32, 4 n) scaled up for the
         controls the flow's starts do not know (see :class:`tinode.config.SolveConfig`)."""
-        cfg = job.config
         if cfg.max_starts is not None:
             return cfg.max_starts
-        scale = (2 if cfg.min_distance > 0 else 1) * (3 if job.hold else 1) * (3 if job.check is not None else 1)
+        scale = (2 if cfg.min_distance > 0 else 1) * (3 if hold else 1) * (3 if check is not None else 1)
         return max(32, 4 * n) * scale
 
     def _starts(self, job: _Job, counts, total: int, astray, first: bool):
@@ -586,8 +654,14 @@ class IKSolver:
         method, steps = self.integrator(True, first_round=first)
 
         def draw(rows, m):
-            return self.starter.sample(job.T[rows], job.latents(m, dof), steps=steps, method=method,
-                                       repeats=counts[rows], held=job.hold)
+            z = job.latents(m, dof)
+            if z.device.type == "cpu" and self.starter._numpy_ready(m):
+                # A small batch samples on numpy views of the same memory: its operations cost less.
+                return torch.from_numpy(self.starter.sample(job.T[rows].numpy(), z.numpy(), steps=steps,
+                                                            method=method, repeats=counts[rows].numpy(),
+                                                            held=job.hold))
+            return self.starter.sample(job.T[rows], z, steps=steps, method=method, repeats=counts[rows],
+                                       held=job.hold)
 
         if n_flow == total:
             q0 = draw(at, total)
@@ -845,10 +919,13 @@ class IKSolver:
 
 
 def _round_counts(deficit, rate, active, budget_left, deviations: float, rounding):
-    """Starts per target for a round, (k,) long, and their sum: the starts at which ``deviations``
-    binomial deviations of a target's ``deficit`` still finish at ``rate``, within its budget."""
-    want = torch.clamp(rounding((deficit + deviations * torch.sqrt(deficit * (1 - rate))) / rate), min=1).long()
-    counts = torch.where(active, torch.minimum(want, budget_left), 0)
+    """Starts per target for a round, (k,) int64, and their sum: the starts at which ``deviations``
+    binomial deviations of a target's ``deficit`` still finish at ``rate``, within its budget.
+    Tensors, or numpy arrays (``rounding`` is np.ceil or torch.ceil, ...)."""
+    xp = namespace(deficit)
+    want = rounding((deficit + deviations * xp.sqrt(deficit * (1 - rate))) / rate).clip(min=1)
+    want = want.long() if is_tensor(want) else want.astype(np.int64)
+    counts = xp.where(active, xp.minimum(want, budget_left), 0)
     return counts, int(counts.sum())
 
 
