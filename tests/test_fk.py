@@ -137,3 +137,21 @@ def test_bad_out_array_is_refused(bad, message, rng):
     robot = tinode.load_robot("tocabi")
     with pytest.raises(ValueError, match=message):
         robot.fk(robot.uniform(300, rng), out=bad)
+
+
+def test_held_and_serial_launches_give_the_same_poses(rng):
+    """HeldForward on its held arrays and a serial launch (a small batch) give forward's poses of a
+    large, parallel batch, to rounding; the held output is overwritten by the next call."""
+    from tinode.kernels import fk as kfk
+    from tinode.kernels import runtime
+
+    robot = tinode.load_robot("tocabi")
+    q = robot.uniform(runtime.SERIAL_BELOW + 40, rng)
+    parallel = kfk.forward(robot.chain, q)[0]
+    few = kfk.forward(robot.chain, q[:5])[0]                      # serial
+    np.testing.assert_allclose(few, parallel[:5], atol=1e-12)
+    held = kfk.HeldForward(robot.chain, 5)
+    first = held(q[:5]).copy()
+    np.testing.assert_allclose(first, parallel[:5], atol=1e-12)
+    np.testing.assert_allclose(held(q[5:10]), parallel[5:10], atol=1e-12)
+

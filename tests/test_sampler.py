@@ -324,3 +324,23 @@ def test_one_registry_per_choice():
         row = sampler.constants(cond, name)[kode.C_TAB].numpy()
         np.testing.assert_array_equal(row[:2 * rk.stages], np.float32(rk.rows).ravel())
         assert not row[2 * rk.stages:].any()
+
+
+def test_numpy_batches_match_the_tensor_path():
+    """A small CPU batch on numpy arrays (held constants and a prepared launch per shape) gives what
+    the tensor path gives, with rows shared as ``repeats`` says; a second call on the same shape
+    reads its new inputs, and the answer is the caller's to keep."""
+    net = make_net(64, depth=3)
+    sampler = Sampler(net, "taichi-fused")
+    counts = np.array([2, 3, 2])
+    rows = np.repeat(np.arange(3, dtype=np.int32), counts)
+    assert sampler.numpy_ready(len(rows))
+    for seed in (1, 2):
+        cond, z0 = inputs(net, 7, seed=seed, rows=3)
+        ref = sampler.sample(cond, z0, 2, "midpoint", repeats=torch.as_tensor(counts))
+        out = sampler.sample_numpy(cond.numpy(), z0.numpy(), 2, "midpoint", rows)
+        np.testing.assert_allclose(out, ref.numpy(), atol=1e-5)
+        out[:] = 0.0     # the caller's copy: the held state is not handed out
+    assert len(sampler._held) == 1
+    assert not Sampler(net, "torch").numpy_ready(7)
+

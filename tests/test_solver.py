@@ -360,8 +360,61 @@ def test_rounds_are_sized_at_the_mean_and_small_ones_for_a_sure_finish(solver, m
     robot = solver.robot
     targets = robot.fk(robot.uniform(k, np.random.default_rng(7))).reshape(k, 7)
     res = solver.solve(targets, n=n, seed=3, starts_per_solution=starts_per_solution)
-    assert sizes[0] == k * per_target
+    # A small round on the CPU is refined by the held refinement (_quick), in one round.
+    first = sizes[0] if sizes else int(res.starts.sum())
+    assert first == k * per_target
     assert res.targets_solved == 1.0
+
+
+def test_a_small_solve_is_one_round_on_held_buffers(solver, targets, monkeypatch):
+    """A few targets without controls are solved in one round by _quick: n exact solutions each by
+    yourdfpy's FK, repeatable by seed; only a target that round leaves short enters the round loop."""
+    seen = []
+    rounds = IKSolver._rounds
+
+    def counted(self, job, n):
+        seen.append(len(job.targets))
+        return rounds(self, job, n)
+    monkeypatch.setattr(IKSolver, "_rounds", counted)
+    assert solver.starter._numpy_ready(5 * 5)     # 5 starts a target: the fused kernel's batch
+    res = solver.solve(targets[:5], n=3, seed=11)
+    again = solver.solve(targets[:5], n=3, seed=11)
+    other = solver.solve(targets[:5], n=3, seed=12)
+    assert all(k < 5 for k in seen)
+    assert res.joints.shape == (5, 3, 7) and res.success.all()
+    pos, rot = _independent_errors(solver.robot, res.joints, targets[:5])
+    assert (pos <= 0.1 + 1e-6).all() and (rot <= 0.1 + 1e-6).all()
+    np.testing.assert_allclose(res.pos_err_mm, pos, atol=1e-6)
+    assert res.starts.min() >= 3 and np.median(res.starts) == res.starts.min()
+    np.testing.assert_array_equal(res.joints, again.joints)
+    assert np.abs(res.joints - other.joints).max() > 1e-3
+
+
+@pytest.mark.parametrize("settings", [{"min_distance": 0.1}, {"near": "q"}, {"locked": {"panda_joint1": 0.2}},
+                                      {"far": True}])
+def test_controls_and_targets_left_short_go_to_the_round_loop(solver, targets, monkeypatch, settings):
+    """What the one-round path does not do (distinct solutions, a reference, locked joints), and a
+    target no start reaches, are solved by the round loop: the answers are the full solve's."""
+    entered = []
+    rounds = IKSolver._rounds
+
+    def counted(self, job, n):
+        entered.append(n)
+        return rounds(self, job, n)
+    monkeypatch.setattr(IKSolver, "_rounds", counted)
+    poses = targets[:2].copy()
+    kw = dict(settings)
+    if kw.pop("far", False):
+        poses[1, :3] = 10.0                    # out of reach
+    if kw.get("near") == "q":
+        kw["near"] = solver.robot.uniform(2, np.random.default_rng(0))
+    res = solver.solve(poses, n=1, seed=5, **kw)
+    assert entered == [1]
+    assert res.starts.min() >= 1
+    if settings.get("far"):
+        assert res.success[0].all() and not res.success[1].any()
+    else:
+        assert res.success.all()
 
 
 def test_an_arm_without_redundancy_gets_its_isolated_solutions_exactly(tmp_path):

@@ -482,6 +482,10 @@ class IKSolver:
         quick = self._quick(targets, n, cfg, seed, scene, t0) if refine and near is None else None
         if quick is not None:
             return quick
+        return self._solve(targets, n, cfg, refine, seed, near, scene, t0)
+
+    def _solve(self, targets, n: int, cfg: SolveConfig, refine: bool, seed, near, scene, t0: float) -> Solutions:
+        """:meth:`solve` by its stages on the device (the round loop)."""
         job = self._job(targets, cfg, seed, near, scene)
         if not refine:
             return self._raw_solutions(job, n, t0)
@@ -493,14 +497,15 @@ class IKSolver:
 
     def _quick(self, targets, n: int, cfg: SolveConfig, seed, scene, t0: float) -> Solutions | None:
         """A small solve on the CPU in one round, on numpy arrays and buffers held per shape; None
-        where it does not apply or a target is left short, and :meth:`_rounds` takes the call.
+        where it does not apply, and :meth:`_solve` takes the call.
 
         The round is the one :meth:`_rounds` would draw first (sized for a sure finish, each
         target's first n exact starts kept in draw order), without its torch bookkeeping: the
         starts are sampled on numpy arrays (:meth:`tinode.chainflow.ChainSampler.sample`) and
-        refined by a held :class:`tinode.kernels.refine.Refiner`. It applies without controls
-        beyond tolerances, iterations and bounds (no locked joints, min_distance or collision
-        check), where the round is at most SMALL_ROUND starts that the fused kernel samples.
+        refined by a held :class:`tinode.kernels.refine.Refiner`. The targets it leaves short
+        go to :meth:`_solve`, with their starts added. It applies without controls beyond
+        tolerances, iterations and bounds (no locked joints, min_distance or collision check),
+        where the round is at most SMALL_ROUND starts that the fused kernel samples.
         """
         if cfg.min_distance > 0 or cfg.locked or self.device.torch.type != "cpu" or runtime.PASS_TENSORS_ON_CPU:
             return None
@@ -509,10 +514,11 @@ class IKSolver:
         targets = as_targets(targets, self.robot.n_ee)
         k, dof = len(targets), self.robot.dof
         full = np.full(k, n)
-        counts, total = _round_counts(full, self._first_rate(cfg), np.ones(k, bool),
-                                      np.full(k, self._budget(cfg, n, {}, None)), SURE, np.ceil)
+        budget = self._budget(cfg, n, {}, None)
+        counts, total = _round_counts(full, self._first_rate(cfg), np.ones(k, bool), np.full(k, budget), SURE, np.ceil)
         per = int(counts[0])
-        if total > SMALL_ROUND or per < n or not self.starter._numpy_ready(total):
+        # The round must leave the budget a start for a target it leaves short.
+        if total > SMALL_ROUND or per >= budget or not self.starter._numpy_ready(total):
             return None
         ts = time.perf_counter()
         z = np.random.default_rng(seed).standard_normal((total, dof), dtype=np.float32) * np.float32(cfg.latent_std)
@@ -530,20 +536,28 @@ class IKSolver:
                 bounds=as_bounds(cfg.bounds, self.robot.n_ee))
         res = refiner(q0, np.repeat(targets, per, axis=0))
         pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
-        ok = self.exact(res.q, pos, rot, cfg.tol_pos_mm, cfg.tol_rot_deg).reshape(k, per)
-        if (ok.sum(axis=1) < n).any():
-            return None
+        ok = self.exact(res.q, pos, rot, cfg.tol_pos_mm, cfg.tol_rot_deg)
+        found = ok.reshape(k, per).sum(axis=1)
         # Each target's first n exact starts, in draw order (argsort is stable on the failures' True).
-        pick = np.argsort(~ok, axis=1, kind="stable")[:, :n]
+        pick = np.argsort(~ok.reshape(k, per), axis=1, kind="stable")[:, :n]
 
         def kept(a):
             a = a.reshape(k, per, *a.shape[1:])
             return np.take_along_axis(a, pick.reshape(k, n, *([1] * (a.ndim - 2))), axis=1)
 
-        timings = {"sample": tr - ts, "refine": time.perf_counter() - tr}
-        timings["total"] = time.perf_counter() - t0
-        return Solutions(kept(res.q), kept(pos), kept(rot), np.ones((k, n), dtype=bool), np.full(k, per),
-                         kept(res.iters), timings, "none")
+        out = Solutions(kept(res.q), kept(pos), kept(rot), kept(ok), np.full(k, per), kept(res.iters),
+                        {"sample": tr - ts, "refine": time.perf_counter() - tr}, "none")
+        short = np.flatnonzero(found < n)
+        if len(short):
+            rest = self._solve(targets[short], n, cfg.replace(max_starts=budget - per), True,
+                               None if seed is None else [seed, 1], None, scene, t0)
+            for name in ("joints", "pos_err_mm", "rot_err_deg", "success", "iterations"):
+                getattr(out, name)[short] = getattr(rest, name)
+            out.starts[short] += rest.starts
+            for phase in ("sample", "refine"):
+                out.timings[phase] += rest.timings[phase]
+        out.timings["total"] = time.perf_counter() - t0
+        return out
 
     def _job(self, targets, cfg: SolveConfig, seed, near, scene) -> _Job:
         """A solve's inputs checked and moved to the device once: from here to the answer every
