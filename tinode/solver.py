@@ -447,10 +447,11 @@ class IKSolver:
               seed: int | None = None, near=None, scene=None, **settings) -> Solutions:
         """Solve IK for every target: n exact solutions each, or n raw ones.
 
-        The stages, each a method: :meth:`_job` (inputs onto the device), :meth:`_rounds`
-        (rounds of starts (:meth:`_starts`), refined, the exact ones kept (:meth:`_keep`)),
-        :meth:`_fall_back` (targets left short), :meth:`_nearest_first` (``near``) and
-        :meth:`_answer`.
+        A small solve on the CPU without controls is one round on numpy arrays and held buffers
+        (:meth:`_quick`). Otherwise the stages, each a method: :meth:`_job` (inputs onto the
+        device), :meth:`_rounds` (rounds of starts (:meth:`_starts`), refined, the exact ones
+        kept (:meth:`_keep`)), :meth:`_fall_back` (targets left short), :meth:`_nearest_first`
+        (``near``) and :meth:`_answer`.
 
         Args:
             targets: (k, 7 * n_ee) or (7 * n_ee,) poses, x, y, z [m], qw, qx, qy, qz per end effector.
@@ -549,8 +550,10 @@ class IKSolver:
                         {"sample": tr - ts, "refine": time.perf_counter() - tr}, "none")
         short = np.flatnonzero(found < n)
         if len(short):
-            rest = self._solve(targets[short], n, cfg.replace(max_starts=budget - per), True,
-                               None if seed is None else [seed, 1], None, scene, t0)
+            # The round loop goes on where this round left: its budget, and its rounds sized by the rate seen here.
+            seen = min(max(float(ok.mean()), MIN_RATE), 1.0)
+            rest = self._solve(targets[short], n, cfg.replace(max_starts=budget - per, starts_per_solution=1.0 / seen),
+                               True, None if seed is None else [seed, 1], None, scene, t0)
             for name in ("joints", "pos_err_mm", "rot_err_deg", "success", "iterations"):
                 getattr(out, name)[short] = getattr(rest, name)
             out.starts[short] += rest.starts
