@@ -22,7 +22,7 @@ from . import factors as _factors
 from . import flow as _flow
 from .kernels import fk as _fk
 from .arrays import namespace
-from .kernels.runtime import is_tensor
+from .kernels.runtime import gpu_layout, is_tensor
 from .integration import per_factor
 from .integrators import odeint
 from .network import Dynamics, NetworkConfig
@@ -131,7 +131,7 @@ class FlowInputs:
             return None
         if is_tensor(q):
             return _fk.forward(self.frames_chain, q.double())[0]
-        if len(q) > HELD_BELOW:
+        if len(q) > HELD_BELOW or gpu_layout():
             return _fk.forward(self.frames_chain, np.ascontiguousarray(q, dtype=np.float64))[0]
         held = self._held.get(len(q))
         if held is None:
