@@ -200,14 +200,15 @@ def check_view(view: bool, output) -> None:
         raise TinodeError(f"--view: viser is not installed: {install_hint('viser')}")
 
 
-def open_view(view: bool, output, model) -> None:
-    """Serve the viewer on the result just written, when --view asked for it."""
+def open_view(view: bool, output, model, collision: dict) -> None:
+    """Serve the viewer on the result just written, when --view asked for it, drawing the scene and
+    collisions as the command checked them (``collision``: both dicts of :func:`collision_settings`, merged)."""
     if not view:
         return
     from ..viewer import load_result
     from .showing import show
 
-    show(load_result(output, model.joint_names), model, "127.0.0.1", 8080, no_open=False)
+    show(load_result(output, model.joint_names), model, "127.0.0.1", 8080, no_open=False, **collision)
 
 
 def collision_options(f):

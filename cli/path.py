@@ -180,4 +180,4 @@ def _run(model, spec, o):
         reached = model.robot.fk(res.joints)
         plot_path(o["plot"], spec.targets, reached, res.joints, names, model.ee_links,
                   title=f"{model.robot.name}: {n_way} waypoints, largest step {res.largest_step:.3f}")
-    open_view(o["view"], o["output"], model)
+    open_view(o["view"], o["output"], model, {**collision_solver, **collision_solve})

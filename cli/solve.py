@@ -130,4 +130,4 @@ def command(poses, model, n, no_refine, tol_pos_mm, tol_rot_deg, max_iters, near
     click.echo(f"time {st['total_s']:.3f} s (sample {st['sample_s']:.3f} s, refine {st['refine_s']:.3f} s), "
                f"{int(st['starts'])} starts, on {dev}"
                + (f"; {job.resumed} of {job.chunks} chunks from the interrupted run" if job.resumed else ""), err=True)
-    open_view(view, output, ik)
+    open_view(view, output, ik, {**collision_solver, **collision_solve})

@@ -11,6 +11,33 @@ from reference import yourdfpy_fk
 from tinode.viewer import capsule, load_result
 
 
+@pytest.mark.parametrize("verb", ["solve", "path"])
+def test_view_after_a_command_draws_its_scene_and_check(verb, tmp_path, monkeypatch):
+    """`tinode solve --view` and `tinode path --view` hand the viewer the scene, margin and check the
+    command solved with, so it draws the obstacles and judges the links as the command did."""
+    import os
+
+    from tinode.cli import showing
+
+    seen = {}
+    monkeypatch.setattr(showing, "show", lambda result, model, host, port, no_open, **kw: seen.update(
+        kw, joints=result.joints.shape))
+    scene = tmp_path / "scene.toml"
+    scene.write_text("[[sphere]]\ncenter = [2.0, 0, 0]\nradius = 0.1\n")          # far from the arm
+    if verb == "solve":
+        args = ("solve", REPO / "examples" / "panda_poses.csv", "-n", "1")
+    else:
+        spec = tmp_path / "circle.toml"
+        spec.write_text((REPO / "examples" / "panda_circle.toml").read_text().replace("waypoints = 1000",
+                                                                                        "waypoints = 20"))
+        args = ("path", "circle", spec, "--max-step", "1.0")     # 20 waypoints: big steps
+    code, _, stderr = run_cli(*args, "--scene", scene, "--margin-mm", "2", "-o", tmp_path / "out.csv", "--view")
+    assert code == 0, stderr
+    assert seen["scene"] == os.path.realpath(scene) and seen["margin_mm"] == 2.0
+    assert seen["collision"] is None and seen["geometry"] is None and seen["srdf"] is None
+    assert seen["joints"][0] > 0
+
+
 def test_joint_frames_are_yourdfpys_link_frames(panda_model, rng):
     robot = panda_model.robot
     q = robot.uniform(20, rng)
