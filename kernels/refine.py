@@ -43,8 +43,8 @@ import taichi as ti
 
 from . import collision as _kc
 from . import fk as _fk
-from .runtime import (beside, empty, ensure_init, gpu_layout, is_tensor, launchable, serial, ti_func, ti_kernel,
-                      torch_module)
+from .runtime import (beside, empty, ensure_init, gpu_layout, is_tensor, kept, launchable, serial, ti_func,
+                      ti_kernel, torch_module)
 
 # Workers per CPU launch: enough to balance two threads over samples that
 # converge at different speeds, few enough that the buffers stay in cache.
@@ -622,12 +622,7 @@ def _params(budget, params, margin: float, reach: float, max_step: float) -> np.
     """The kernels' settings array (P_MAX_ITERS ...), one per set of values, so that its device
     copy is made once (runtime.beside)."""
     values = (*(float(v) for v in budget), *(float(p) for p in params), float(margin), float(reach), float(max_step))
-    hit = _PARAMS.get(values)
-    if hit is None:
-        if len(_PARAMS) > 256:
-            _PARAMS.clear()
-        hit = _PARAMS[values] = np.array(values)
-    return hit
+    return kept(_PARAMS, values, lambda: np.array(values))
 
 
 def _collision_arrays(chain: _fk.Chain, collide, workers: int, rows: int, new, like) -> tuple:

@@ -225,6 +225,21 @@ def empty(like, shape, dtype):
     return np.empty(shape, dtype=dtype)
 
 
+# Entries a cache of held arrays or prepared launches keeps (kept): a loop meets a few shapes or settings.
+HELD_SHAPES = 32
+
+
+def kept(cache: dict, key, make, most: int = HELD_SHAPES):
+    """``cache[key]``, made by ``make()`` on first use; a cache of ``most`` entries is emptied first,
+    so that calls of ever new shapes do not grow it without end."""
+    hit = cache.get(key)
+    if hit is None:
+        if len(cache) >= most:
+            cache.clear()
+        hit = cache[key] = make()
+    return hit
+
+
 _beside: dict = {}
 
 

@@ -376,7 +376,7 @@ def test_a_small_solve_is_one_round_on_held_buffers(solver, targets, monkeypatch
         seen.append(len(job.targets))
         return rounds(self, job, n)
     monkeypatch.setattr(IKSolver, "_rounds", counted)
-    assert solver.starter._numpy_ready(5 * 5)     # 5 starts a target: the fused kernel's batch
+    assert solver.starter.numpy_ready(5 * 5)     # 5 starts a target: the fused kernel's batch
     res = solver.solve(targets[:5], n=3, seed=11)
     again = solver.solve(targets[:5], n=3, seed=11)
     other = solver.solve(targets[:5], n=3, seed=12)

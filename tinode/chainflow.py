@@ -22,7 +22,7 @@ from . import factors as _factors
 from . import flow as _flow
 from .kernels import fk as _fk
 from .arrays import namespace
-from .kernels.runtime import gpu_layout, is_tensor
+from .kernels.runtime import gpu_layout, is_tensor, kept
 from .integration import per_factor
 from .integrators import odeint
 from .network import Dynamics, NetworkConfig
@@ -30,9 +30,8 @@ from .sampler import Sampler
 
 
 # numpy batches of at most this many samples get their frames by a held FK launch (one per
-# batch size, at most HELD_SHAPES of them): a small solve's launch context costs more than its FK.
+# batch size, runtime.kept): a small solve's launch context costs more than its FK.
 HELD_BELOW = 256
-HELD_SHAPES = 32
 
 
 class ChainFlow(nn.Module):
@@ -133,11 +132,7 @@ class FlowInputs:
             return _fk.forward(self.frames_chain, q.double())[0]
         if len(q) > HELD_BELOW or gpu_layout():
             return _fk.forward(self.frames_chain, np.ascontiguousarray(q, dtype=np.float64))[0]
-        held = self._held.get(len(q))
-        if held is None:
-            if len(self._held) >= HELD_SHAPES:
-                self._held.clear()
-            held = self._held[len(q)] = _fk.HeldForward(self.frames_chain, len(q))
+        held = kept(self._held, len(q), lambda: _fk.HeldForward(self.frames_chain, len(q)))
         return held(q).copy()
 
     def __call__(self, q: np.ndarray, poses: np.ndarray, rng: np.random.Generator | None = None
@@ -190,7 +185,7 @@ class ChainSampler:
 
     def _integrate(self, i: int, cond, z, steps: int, method: str, repeats=None):
         """Factor i's (M, d) normalized joints, float64, for conditions and latents on the device (tensors)
-        or, where :meth:`_numpy_ready`, numpy arrays."""
+        or, where :meth:`numpy_ready`, numpy arrays."""
         if not is_tensor(z):
             counts = np.broadcast_to(np.asarray(1 if repeats is None else repeats), (len(cond),))
             rows = np.repeat(np.arange(len(cond), dtype=np.int32), counts)
@@ -254,7 +249,7 @@ class ChainSampler:
         """
         factors = self.flow.factors
         steps, method = per_factor(steps, len(factors)), per_factor(method, len(factors))
-        if not is_tensor(z) and not self._numpy_ready(len(z)):
+        if not is_tensor(z) and not self.numpy_ready(len(z)):
             dev = self.device
             counts = repeats if repeats is None or np.isscalar(repeats) else torch.as_tensor(
                 np.asarray(repeats, dtype=np.int64), device=dev)
@@ -297,7 +292,7 @@ class ChainSampler:
             q[:, cols_held] = _like(q, np.array([held[j] for j in cols_held]))
         return q
 
-    def _numpy_ready(self, n: int) -> bool:
+    def numpy_ready(self, n: int) -> bool:
         """Whether ``n`` numpy latents are integrated on numpy arrays, every factor by the fused kernel
         on the CPU (:meth:`tinode.sampler.Sampler.sample_numpy`)."""
         return self.samplers is not None and all(s.numpy_ready(n) for s in self.samplers)

@@ -70,8 +70,6 @@ def resolve_matmul(matmul: str, device=None) -> str:
         return "bfloat16" if on_cpu and cpu_has_amx_bf16() else "float32"
     return matmul
 
-# Batch shapes whose arrays and prepared launch sample_numpy keeps: a loop of small solves meets a few.
-HELD_SHAPES = 32
 # Samples per Taichi call at most: Taichi indexes arrays with 32-bit integers,
 # and the constants alone hold (4 + 2 k) x P floats for k conditions.
 CHUNK = 1 << 16
@@ -226,12 +224,7 @@ class Sampler:
             (N, dof) float32 normalized joints (not clamped), a fresh array.
         """
         key = (len(cond), len(z0), method, int(steps))
-        held = self._held.get(key)
-        if held is None:
-            if len(self._held) >= HELD_SHAPES:
-                self._held.clear()
-            held = self._held[key] = self._hold(*key)
-        consts, ints, state, launch = held
+        consts, ints, state, launch = runtime.kept(self._held, key, lambda: self._hold(*key))
         gate_w, gate_b, shift_w = self._numpy
         k, top = len(cond), kode.STATIC_ROWS
         np.matmul(cond, gate_w, out=consts[top:top + k])

@@ -79,8 +79,6 @@ REDRAWS = 4
 # The largest joint change a tracked answer may make [rad]: a controller's step at 1 kHz
 # is far smaller, so a larger one is a jump to another branch, which the flow replaces.
 TRACK_STEP = 0.1
-# Round shapes (starts, config) whose refinement buffers a small solve keeps: a loop meets a few.
-QUICK_SHAPES = 32
 
 
 @dataclass
@@ -298,9 +296,7 @@ class IKSolver:
         self._collision_sets: dict = {}
         self._scene_files: dict = {}     # scene file path -> its Scene, read on first use
         self.notes: tuple[str, ...] = ()
-        # _quick()'s held refinements per (starts, config).
-        self._quick_refiners: dict = {}
-        # track()'s held refinements per (k, config, collision set), and the last one used.
+        # The held refinements of track() and _quick() (_held), and the last one track() used.
         self._trackers: dict = {}
         self._last_tracker: tuple | None = None
         self.device = select_device(device)
@@ -519,25 +515,15 @@ class IKSolver:
         counts, total = _round_counts(full, self._first_rate(cfg), np.ones(k, bool), np.full(k, budget), SURE, np.ceil)
         per = int(counts[0])
         # The round must leave the budget a start for a target it leaves short.
-        if total > SMALL_ROUND or per >= budget or not self.starter._numpy_ready(total):
+        if total > SMALL_ROUND or per >= budget or not self.starter.numpy_ready(total):
             return None
         ts = time.perf_counter()
         z = np.random.default_rng(seed).standard_normal((total, dof), dtype=np.float32) * np.float32(cfg.latent_std)
         method, steps = self.integrator(True, first_round=True)
         q0 = self.starter.sample(targets, z, steps=steps, method=method, repeats=per)
         tr = time.perf_counter()
-        key = (total, cfg)
-        refiner = self._quick_refiners.get(key)
-        if refiner is None:
-            if len(self._quick_refiners) >= QUICK_SHAPES:
-                self._quick_refiners.clear()
-            refiner = self._quick_refiners[key] = _refine.Refiner(
-                self.robot.chain, total, self.robot.lower, self.robot.upper, tol_pos=cfg.tol_pos_mm / 1000.0,
-                tol_rot=math.radians(cfg.tol_rot_deg), max_iters=cfg.max_iters,
-                bounds=as_bounds(cfg.bounds, self.robot.n_ee))
-        res = refiner(q0, np.repeat(targets, per, axis=0))
-        pos, rot = 1000.0 * res.pos_err, (180.0 / math.pi) * res.rot_err
-        ok = self.exact(res.q, pos, rot, cfg.tol_pos_mm, cfg.tol_rot_deg)
+        q, pos, rot, iters, _, _ = self._held(total, cfg, "none", None, math.inf)(np.repeat(targets, per, axis=0), q0)
+        ok = self.exact(q, pos, rot, cfg.tol_pos_mm, cfg.tol_rot_deg)
         found = ok.reshape(k, per).sum(axis=1)
         # Each target's first n exact starts, in draw order (argsort is stable on the failures' True).
         pick = np.argsort(~ok.reshape(k, per), axis=1, kind="stable")[:, :n]
@@ -546,7 +532,7 @@ class IKSolver:
             a = a.reshape(k, per, *a.shape[1:])
             return np.take_along_axis(a, pick.reshape(k, n, *([1] * (a.ndim - 2))), axis=1)
 
-        out = Solutions(kept(res.q), kept(pos), kept(rot), kept(ok), np.full(k, per), kept(res.iters),
+        out = Solutions(kept(q), kept(pos), kept(rot), kept(ok), np.full(k, per), kept(iters),
                         {"sample": tr - ts, "refine": time.perf_counter() - tr}, "none")
         short = np.flatnonzero(found < n)
         if len(short):
@@ -561,6 +547,15 @@ class IKSolver:
                 out.timings[phase] += rest.timings[phase]
         out.timings["total"] = time.perf_counter() - t0
         return out
+
+    def _held(self, k: int, cfg: SolveConfig, mode: str, cset, max_step: float) -> Tracker:
+        """The held refinement of k samples under ``cfg`` (tolerances, iterations, bounds, locked
+        joints, margin), collision mode and compiled set, and step bound: made on first use."""
+        def make():
+            lower, upper, _ = self.locked_limits(dict(cfg.locked))
+            return Tracker(self.robot.chain, k, cfg, (lower, upper), mode, cset, max_step,
+                           as_bounds(cfg.bounds, self.robot.n_ee))
+        return runtime.kept(self._trackers, (k, cfg, mode, None if cset is None else id(cset), max_step), make)
 
     def _job(self, targets, cfg: SolveConfig, seed, near, scene) -> _Job:
         """A solve's inputs checked and moved to the device once: from here to the answer every
@@ -672,7 +667,7 @@ class IKSolver:
 
         def draw(rows, m):
             z = job.latents(m, dof)
-            if z.device.type == "cpu" and self.starter._numpy_ready(m):
+            if z.device.type == "cpu" and self.starter.numpy_ready(m):
                 # A small batch samples on numpy views of the same memory: its operations cost less.
                 return torch.from_numpy(self.starter.sample(job.T[rows].numpy(), z.numpy(), steps=steps,
                                                             method=method, repeats=counts[rows].numpy(),
@@ -821,13 +816,7 @@ class IKSolver:
             tracker = last[4]
         else:
             mode, compiled = self.collision_check(cfg.collision, scene)
-            key = (k, cfg, mode, None if compiled is None else id(compiled.cset), max_step)
-            tracker = self._trackers.get(key)
-            if tracker is None:
-                lower, upper, _ = self.locked_limits(dict(cfg.locked))
-                tracker = self._trackers[key] = Tracker(self.robot.chain, k, cfg, (lower, upper), mode,
-                                                        None if compiled is None else compiled.cset, max_step,
-                                                        as_bounds(cfg.bounds, self.robot.n_ee))
+            tracker = self._held(k, cfg, mode, None if compiled is None else compiled.cset, max_step)
             self._last_tracker = (k, cfg, scene, max_step, tracker)
         q, pos, rot, iters, clear, ok = tracker(targets, current)
         starts = np.zeros(k, dtype=np.int64)

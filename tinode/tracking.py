@@ -1,4 +1,5 @@
-"""The held half of :meth:`tinode.solver.IKSolver.track`: one control tick's refinement.
+"""The held half of :meth:`tinode.solver.IKSolver.track`: one control tick's refinement (and the
+refinement of a small solve's one round, which holds its buffers the same way).
 
 A controller calls ``track`` a thousand times a second with the same number of
 targets and the same settings, so everything that depends only on those is made
